@@ -61,10 +61,16 @@ pub type Result<T, E = Error> = std::result::Result<T, E>;
 impl Error {
     /// An I/O error on `path`.
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        Error::Io { path: path.into(), source }
+        Error::Io {
+            path: path.into(),
+            source,
+        }
     }
     /// A malformed scene file.
     pub fn bad_scene(path: impl Into<PathBuf>, problem: impl Into<String>) -> Self {
-        Error::BadScene { path: path.into(), problem: problem.into() }
+        Error::BadScene {
+            path: path.into(),
+            problem: problem.into(),
+        }
     }
 }

@@ -7,7 +7,9 @@
 //! simcore knows nothing of shared memory, the actor or the learner.
 
 pub mod error;
+pub mod pose;
 pub mod scene;
 
 pub use error::{Error, Result};
+pub use pose::Pose;
 pub use scene::{Material, Mesh, Object, Room, Scene, Segment, SegmentLabel, Texture};

@@ -188,6 +188,30 @@ pub struct Scene {
 }
 
 impl Scene {
+    /// The canonical node name of a segment with `label`: `structure`, `room:{id}:{type}` or
+    /// `object:{id}:{category}:{color}` (spaces become `_`). Exported glTF node names carry these
+    /// labels, so any viewer shows what each node is.
+    pub fn segment_name(&self, label: &SegmentLabel) -> String {
+        match label {
+            SegmentLabel::Structure => "structure".to_string(),
+            SegmentLabel::Room(i) => {
+                let ty = self
+                    .rooms
+                    .get(*i as usize)
+                    .map_or("room", |r| r.room_type.as_str());
+                format!("room:{i}:{}", ty.replace(' ', "_"))
+            }
+            SegmentLabel::Object(i) => match self.objects.get(*i as usize) {
+                Some(o) => format!(
+                    "object:{i}:{}:{}",
+                    o.category.replace(' ', "_"),
+                    o.color.replace(' ', "_")
+                ),
+                None => format!("object:{i}"),
+            },
+        }
+    }
+
     /// Checks internal consistency; every problem found is listed.
     pub fn validate(&self) -> Result<(), Vec<String>> {
         let mut problems = Vec::new();
@@ -227,7 +251,10 @@ impl Scene {
             if let Some(t) = mat.texture
                 && t as usize >= self.textures.len()
             {
-                problems.push(format!("material {i} ({}) names missing texture {t}", mat.name));
+                problems.push(format!(
+                    "material {i} ({}) names missing texture {t}",
+                    mat.name
+                ));
             }
         }
         for (i, tex) in self.textures.iter().enumerate() {
@@ -241,7 +268,10 @@ impl Scene {
         let mut next = 0u32;
         for s in &self.segments {
             if s.tris.start != next {
-                problems.push(format!("segment {} does not start where the last ended", s.name));
+                problems.push(format!(
+                    "segment {} does not start where the last ended",
+                    s.name
+                ));
             }
             next = s.tris.end;
         }
@@ -261,7 +291,11 @@ impl Scene {
                 problems.push(format!("object {i} names a missing room"));
             }
         }
-        if problems.is_empty() { Ok(()) } else { Err(problems) }
+        if problems.is_empty() {
+            Ok(())
+        } else {
+            Err(problems)
+        }
     }
 
     /// Approximate heap size in bytes (what the scene cache budgets).
@@ -270,9 +304,17 @@ impl Scene {
         m.positions.len() * 12
             + m.uvs.len() * 8
             + m.triangles.len() * 16
-            + self.textures.iter().map(|t| t.pixels.len() * 3).sum::<usize>()
+            + self
+                .textures
+                .iter()
+                .map(|t| t.pixels.len() * 3)
+                .sum::<usize>()
             + self.objects.len() * std::mem::size_of::<Object>()
-            + self.rooms.iter().map(|r| r.footprint.len() * 8 + 64).sum::<usize>()
+            + self
+                .rooms
+                .iter()
+                .map(|r| r.footprint.len() * 8 + 64)
+                .sum::<usize>()
     }
 
     /// The room whose footprint contains the XZ point, if any.
