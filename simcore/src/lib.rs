@@ -7,7 +7,11 @@
 //! simcore knows nothing of shared memory, the actor or the learner.
 
 pub mod error;
+pub mod fixtures;
+pub mod geodesic;
+pub mod navmesh;
 pub mod pose;
+pub mod raycast;
 pub mod scene;
 
 pub use error::{Error, Result};
