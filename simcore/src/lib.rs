@@ -9,9 +9,11 @@
 pub mod error;
 pub mod fixtures;
 pub mod geodesic;
+pub mod motion;
 pub mod navmesh;
 pub mod pose;
 pub mod raycast;
+pub mod render;
 pub mod scene;
 
 pub use error::{Error, Result};
