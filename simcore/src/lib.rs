@@ -7,9 +7,13 @@
 //! simcore knows nothing of shared memory, the actor or the learner.
 
 pub mod error;
+pub mod gltf_io;
+pub mod obj_io;
 pub mod pose;
 pub mod scene;
+pub mod scene_io;
 
 pub use error::{Error, Result};
 pub use pose::Pose;
 pub use scene::{Material, Mesh, Object, Room, Scene, Segment, SegmentLabel, Texture};
+pub use scene_io::{load_scene, save_scene};

@@ -1,0 +1,313 @@
+//! Wavefront OBJ import (via `tobj`): triangulated geometry, `.mtl` materials with `Kd` base
+//! colours and `map_Kd` textures, one `Structure` segment per OBJ model. Units are taken as
+//! metres, Y up. OBJ texture coordinates have their origin at the bottom left, ours (glTF's) at
+//! the top left, so `v` becomes `1 - v`.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use glam::Vec3;
+
+use crate::error::{Error, Result};
+use crate::gltf_io::default_material;
+use crate::scene::{Material, Mesh, Scene, Segment, SegmentLabel, Texture};
+use crate::scene_io::stem_id;
+
+/// Loads a texture file as RGB8.
+fn load_texture(file: &Path, obj: &Path) -> Result<Texture> {
+    let img = image::open(file).map_err(|e| {
+        Error::bad_scene(obj, format!("cannot load texture {}: {e}", file.display()))
+    })?;
+    let rgb = img.to_rgb8();
+    let (width, height) = rgb.dimensions();
+    if width == 0 || height == 0 {
+        return Err(Error::bad_scene(
+            obj,
+            format!("texture {} is empty", file.display()),
+        ));
+    }
+    Ok(Texture {
+        width,
+        height,
+        pixels: rgb.pixels().map(|p| p.0).collect(),
+    })
+}
+
+/// Where a `map_Kd` value names its file: as written, else its last word (the value may carry
+/// options such as `-s 1 1 1 file.png`).
+fn texture_path(dir: &Path, map: &str) -> PathBuf {
+    let direct = dir.join(map.trim());
+    if direct.exists() {
+        return direct;
+    }
+    match map.split_whitespace().last() {
+        Some(last) => dir.join(last),
+        None => direct,
+    }
+}
+
+/// Imports an OBJ file (with its `.mtl`, if any) as a [`Scene`] whose id is the file stem.
+///
+/// Materials come from the `.mtl` (`Kd` as base colour, `map_Kd` loaded relative to the OBJ's
+/// directory); a missing `.mtl` or faces without a material use the default grey. All materials
+/// are double-sided (OBJ winding is not reliable). A missing file gives [`Error::Io`]; a
+/// malformed file, a missing texture or an inconsistent result gives [`Error::BadScene`].
+pub fn import_obj(path: &Path) -> Result<Scene> {
+    // tobj reports a missing file without the OS error; check first to report it properly.
+    std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
+    let options = tobj::LoadOptions {
+        triangulate: true,
+        single_index: true,
+        ..Default::default()
+    };
+    let (models, mtl) = tobj::load_obj(path, &options)
+        .map_err(|e| Error::bad_scene(path, format!("cannot parse OBJ: {e}")))?;
+    let dir = path.parent().unwrap_or(Path::new("."));
+
+    let obj_materials = match mtl {
+        Ok(m) => m,
+        Err(e) => {
+            tracing::warn!(
+                "{}: no usable material library ({e}); using the default material",
+                path.display()
+            );
+            Vec::new()
+        }
+    };
+    let mut materials = Vec::with_capacity(obj_materials.len() + 1);
+    let mut textures = Vec::new();
+    let mut texture_of: HashMap<PathBuf, u32> = HashMap::new();
+    for m in &obj_materials {
+        let texture = match m
+            .diffuse_texture
+            .as_deref()
+            .filter(|t| !t.trim().is_empty())
+        {
+            Some(map) => {
+                let file = texture_path(dir, map);
+                if !file.is_file() {
+                    return Err(Error::bad_scene(
+                        path,
+                        format!(
+                            "material {} names texture {} which does not exist",
+                            m.name,
+                            file.display()
+                        ),
+                    ));
+                }
+                Some(match texture_of.get(&file) {
+                    Some(&t) => t,
+                    None => {
+                        textures.push(load_texture(&file, path)?);
+                        let t = textures.len() as u32 - 1;
+                        texture_of.insert(file, t);
+                        t
+                    }
+                })
+            }
+            None => None,
+        };
+        materials.push(Material {
+            name: m.name.clone(),
+            base_color: m.diffuse.unwrap_or(if texture.is_some() {
+                [1.0; 3]
+            } else {
+                crate::gltf_io::DEFAULT_GREY
+            }),
+            texture,
+            double_sided: true,
+        });
+    }
+    let default_index = materials.len() as u32;
+    let mut default_used = false;
+
+    let mut mesh = Mesh::default();
+    let mut segments = Vec::new();
+    for model in &models {
+        let m = &model.mesh;
+        let nv = m.positions.len() / 3;
+        if m.indices.len() < 3 {
+            continue;
+        }
+        let mat = match m.material_id {
+            Some(i) if i < obj_materials.len() => i as u32,
+            _ => {
+                default_used = true;
+                default_index
+            }
+        };
+        let base = mesh.positions.len() as u32;
+        let start = mesh.triangles.len() as u32;
+        mesh.positions.extend(
+            m.positions
+                .chunks_exact(3)
+                .map(|p| Vec3::new(p[0], p[1], p[2])),
+        );
+        if m.texcoords.len() >= nv * 2 {
+            mesh.uvs.extend(
+                m.texcoords
+                    .chunks_exact(2)
+                    .take(nv)
+                    .map(|t| [t[0], 1.0 - t[1]]),
+            );
+        } else {
+            mesh.uvs.extend(std::iter::repeat_n([0.0; 2], nv));
+        }
+        for t in m.indices.chunks_exact(3) {
+            if t.iter().any(|&i| i as usize >= nv) {
+                return Err(Error::bad_scene(
+                    path,
+                    format!("model {}: face index out of range", model.name),
+                ));
+            }
+            mesh.triangles.push([base + t[0], base + t[1], base + t[2]]);
+            mesh.tri_material.push(mat);
+        }
+        segments.push(Segment {
+            name: model.name.clone(),
+            label: SegmentLabel::Structure,
+            tris: start..mesh.triangles.len() as u32,
+        });
+    }
+    if mesh.triangles.is_empty() {
+        return Err(Error::bad_scene(path, "no faces"));
+    }
+    if default_used {
+        materials.push(default_material());
+    }
+    let scene = Scene {
+        id: stem_id(path),
+        mesh,
+        materials,
+        textures,
+        segments,
+        rooms: Vec::new(),
+        objects: Vec::new(),
+    };
+    scene.validate().map_err(|p| {
+        Error::bad_scene(
+            path,
+            format!("imported scene is inconsistent: {}", p.join("; ")),
+        )
+    })?;
+    Ok(scene)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const OBJ: &str = "\
+mtllib room.mtl
+o floor
+v 0 0 0
+v 2 0 0
+v 2 0 2
+v 0 0 2
+vt 0 0
+vt 1 0
+vt 1 1
+vt 0 1
+usemtl tiles
+f 1/1 4/4 3/3 2/2
+o crate
+v 0 0 0
+v 1 0 0
+v 1 1 0
+usemtl red
+f 5 6 7
+";
+
+    const MTL: &str = "\
+newmtl tiles
+Kd 0.9 0.8 0.7
+map_Kd tiles.png
+newmtl red
+Kd 1 0 0
+";
+
+    fn write_obj(dir: &Path, mtl: Option<&str>, tex: bool) -> PathBuf {
+        std::fs::write(dir.join("room.obj"), OBJ).unwrap();
+        if let Some(m) = mtl {
+            std::fs::write(dir.join("room.mtl"), m).unwrap();
+        }
+        if tex {
+            let img = image::RgbImage::from_fn(2, 2, |x, y| {
+                image::Rgb([x as u8 * 200, y as u8 * 100, 7])
+            });
+            img.save(dir.join("tiles.png")).unwrap();
+        }
+        dir.join("room.obj")
+    }
+
+    #[test]
+    fn obj_with_mtl_and_texture() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = import_obj(&write_obj(dir.path(), Some(MTL), true)).unwrap();
+        assert_eq!(s.id, "room");
+        assert_eq!(s.materials.len(), 2);
+        assert_eq!(s.materials[0].name, "tiles");
+        assert_eq!(s.materials[0].base_color, [0.9, 0.8, 0.7]);
+        assert_eq!(s.materials[0].texture, Some(0));
+        assert_eq!(s.materials[1].base_color, [1.0, 0.0, 0.0]);
+        assert_eq!(s.materials[1].texture, None);
+        assert!(s.materials.iter().all(|m| m.double_sided));
+        assert_eq!(
+            s.textures[0].pixels,
+            [[0, 0, 7], [200, 0, 7], [0, 100, 7], [200, 100, 7]]
+        );
+        assert_eq!(s.mesh.triangles.len(), 3);
+        assert_eq!(s.mesh.tri_material, [0, 0, 1]);
+        // uv (u, 1 - v) per vertex, matched to positions
+        for (p, uv) in s.mesh.positions.iter().zip(&s.mesh.uvs).take(4) {
+            assert_eq!([p.x / 2.0, 1.0 - p.z / 2.0], *uv, "{p}");
+        }
+        assert_eq!(&s.mesh.uvs[4..], [[0.0, 0.0]; 3]);
+        let names: Vec<_> = s
+            .segments
+            .iter()
+            .map(|g| (g.name.as_str(), g.tris.clone()))
+            .collect();
+        assert_eq!(names, [("floor", 0..2), ("crate", 2..3)]);
+    }
+
+    #[test]
+    fn obj_without_mtl_is_grey() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = import_obj(&write_obj(dir.path(), None, false)).unwrap();
+        assert_eq!(s.materials, [default_material()]);
+        assert_eq!(s.mesh.tri_material, [0, 0, 0]);
+        assert!(s.textures.is_empty());
+    }
+
+    #[test]
+    fn obj_missing_texture_is_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = write_obj(dir.path(), Some(MTL), false);
+        let err = import_obj(&path).unwrap_err();
+        assert!(matches!(err, Error::BadScene { .. }));
+        let msg = err.to_string();
+        assert!(
+            msg.contains(&*path.to_string_lossy()) && msg.contains("tiles.png"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn obj_bad_inputs() {
+        let dir = tempfile::tempdir().unwrap();
+        let err = import_obj(&dir.path().join("none.obj")).unwrap_err();
+        assert!(matches!(err, Error::Io { .. }) && err.to_string().contains("none.obj"));
+        let p = dir.path().join("bad.obj");
+        std::fs::write(&p, "v 0 0 0\nf 1 2 3\n").unwrap();
+        let msg = import_obj(&p).unwrap_err().to_string();
+        assert!(msg.contains("bad.obj"), "{msg}");
+        let p = dir.path().join("empty.obj");
+        std::fs::write(&p, "# nothing\n").unwrap();
+        let msg = import_obj(&p).unwrap_err().to_string();
+        assert!(
+            msg.contains("empty.obj") && msg.contains("no faces"),
+            "{msg}"
+        );
+    }
+}
