@@ -38,6 +38,14 @@ pub const DEFAULT_MATERIAL_NAME: &str = "default";
 pub const DEFAULT_GREY: [f32; 3] = [0.6, 0.6, 0.6];
 
 const GLB_MAGIC: &[u8; 4] = b"glTF";
+
+/// Required extensions the importer accepts: quantised attributes are decoded by our accessor
+/// reader; unlit shading and texture transforms only change appearance (the latter is ignored).
+const TOLERATED_REQUIRED: &[&str] = &[
+    "KHR_mesh_quantization",
+    "KHR_materials_unlit",
+    "KHR_texture_transform",
+];
 const CHUNK_JSON: u32 = 0x4E4F_534A;
 const CHUNK_BIN: u32 = 0x004E_4942;
 
@@ -456,7 +464,12 @@ fn to_json_bytes(root: &gj::Root) -> Vec<u8> {
 /// an invalid file. A scene without segments is written as one `structure` node.
 pub fn to_glb_bytes(scene: &Scene) -> Vec<u8> {
     let (root, bin) = build_document(scene);
-    let mut json = to_json_bytes(&root);
+    glb_container(&root, &bin)
+}
+
+/// Packs a document and its binary buffer into a GLB container (chunks padded to 4 bytes).
+fn glb_container(root: &gj::Root, bin: &[u8]) -> Vec<u8> {
+    let mut json = to_json_bytes(root);
     pad4(&mut json, b' ');
     let bin_len = if bin.is_empty() { 0 } else { 8 + bin.len() };
     let total = 12 + 8 + json.len() + bin_len;
@@ -470,7 +483,7 @@ pub fn to_glb_bytes(scene: &Scene) -> Vec<u8> {
     if !bin.is_empty() {
         out.extend_from_slice(&(bin.len() as u32).to_le_bytes());
         out.extend_from_slice(&CHUNK_BIN.to_le_bytes());
-        out.extend_from_slice(&bin);
+        out.extend_from_slice(bin);
     }
     out
 }
@@ -896,7 +909,19 @@ fn import_bytes(
     } else {
         (bytes, None)
     };
-    let root = gj::Root::from_slice(json).map_err(|e| format!("malformed glTF JSON: {e}"))?;
+    let mut root = gj::Root::from_slice(json).map_err(|e| format!("malformed glTF JSON: {e}"))?;
+    // Required extensions we can read without (or that our own accessor reader handles) are
+    // let through with a warning; any other required extension fails validation by name.
+    root.extensions_required.retain(|ext| {
+        let tolerated = TOLERATED_REQUIRED.contains(&ext.as_str());
+        if tolerated {
+            tracing::warn!("glTF requires extension {ext}; read without it");
+        }
+        !tolerated
+    });
+    if !root.extensions_used.is_empty() {
+        tracing::debug!("glTF uses extensions {:?} (ignored)", root.extensions_used);
+    }
     if !root.asset.version.starts_with("2.") {
         return Err(format!("unsupported glTF version {}", root.asset.version));
     }
@@ -911,10 +936,6 @@ fn import_bytes(
         }
         other => format!("invalid glTF: {other}"),
     })?;
-    for ext in doc.extensions_required() {
-        tracing::warn!("glTF requires extension {ext}, which is ignored");
-    }
-
     // Buffers.
     let mut blob = blob;
     let mut buffers = Vec::new();
@@ -1458,18 +1479,7 @@ pub(crate) mod tests {
         let scene = sample_scene();
         let (mut root, bin) = build_document(&scene);
         root.scenes[0].extras = None;
-        let mut json = gj::serialize::to_vec(&root).unwrap();
-        pad4(&mut json, b' ');
-        let mut glb = Vec::new();
-        glb.extend_from_slice(b"glTF");
-        glb.extend_from_slice(&2u32.to_le_bytes());
-        glb.extend_from_slice(&((28 + json.len() + bin.len()) as u32).to_le_bytes());
-        glb.extend_from_slice(&(json.len() as u32).to_le_bytes());
-        glb.extend_from_slice(&CHUNK_JSON.to_le_bytes());
-        glb.extend_from_slice(&json);
-        glb.extend_from_slice(&(bin.len() as u32).to_le_bytes());
-        glb.extend_from_slice(&CHUNK_BIN.to_le_bytes());
-        glb.extend_from_slice(&bin);
+        let glb = glb_container(&root, &bin);
         let dir = tempfile::tempdir().unwrap();
         let back = import_gltf(&write(dir.path(), "edited.glb", &glb)).unwrap();
         assert_eq!(back.id, "edited");
@@ -1477,6 +1487,50 @@ pub(crate) mod tests {
         assert_eq!(back.objects, scene.objects);
         assert_eq!(back.segments, scene.segments);
         assert_eq!(back.mesh, scene.mesh);
+    }
+
+    #[test]
+    fn foreign_glb_without_extras_is_structure_only() {
+        let scene = sample_scene();
+        let (mut root, bin) = build_document(&scene);
+        root.scenes[0].extras = None;
+        root.asset.extras = None;
+        for n in &mut root.nodes {
+            n.extras = None;
+        }
+        root.nodes[3].name = None;
+        root.extensions_used.push("KHR_mesh_quantization".into());
+        root.extensions_required
+            .push("KHR_mesh_quantization".into());
+        let dir = tempfile::tempdir().unwrap();
+        let back =
+            import_gltf(&write(dir.path(), "scan.glb", &glb_container(&root, &bin))).unwrap();
+        assert_eq!(back.id, "scan");
+        assert!(back.rooms.is_empty() && back.objects.is_empty());
+        assert_eq!(back.mesh, scene.mesh);
+        assert_eq!(back.materials, scene.materials);
+        assert_eq!(back.textures, scene.textures);
+        let names: Vec<_> = back.segments.iter().map(|g| g.name.as_str()).collect();
+        assert_eq!(names[3], "node3");
+        assert_eq!(
+            names[..3],
+            [
+                scene.segments[0].name.as_str(),
+                &scene.segments[1].name,
+                &scene.segments[2].name
+            ]
+        );
+        assert!(
+            back.segments
+                .iter()
+                .all(|g| g.label == SegmentLabel::Structure)
+        );
+
+        // An extension we cannot do without is refused by name.
+        root.extensions_required
+            .push("KHR_draco_mesh_compression".into());
+        let p = write(dir.path(), "draco.glb", &glb_container(&root, &bin));
+        assert_bad(&p, "KHR_draco_mesh_compression");
     }
 
     #[test]
