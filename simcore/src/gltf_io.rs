@@ -787,13 +787,21 @@ fn read_accessor(
                 name()
             ));
         }
-        out.reserve(total);
-        for item in strided(data, acc.offset(), stride, elem, count, &name)? {
+        let items = strided(data, acc.offset(), stride, elem, count, &name)?;
+        out.reserve(total); // bounded by the buffer size, checked just above
+        for item in items {
             for c in 0..n {
                 out.push(component(ty, acc.normalized(), &item[c * csize..]));
             }
         }
     } else {
+        // No data of its own (all zeros, or sparse): its size is bounded by nothing, so cap it.
+        if total > 1 << 27 {
+            return Err(format!(
+                "{} without a bufferView has an absurd count {count}",
+                name()
+            ));
+        }
         out.resize(total, 0.0);
     }
     if let Some(sparse) = acc.sparse() {
