@@ -9,13 +9,17 @@
 pub mod error;
 pub mod fixtures;
 pub mod geodesic;
+pub mod gltf_io;
 pub mod motion;
 pub mod navmesh;
+pub mod obj_io;
 pub mod pose;
 pub mod raycast;
 pub mod render;
 pub mod scene;
+pub mod scene_io;
 
 pub use error::{Error, Result};
 pub use pose::Pose;
 pub use scene::{Material, Mesh, Object, Room, Scene, Segment, SegmentLabel, Texture};
+pub use scene_io::{load_scene, save_scene};
