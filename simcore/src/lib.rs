@@ -6,6 +6,7 @@
 //!
 //! simcore knows nothing of shared memory, the actor or the learner.
 
+pub mod cache;
 pub mod error;
 pub mod fixtures;
 pub mod geodesic;
@@ -18,8 +19,10 @@ pub mod raycast;
 pub mod render;
 pub mod scene;
 pub mod scene_io;
+pub mod world;
 
 pub use error::{Error, Result};
 pub use pose::Pose;
 pub use scene::{Material, Mesh, Object, Room, Scene, Segment, SegmentLabel, Texture};
 pub use scene_io::{load_scene, save_scene};
+pub use world::World;
