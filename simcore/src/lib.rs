@@ -7,6 +7,7 @@
 //! simcore knows nothing of shared memory, the actor or the learner.
 
 pub mod error;
+pub mod metrics;
 pub mod pose;
 pub mod scene;
 
