@@ -6,6 +6,7 @@
 //!
 //! simcore knows nothing of shared memory, the actor or the learner.
 
+pub mod dataset;
 pub mod error;
 pub mod metrics;
 pub mod pose;
