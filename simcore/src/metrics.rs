@@ -21,7 +21,11 @@
 //! DTW: [`DtwMode::Exact`] (the google-research r4r recurrence) is **the default** here.
 //! VLN-CE's own default is `FDTW=True`, i.e. the approximate python `fastdtw` package with radius
 //! 1; [`DtwMode::Fast`] is a port of that package's pure-python implementation
-//! (`fastdtw/fastdtw.py`). Reports must say which mode they used.
+//! (`fastdtw/fastdtw.py`), checked against it on random cases. The package's optional Cython
+//! extension (`_fastdtw.pyx`, used when it was compiled at install time) is not bit-identical to
+//! it: it prefers the diagonal on cost ties and its row-bounds window omits the diagonal step
+//! into a cell just past the previous row's end, so its distance can differ (never below exact
+//! DTW). Reports must say which mode they used.
 //!
 //! Degenerate cases, chosen so that nothing is ever NaN:
 //! - a NaN d2g is treated as `+inf` (unreachable);
