@@ -7,10 +7,12 @@
 //! simcore knows nothing of shared memory, the actor or the learner.
 
 pub mod cache;
+pub mod dataset;
 pub mod error;
 pub mod fixtures;
 pub mod geodesic;
 pub mod gltf_io;
+pub mod metrics;
 pub mod motion;
 pub mod navmesh;
 pub mod obj_io;
