@@ -21,6 +21,7 @@ pub mod raycast;
 pub mod render;
 pub mod scene;
 pub mod scene_io;
+pub mod topdown;
 pub mod world;
 
 pub use error::{Error, Result};
