@@ -27,6 +27,16 @@ const KNIGHTS: [(usize, usize); 8] = [
     (0, 7),
 ];
 
+/// Which moves Dijkstra may take between cells.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Stencil {
+    /// Axis and diagonal neighbours only (overestimates any-angle distances by ~4%; kept to
+    /// measure that).
+    Eight,
+    /// Axis, diagonal and knight moves (the default).
+    Sixteen,
+}
+
 /// Shortest distances from every navigable cell to one goal.
 #[derive(Debug)]
 pub struct DistanceField {
@@ -39,6 +49,11 @@ pub struct DistanceField {
 impl DistanceField {
     /// Dijkstra from `goal` (already snapped onto cell `goal_cell`) over the 16-neighbour stencil.
     pub fn compute(nav: &NavMesh, goal: Vec3, goal_cell: u32) -> Self {
+        Self::compute_with(nav, goal, goal_cell, Stencil::Sixteen)
+    }
+
+    /// Dijkstra from `goal` over the given stencil.
+    pub fn compute_with(nav: &NavMesh, goal: Vec3, goal_cell: u32, stencil: Stencil) -> Self {
         let n = nav.num_cells();
         let mut dist = vec![f32::INFINITY; n];
         let mut parent = vec![NONE; n];
@@ -68,8 +83,10 @@ impl DistanceField {
             for d in 0..8 {
                 relax(nav.neighbor(s, d));
             }
-            for (a, d) in KNIGHTS {
-                relax(knight(nav, s, a, d));
+            if stencil == Stencil::Sixteen {
+                for (a, d) in KNIGHTS {
+                    relax(knight(nav, s, a, d));
+                }
             }
         }
         Self {

@@ -6,6 +6,7 @@
 //!
 //! simcore knows nothing of shared memory, the actor or the learner.
 
+pub mod bench;
 pub mod cache;
 pub mod dataset;
 pub mod error;
@@ -21,6 +22,7 @@ pub mod raycast;
 pub mod render;
 pub mod scene;
 pub mod scene_io;
+pub mod source;
 pub mod topdown;
 pub mod world;
 

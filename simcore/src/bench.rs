@@ -1,0 +1,175 @@
+//! Throughput benchmarks of the simulator (`simcore bench`): navmesh build time, RGB frames per
+//! CPU-second at two resolutions (one thread and all threads), motion steps and geodesic queries
+//! per second, and the measured accuracy of the grid distance fields. Prints measured figures
+//! only; BENCHMARKS.md records them with the machine.
+
+use std::time::Instant;
+
+use cpu_time::{ProcessTime, ThreadTime};
+use glam::Vec3;
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+
+use crate::error::Result;
+use crate::geodesic::{DistanceField, Stencil};
+use crate::motion::{Action, MotionConfig, step};
+use crate::navmesh::NavMeshSettings;
+use crate::pose::Pose;
+use crate::procgen::{ProcgenConfig, Split, generate_split_scene};
+use crate::render::CameraConfig;
+use crate::world::World;
+
+/// What to run.
+#[derive(Clone, Debug)]
+pub struct BenchConfig {
+    /// Number of generated train apartments to run on.
+    pub scenes: u32,
+    /// Frames rendered per resolution per scene.
+    pub frames: usize,
+    /// Random actions per scene for the motion benchmark.
+    pub steps: usize,
+    /// Start/goal pairs per scene for geodesic queries and accuracy.
+    pub pairs: usize,
+    /// Resolutions (square) to render.
+    pub resolutions: Vec<u32>,
+}
+
+impl Default for BenchConfig {
+    fn default() -> Self {
+        Self { scenes: 5, frames: 2000, steps: 20_000, pairs: 200, resolutions: vec![64, 128] }
+    }
+}
+
+/// One measured figure.
+#[derive(Clone, Debug)]
+pub struct Figure {
+    /// What was measured.
+    pub name: String,
+    /// The value.
+    pub value: f64,
+    /// Its unit.
+    pub unit: &'static str,
+}
+
+fn fig(name: impl Into<String>, value: f64, unit: &'static str) -> Figure {
+    Figure { name: name.into(), value, unit }
+}
+
+fn random_pose(world: &World, rng: &mut Pcg64Mcg) -> Pose {
+    let p = world.navmesh().random_navigable_point(rng);
+    Pose::new(p, rng.random_range(-std::f32::consts::PI..std::f32::consts::PI))
+}
+
+/// Runs every benchmark; `progress` is told what is running.
+pub fn run(cfg: &BenchConfig, mut progress: impl FnMut(&str)) -> Result<Vec<Figure>> {
+    let mut out = Vec::new();
+    let nav_settings = NavMeshSettings::default();
+    let mut worlds = Vec::new();
+    let (mut nav_s, mut tris) = (0.0, 0usize);
+    progress("building scenes");
+    for i in 0..cfg.scenes {
+        let scene = generate_split_scene(Split::Train, i, &ProcgenConfig::default());
+        tris += scene.mesh.triangles.len();
+        let w = World::build(scene, &nav_settings)?;
+        nav_s += w.navmesh_time.as_secs_f64();
+        worlds.push(w);
+    }
+    let n = cfg.scenes.max(1) as f64;
+    out.push(fig("scene triangles (mean)", tris as f64 / n, "tris"));
+    out.push(fig("navmesh build time (mean)", nav_s / n * 1e3, "ms"));
+    let area: f64 = worlds.iter().map(|w| w.navmesh().area() as f64).sum::<f64>() / n;
+    out.push(fig("navigable area (mean)", area, "m^2"));
+
+    for &res in &cfg.resolutions {
+        progress(&format!("rendering {res}x{res}"));
+        let cam = CameraConfig { width: res, height: res, ..Default::default() };
+        let mut rng = Pcg64Mcg::seed_from_u64(7);
+        let poses: Vec<Vec<Pose>> =
+            worlds.iter().map(|w| (0..cfg.frames).map(|_| random_pose(w, &mut rng)).collect()).collect();
+        // One thread: frames per CPU-second of this thread.
+        let mut target = crate::render::RenderTarget::default();
+        let t0 = ThreadTime::now();
+        let mut checksum = 0u64;
+        for (w, ps) in worlds.iter().zip(&poses) {
+            for p in ps {
+                let f = w.renderer.render_with(p, &cam, &mut target);
+                checksum = checksum.wrapping_add(f.rgb[f.rgb.len() / 2] as u64);
+            }
+        }
+        let cpu = t0.elapsed().as_secs_f64();
+        let frames = (worlds.len() * cfg.frames) as f64;
+        out.push(fig(format!("RGB {res}x{res}, 1 thread"), frames / cpu, "frames/CPU-s"));
+        // All threads: frames per wall-second and per process CPU-second.
+        let (wall0, cpu0) = (Instant::now(), ProcessTime::now());
+        for (w, ps) in worlds.iter().zip(&poses) {
+            let frames = w.renderer.render_batch(ps, &cam);
+            checksum = checksum.wrapping_add(frames.len() as u64);
+        }
+        let (wall, pcpu) = (wall0.elapsed().as_secs_f64(), cpu0.elapsed().as_secs_f64());
+        let threads = rayon::current_num_threads();
+        out.push(fig(format!("RGB {res}x{res}, {threads} threads"), frames / wall, "frames/s (wall)"));
+        out.push(fig(format!("RGB {res}x{res}, {threads} threads"), frames / pcpu, "frames/CPU-s"));
+        std::hint::black_box(checksum);
+    }
+
+    progress("motion");
+    let motion = MotionConfig::default();
+    let mut rng = Pcg64Mcg::seed_from_u64(11);
+    let t0 = ThreadTime::now();
+    let mut collisions = 0usize;
+    for w in &worlds {
+        let mut pose = random_pose(w, &mut rng);
+        for _ in 0..cfg.steps {
+            let a = match rng.random_range(0..10) {
+                0..=5 => Action::MoveForward,
+                6 | 7 => Action::TurnLeft,
+                _ => Action::TurnRight,
+            };
+            let o = step(w.navmesh(), pose, a, &motion);
+            collisions += o.collided as usize;
+            pose = o.pose;
+        }
+    }
+    let cpu = t0.elapsed().as_secs_f64();
+    out.push(fig("motion steps (60% forward)", (worlds.len() * cfg.steps) as f64 / cpu, "steps/CPU-s"));
+    out.push(fig("collided steps", collisions as f64 / (worlds.len() * cfg.steps) as f64 * 100.0, "%"));
+
+    progress("geodesics");
+    let mut rng = Pcg64Mcg::seed_from_u64(13);
+    let (mut field_s, mut fields) = (0.0, 0usize);
+    let (mut query_s, mut queries) = (0.0, 0usize);
+    let (mut err16, mut err8) = (Vec::new(), Vec::new());
+    for w in &worlds {
+        let nav = w.navmesh();
+        let goals: Vec<Vec3> = (0..8).map(|_| nav.random_navigable_point(&mut rng)).collect();
+        for &g in &goals {
+            let cell = nav.snap_cell(g).expect("sampled points are navigable");
+            let t0 = ThreadTime::now();
+            let f = w.paths.field(g).expect("navigable goal");
+            field_s += t0.elapsed().as_secs_f64();
+            fields += 1;
+            let f8 = DistanceField::compute_with(nav, f.goal(), cell, Stencil::Eight);
+            let starts: Vec<Vec3> = (0..cfg.pairs / 8).map(|_| nav.random_navigable_point(&mut rng)).collect();
+            let t0 = ThreadTime::now();
+            let lengths: Vec<f32> = starts.iter().map(|&s| w.paths.geodesic_distance(s, g)).collect();
+            query_s += t0.elapsed().as_secs_f64();
+            queries += starts.len();
+            for (&s, &len) in starts.iter().zip(&lengths) {
+                if len.is_finite() && len > 1.0 {
+                    err16.push((f.approx(nav, s) / len - 1.0) as f64);
+                    err8.push((f8.approx(nav, s) / len - 1.0) as f64);
+                }
+            }
+        }
+    }
+    out.push(fig("distance field (16-neighbour Dijkstra)", fields as f64 / field_s, "fields/CPU-s"));
+    out.push(fig("geodesic query with taut path (cached field)", queries as f64 / query_s, "queries/CPU-s"));
+    for (name, e) in [("16-neighbour", &mut err16), ("8-neighbour", &mut err8)] {
+        e.sort_by(f64::total_cmp);
+        let mean = e.iter().sum::<f64>() / e.len().max(1) as f64;
+        let p95 = e.get(e.len() * 95 / 100).copied().unwrap_or(0.0);
+        out.push(fig(format!("{name} field vs taut path, mean excess"), mean * 100.0, "%"));
+        out.push(fig(format!("{name} field vs taut path, p95 excess"), p95 * 100.0, "%"));
+    }
+    Ok(out)
+}

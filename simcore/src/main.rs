@@ -1,0 +1,236 @@
+//! The `simcore` command line: generate scenes, render observations and top-down maps, and
+//! benchmark the simulator.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+use glam::Vec3;
+use indicatif::{ProgressBar, ProgressStyle};
+use rand::SeedableRng;
+use simcore::navmesh::NavMeshSettings;
+use simcore::procgen::{ProcgenConfig, Split, generate_split_scene, scene_id};
+use simcore::render::CameraConfig;
+use simcore::source::SceneSource;
+use simcore::topdown::{MapMarker, MapPath, PATH_COLORS, render_topdown};
+use simcore::{Pose, World};
+
+#[derive(Parser)]
+#[command(name = "simcore", version, about = "The activevln-rs continuous VLN simulator")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Generate procedural apartments of a split and write them as .glb files.
+    GenScenes {
+        /// Split: train, val_seen (same scenes as train), val_unseen or test.
+        #[arg(long, default_value = "train")]
+        split: String,
+        /// How many scenes.
+        #[arg(long, default_value_t = 10)]
+        count: u32,
+        /// First scene index.
+        #[arg(long, default_value_t = 0)]
+        start: u32,
+        /// Output directory; scenes go to `<out>/procgen/<split>/<index>.glb`.
+        #[arg(long)]
+        out: PathBuf,
+        /// Also write a top-down map PNG next to each scene.
+        #[arg(long)]
+        maps: bool,
+    },
+    /// Render the forward view from a pose to PNG.
+    Render {
+        /// Scene id (`procgen/<split>/<index>`) or mesh file (.glb, .gltf, .obj).
+        #[arg(long)]
+        scene: String,
+        /// Agent position `x,y,z` (default: a random navigable point from --seed).
+        #[arg(long, value_parser = parse_vec3)]
+        pos: Option<Vec3>,
+        /// Heading in degrees, counter-clockwise from -Z.
+        #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+        yaw: f32,
+        /// Seed for the random pose when --pos is not given.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Image width.
+        #[arg(long, default_value_t = 256)]
+        width: u32,
+        /// Image height.
+        #[arg(long, default_value_t = 256)]
+        height: u32,
+        /// Horizontal field of view in degrees.
+        #[arg(long, default_value_t = 90.0)]
+        hfov: f32,
+        /// Output PNG.
+        #[arg(long)]
+        out: PathBuf,
+        /// Also write depth (0–10 m as grey) to this PNG.
+        #[arg(long)]
+        depth_out: Option<PathBuf>,
+    },
+    /// Draw a top-down map of a scene with paths.
+    Topdown {
+        /// Scene id or mesh file.
+        #[arg(long)]
+        scene: String,
+        /// JSON file with a list of paths, each a list of `[x, y, z]` points.
+        #[arg(long)]
+        paths: Option<PathBuf>,
+        /// Draw the shortest path between two random navigable points from this seed.
+        #[arg(long)]
+        shortest_seed: Option<u64>,
+        /// Pixels per metre.
+        #[arg(long, default_value_t = 40.0)]
+        scale: f32,
+        /// Output PNG.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Measure render, motion and geodesic throughput on generated apartments.
+    Bench {
+        /// Number of train apartments.
+        #[arg(long, default_value_t = 5)]
+        scenes: u32,
+        /// Frames per resolution per scene.
+        #[arg(long, default_value_t = 2000)]
+        frames: usize,
+        /// Random actions per scene.
+        #[arg(long, default_value_t = 20_000)]
+        steps: usize,
+        /// Start/goal pairs per scene.
+        #[arg(long, default_value_t = 200)]
+        pairs: usize,
+    },
+}
+
+fn parse_vec3(s: &str) -> std::result::Result<Vec3, String> {
+    let v: Vec<f32> = s
+        .split(',')
+        .map(|p| p.trim().parse::<f32>().map_err(|e| format!("{p:?}: {e}")))
+        .collect::<std::result::Result<_, _>>()?;
+    match v.as_slice() {
+        [x, y, z] => Ok(Vec3::new(*x, *y, *z)),
+        _ => Err(format!("expected x,y,z, got {s:?}")),
+    }
+}
+
+fn progress_bar(len: u64, what: &str) -> ProgressBar {
+    let pb = ProgressBar::new(len);
+    pb.set_style(
+        ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} ({eta})")
+            .expect("static template")
+            .progress_chars("=> "),
+    );
+    pb.set_message(what.to_string());
+    pb
+}
+
+fn load_world(spec: &str) -> Result<World> {
+    let scene = SceneSource::default().load(spec).with_context(|| format!("loading scene {spec}"))?;
+    World::build(scene, &NavMeshSettings::default()).with_context(|| format!("building scene {spec}"))
+}
+
+fn main() -> Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_writer(std::io::stderr)
+        .init();
+    match Cli::parse().command {
+        Command::GenScenes { split, count, start, out, maps } => {
+            let split: Split = split.parse().map_err(|e| anyhow::anyhow!("--split: {e}"))?;
+            let pb = progress_bar(count as u64, "generating");
+            for index in start..start + count {
+                let scene = generate_split_scene(split, index, &ProcgenConfig::default());
+                let path = out.join(format!("{}.glb", scene_id(split, index)));
+                if let Some(dir) = path.parent() {
+                    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+                }
+                simcore::save_scene(&scene, &path)?;
+                if maps {
+                    let world = World::build(scene, &NavMeshSettings::default())?;
+                    let img = render_topdown(&world, &[], &[], 30.0);
+                    simcore::topdown::save_png(&img, &path.with_extension("png"))?;
+                }
+                pb.inc(1);
+            }
+            pb.finish_and_clear();
+            println!("wrote {count} {split} scenes under {}", out.display());
+        }
+        Command::Render { scene, pos, yaw, seed, width, height, hfov, out, depth_out } => {
+            let world = load_world(&scene)?;
+            let pose = match pos {
+                Some(p) => {
+                    let Some(snapped) = world.navmesh().snap_point(p) else {
+                        bail!("--pos {p} is not near navigable space in {scene}")
+                    };
+                    Pose::new(snapped, yaw.to_radians())
+                }
+                None => {
+                    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed);
+                    Pose::new(world.navmesh().random_navigable_point(&mut rng), yaw.to_radians())
+                }
+            };
+            let cam = CameraConfig { width, height, hfov_deg: hfov, depth: depth_out.is_some(), ..Default::default() };
+            cam.validate().map_err(|p| anyhow::anyhow!("bad camera: {}", p.join("; ")))?;
+            let frame = world.renderer.render(&pose, &cam);
+            frame.save_png(&out)?;
+            if let (Some(path), Some(depth)) = (depth_out, &frame.depth) {
+                let grey: Vec<u8> = depth.iter().map(|d| ((d / 10.0).clamp(0.0, 1.0) * 255.0) as u8).collect();
+                image::save_buffer(&path, &grey, width, height, image::ColorType::L8)
+                    .with_context(|| format!("writing {}", path.display()))?;
+            }
+            println!(
+                "rendered {scene} at ({:.2}, {:.2}, {:.2}) yaw {:.1}° to {}",
+                pose.position.x,
+                pose.position.y,
+                pose.position.z,
+                pose.yaw.to_degrees(),
+                out.display()
+            );
+        }
+        Command::Topdown { scene, paths, shortest_seed, scale, out } => {
+            let world = load_world(&scene)?;
+            let mut lines: Vec<MapPath> = Vec::new();
+            let mut markers = Vec::new();
+            if let Some(file) = paths {
+                for (i, pts) in read_paths(&file)?.into_iter().enumerate() {
+                    lines.push(MapPath { points: pts, color: PATH_COLORS[i % PATH_COLORS.len()], width_px: 3.0 });
+                }
+            }
+            if let Some(seed) = shortest_seed {
+                let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed);
+                let nav = world.navmesh();
+                let (a, b) = (nav.random_navigable_point(&mut rng), nav.random_navigable_point(&mut rng));
+                let path = world.paths.shortest_path(a, b).context("the two points are not connected")?;
+                println!("shortest path {:.2} m, {} corners", path.length, path.points.len());
+                markers.push(MapMarker { position: b, color: [20, 160, 60], radius_m: 3.0, filled: false });
+                lines.push(MapPath { points: path.points, color: PATH_COLORS[0], width_px: 3.0 });
+            }
+            let img = render_topdown(&world, &lines, &markers, scale);
+            simcore::topdown::save_png(&img, &out)?;
+            println!("wrote {}", out.display());
+        }
+        Command::Bench { scenes, frames, steps, pairs } => {
+            let cfg = simcore::bench::BenchConfig { scenes, frames, steps, pairs, ..Default::default() };
+            let pb = ProgressBar::new_spinner();
+            let figures = simcore::bench::run(&cfg, |what| pb.set_message(what.to_string()))?;
+            pb.finish_and_clear();
+            println!("simcore bench: {scenes} train apartments, {frames} frames/resolution/scene, {steps} steps/scene");
+            for f in figures {
+                println!("{:<52} {:>12.1} {}", f.name, f.value, f.unit);
+            }
+        }
+    }
+    Ok(())
+}
+
+fn read_paths(file: &Path) -> Result<Vec<Vec<Vec3>>> {
+    let text = std::fs::read_to_string(file).with_context(|| format!("reading {}", file.display()))?;
+    let raw: Vec<Vec<[f32; 3]>> =
+        serde_json::from_str(&text).with_context(|| format!("{}: expected a list of paths of [x, y, z]", file.display()))?;
+    Ok(raw.into_iter().map(|p| p.into_iter().map(Vec3::from).collect()).collect())
+}

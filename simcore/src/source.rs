@@ -1,0 +1,62 @@
+//! Where scenes come from: a scene id names either a procedural apartment
+//! (`procgen/<split>/<index>`, generated on demand from its seed) or a mesh file (`.glb`,
+//! `.gltf`, `.obj`) resolved against a scenes directory like VLN-CE's `SCENES_DIR`.
+
+use std::path::{Path, PathBuf};
+
+use crate::error::{Error, Result};
+use crate::procgen::{ProcgenConfig, Split, generate_split_scene};
+use crate::scene::Scene;
+use crate::scene_io::load_scene;
+
+/// How to turn scene ids into scenes.
+#[derive(Clone, Debug, Default)]
+pub struct SceneSource {
+    /// Directory file scene ids are relative to (`None`: the working directory).
+    pub scenes_dir: Option<PathBuf>,
+    /// Generator settings for `procgen/...` ids.
+    pub procgen: ProcgenConfig,
+}
+
+impl SceneSource {
+    /// Loads the scene `id`.
+    pub fn load(&self, id: &str) -> Result<Scene> {
+        if let Some((split, index)) = parse_procgen_id(id)? {
+            return Ok(generate_split_scene(split, index, &self.procgen));
+        }
+        let path = match &self.scenes_dir {
+            Some(dir) => crate::dataset::resolve_scene_path(dir, id),
+            None => PathBuf::from(id),
+        };
+        load_scene(&path)
+    }
+}
+
+/// `Some((split, index))` for `procgen/<split>/<index>`, `None` for anything else (a file).
+pub fn parse_procgen_id(id: &str) -> Result<Option<(Split, u32)>> {
+    let Some(rest) = id.strip_prefix("procgen/") else { return Ok(None) };
+    let bad = |why: String| Error::bad_scene(Path::new(id), why);
+    let (split, index) = rest
+        .split_once('/')
+        .ok_or_else(|| bad("a procedural scene id is procgen/<split>/<index>".into()))?;
+    let split: Split = split.parse().map_err(|e| bad(format!("{e}")))?;
+    let index = index.parse::<u32>().map_err(|_| bad(format!("scene index {index:?} is not a number")))?;
+    Ok(Some((split, index)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn procgen_ids_parse_and_bad_ones_are_named() {
+        assert_eq!(parse_procgen_id("procgen/train/17").unwrap(), Some((Split::Train, 17)));
+        assert_eq!(parse_procgen_id("mp3d/x/x.glb").unwrap(), None);
+        let e = parse_procgen_id("procgen/nope/1").unwrap_err().to_string();
+        assert!(e.contains("procgen/nope/1") && e.contains("nope"), "{e}");
+        let e = parse_procgen_id("procgen/train/x").unwrap_err().to_string();
+        assert!(e.contains("\"x\""), "{e}");
+        let s = SceneSource::default().load(&crate::procgen::scene_id(Split::ValUnseen, 3)).unwrap();
+        assert_eq!(s.id, crate::procgen::scene_id(Split::ValUnseen, 3));
+    }
+}
