@@ -6,9 +6,12 @@
 //!
 //! simcore knows nothing of shared memory, the actor or the learner.
 
+pub mod catalog;
 pub mod error;
 pub mod pose;
+pub mod procgen;
 pub mod scene;
+pub mod texture;
 
 pub use error::{Error, Result};
 pub use pose::Pose;
