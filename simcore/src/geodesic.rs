@@ -10,9 +10,9 @@
 use std::collections::BinaryHeap;
 use std::sync::{Arc, Mutex};
 
-use glam::{IVec2, Vec3};
+use glam::Vec3;
 
-use crate::navmesh::{DIRS, NONE, NavMesh};
+use crate::navmesh::{NONE, NavMesh};
 
 /// Knight moves as (axis direction, diagonal direction) pairs whose sum is the offset; a move is
 /// allowed only when both orders of the two steps reach the same cell.
@@ -299,10 +299,10 @@ fn string_pull(nav: &NavMesh, chain: &[(u32, Vec3)]) -> Vec<Vec3> {
     out
 }
 
-/// Unused-offset guard: keeps DIRS and knight decomposition in agreement.
+/// The column offset of a knight move (tests check the decomposition covers all eight).
 #[cfg(test)]
-fn knight_offset(a: usize, d: usize) -> IVec2 {
-    DIRS[a] + DIRS[d]
+fn knight_offset(a: usize, d: usize) -> glam::IVec2 {
+    crate::navmesh::DIRS[a] + crate::navmesh::DIRS[d]
 }
 
 #[cfg(test)]

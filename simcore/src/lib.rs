@@ -8,6 +8,7 @@
 
 pub mod bench;
 pub mod cache;
+pub mod catalog;
 pub mod dataset;
 pub mod error;
 pub mod fixtures;
@@ -18,11 +19,13 @@ pub mod motion;
 pub mod navmesh;
 pub mod obj_io;
 pub mod pose;
+pub mod procgen;
 pub mod raycast;
 pub mod render;
 pub mod scene;
 pub mod scene_io;
 pub mod source;
+pub mod texture;
 pub mod topdown;
 pub mod world;
 
