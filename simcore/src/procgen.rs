@@ -28,6 +28,19 @@
 //!   doorway and the floor is continuous through it.
 //! * Faces that can never be seen (wall tops against the ceiling, bottoms on the floor) are
 //!   omitted.
+//!
+//! # Furniture rules
+//!
+//! Each room gets 2–6 objects (by floor area; at most 2 in a hallway, small items only), its
+//! required categories first (see [`catalog::FURNISHINGS`]). Items stand back to a wall facing
+//! into the room, turned by quarter turns only so their AABBs are exact, or freestanding with
+//! 0.8 m free around. Footprints keep 0.1 m apart and stay out of every door's clearance zone
+//! (door width + 0.6 m wide, 1.2 m deep on both sides, extended to a room corner closer than
+//! 0.6 m so corners next to doors stay empty) and 0.35 m away from every door line. A flood
+//! fill on a 0.1 m grid keeps all doorways of a room mutually reachable for a 0.2 m agent.
+//!
+//! # Segments
+//!
 //! * Triangles come in segments: one `Structure` segment (walls, lintels, posts), one
 //!   `Room(i)` segment per room (its floor and ceiling), one `Object(i)` segment per object.
 
