@@ -36,7 +36,13 @@ pub struct BenchConfig {
 
 impl Default for BenchConfig {
     fn default() -> Self {
-        Self { scenes: 5, frames: 2000, steps: 20_000, pairs: 200, resolutions: vec![64, 128] }
+        Self {
+            scenes: 5,
+            frames: 2000,
+            steps: 20_000,
+            pairs: 200,
+            resolutions: vec![64, 128],
+        }
     }
 }
 
@@ -52,12 +58,19 @@ pub struct Figure {
 }
 
 fn fig(name: impl Into<String>, value: f64, unit: &'static str) -> Figure {
-    Figure { name: name.into(), value, unit }
+    Figure {
+        name: name.into(),
+        value,
+        unit,
+    }
 }
 
 fn random_pose(world: &World, rng: &mut Pcg64Mcg) -> Pose {
     let p = world.navmesh().random_navigable_point(rng);
-    Pose::new(p, rng.random_range(-std::f32::consts::PI..std::f32::consts::PI))
+    Pose::new(
+        p,
+        rng.random_range(-std::f32::consts::PI..std::f32::consts::PI),
+    )
 }
 
 /// Runs every benchmark; `progress` is told what is running.
@@ -77,15 +90,25 @@ pub fn run(cfg: &BenchConfig, mut progress: impl FnMut(&str)) -> Result<Vec<Figu
     let n = cfg.scenes.max(1) as f64;
     out.push(fig("scene triangles (mean)", tris as f64 / n, "tris"));
     out.push(fig("navmesh build time (mean)", nav_s / n * 1e3, "ms"));
-    let area: f64 = worlds.iter().map(|w| w.navmesh().area() as f64).sum::<f64>() / n;
+    let area: f64 = worlds
+        .iter()
+        .map(|w| w.navmesh().area() as f64)
+        .sum::<f64>()
+        / n;
     out.push(fig("navigable area (mean)", area, "m^2"));
 
     for &res in &cfg.resolutions {
         progress(&format!("rendering {res}x{res}"));
-        let cam = CameraConfig { width: res, height: res, ..Default::default() };
+        let cam = CameraConfig {
+            width: res,
+            height: res,
+            ..Default::default()
+        };
         let mut rng = Pcg64Mcg::seed_from_u64(7);
-        let poses: Vec<Vec<Pose>> =
-            worlds.iter().map(|w| (0..cfg.frames).map(|_| random_pose(w, &mut rng)).collect()).collect();
+        let poses: Vec<Vec<Pose>> = worlds
+            .iter()
+            .map(|w| (0..cfg.frames).map(|_| random_pose(w, &mut rng)).collect())
+            .collect();
         // One thread: frames per CPU-second of this thread.
         let mut target = crate::render::RenderTarget::default();
         let t0 = ThreadTime::now();
@@ -98,7 +121,11 @@ pub fn run(cfg: &BenchConfig, mut progress: impl FnMut(&str)) -> Result<Vec<Figu
         }
         let cpu = t0.elapsed().as_secs_f64();
         let frames = (worlds.len() * cfg.frames) as f64;
-        out.push(fig(format!("RGB {res}x{res}, 1 thread"), frames / cpu, "frames/CPU-s"));
+        out.push(fig(
+            format!("RGB {res}x{res}, 1 thread"),
+            frames / cpu,
+            "frames/CPU-s",
+        ));
         // All threads: frames per wall-second and per process CPU-second.
         let (wall0, cpu0) = (Instant::now(), ProcessTime::now());
         for (w, ps) in worlds.iter().zip(&poses) {
@@ -107,32 +134,69 @@ pub fn run(cfg: &BenchConfig, mut progress: impl FnMut(&str)) -> Result<Vec<Figu
         }
         let (wall, pcpu) = (wall0.elapsed().as_secs_f64(), cpu0.elapsed().as_secs_f64());
         let threads = rayon::current_num_threads();
-        out.push(fig(format!("RGB {res}x{res}, {threads} threads"), frames / wall, "frames/s (wall)"));
-        out.push(fig(format!("RGB {res}x{res}, {threads} threads"), frames / pcpu, "frames/CPU-s"));
+        out.push(fig(
+            format!("RGB {res}x{res}, {threads} threads"),
+            frames / wall,
+            "frames/s (wall)",
+        ));
+        out.push(fig(
+            format!("RGB {res}x{res}, {threads} threads"),
+            frames / pcpu,
+            "frames/CPU-s",
+        ));
         std::hint::black_box(checksum);
     }
 
     progress("motion");
+    // A bouncing walker: forward until a collision, then 45–180° of turning one way. This keeps
+    // most steps real moves (a uniform random policy spends most of its time in corners).
     let motion = MotionConfig::default();
     let mut rng = Pcg64Mcg::seed_from_u64(11);
     let t0 = ThreadTime::now();
-    let mut collisions = 0usize;
+    let (mut forwards, mut collisions) = (0usize, 0usize);
     for w in &worlds {
         let mut pose = random_pose(w, &mut rng);
+        let (mut turns_left, mut turn) = (0, Action::TurnLeft);
         for _ in 0..cfg.steps {
-            let a = match rng.random_range(0..10) {
-                0..=5 => Action::MoveForward,
-                6 | 7 => Action::TurnLeft,
-                _ => Action::TurnRight,
+            let a = if turns_left > 0 {
+                turns_left -= 1;
+                turn
+            } else {
+                Action::MoveForward
             };
             let o = step(w.navmesh(), pose, a, &motion);
-            collisions += o.collided as usize;
+            if a == Action::MoveForward {
+                forwards += 1;
+                if o.collided {
+                    collisions += 1;
+                    turns_left = rng.random_range(3..=12);
+                    turn = if rng.random_bool(0.5) {
+                        Action::TurnLeft
+                    } else {
+                        Action::TurnRight
+                    };
+                }
+            }
             pose = o.pose;
         }
     }
     let cpu = t0.elapsed().as_secs_f64();
-    out.push(fig("motion steps (60% forward)", (worlds.len() * cfg.steps) as f64 / cpu, "steps/CPU-s"));
-    out.push(fig("collided steps", collisions as f64 / (worlds.len() * cfg.steps) as f64 * 100.0, "%"));
+    let total = (worlds.len() * cfg.steps) as f64;
+    out.push(fig(
+        "motion steps (bouncing walker)",
+        total / cpu,
+        "steps/CPU-s",
+    ));
+    out.push(fig(
+        "  of which forward",
+        forwards as f64 / total * 100.0,
+        "%",
+    ));
+    out.push(fig(
+        "  forward steps that collided",
+        collisions as f64 / forwards.max(1) as f64 * 100.0,
+        "%",
+    ));
 
     progress("geodesics");
     let mut rng = Pcg64Mcg::seed_from_u64(13);
@@ -141,7 +205,9 @@ pub fn run(cfg: &BenchConfig, mut progress: impl FnMut(&str)) -> Result<Vec<Figu
     let (mut err16, mut err8) = (Vec::new(), Vec::new());
     for w in &worlds {
         let nav = w.navmesh();
-        let goals: Vec<Vec3> = (0..8).map(|_| nav.random_navigable_point(&mut rng)).collect();
+        let goals: Vec<Vec3> = (0..8)
+            .map(|_| nav.random_navigable_point(&mut rng))
+            .collect();
         for &g in &goals {
             let cell = nav.snap_cell(g).expect("sampled points are navigable");
             let t0 = ThreadTime::now();
@@ -149,9 +215,14 @@ pub fn run(cfg: &BenchConfig, mut progress: impl FnMut(&str)) -> Result<Vec<Figu
             field_s += t0.elapsed().as_secs_f64();
             fields += 1;
             let f8 = DistanceField::compute_with(nav, f.goal(), cell, Stencil::Eight);
-            let starts: Vec<Vec3> = (0..cfg.pairs / 8).map(|_| nav.random_navigable_point(&mut rng)).collect();
+            let starts: Vec<Vec3> = (0..cfg.pairs / 8)
+                .map(|_| nav.random_navigable_point(&mut rng))
+                .collect();
             let t0 = ThreadTime::now();
-            let lengths: Vec<f32> = starts.iter().map(|&s| w.paths.geodesic_distance(s, g)).collect();
+            let lengths: Vec<f32> = starts
+                .iter()
+                .map(|&s| w.paths.geodesic_distance(s, g))
+                .collect();
             query_s += t0.elapsed().as_secs_f64();
             queries += starts.len();
             for (&s, &len) in starts.iter().zip(&lengths) {
@@ -162,14 +233,30 @@ pub fn run(cfg: &BenchConfig, mut progress: impl FnMut(&str)) -> Result<Vec<Figu
             }
         }
     }
-    out.push(fig("distance field (16-neighbour Dijkstra)", fields as f64 / field_s, "fields/CPU-s"));
-    out.push(fig("geodesic query with taut path (cached field)", queries as f64 / query_s, "queries/CPU-s"));
+    out.push(fig(
+        "distance field (16-neighbour Dijkstra)",
+        fields as f64 / field_s,
+        "fields/CPU-s",
+    ));
+    out.push(fig(
+        "geodesic query with taut path (cached field)",
+        queries as f64 / query_s,
+        "queries/CPU-s",
+    ));
     for (name, e) in [("16-neighbour", &mut err16), ("8-neighbour", &mut err8)] {
         e.sort_by(f64::total_cmp);
         let mean = e.iter().sum::<f64>() / e.len().max(1) as f64;
         let p95 = e.get(e.len() * 95 / 100).copied().unwrap_or(0.0);
-        out.push(fig(format!("{name} field vs taut path, mean excess"), mean * 100.0, "%"));
-        out.push(fig(format!("{name} field vs taut path, p95 excess"), p95 * 100.0, "%"));
+        out.push(fig(
+            format!("{name} field vs taut path, mean excess"),
+            mean * 100.0,
+            "%",
+        ));
+        out.push(fig(
+            format!("{name} field vs taut path, p95 excess"),
+            p95 * 100.0,
+            "%",
+        ));
     }
     Ok(out)
 }

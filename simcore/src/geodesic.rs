@@ -108,13 +108,19 @@ impl DistanceField {
         self.dist[s as usize]
     }
 
-    /// O(1) estimate of the geodesic distance from `p` (grid distance of its cell plus the
-    /// offset to the cell centre); infinite off the navmesh or when unreachable.
+    /// O(1) estimate of the geodesic distance from `p`: the best of its cell and the cell's
+    /// neighbours, each as grid distance plus the straight offset to its centre; infinite off
+    /// the navmesh or when unreachable.
     pub fn approx(&self, nav: &NavMesh, p: Vec3) -> f32 {
-        match nav.locate(p, 0.5) {
-            Some(s) => self.dist[s as usize] + p.distance(nav.cell_center(s)),
-            None => f32::INFINITY,
-        }
+        let Some(s) = nav.locate(p, 0.5) else {
+            return f32::INFINITY;
+        };
+        (0..8)
+            .map(|d| nav.neighbor(s, d))
+            .chain(std::iter::once(s))
+            .filter(|&t| t != NONE)
+            .map(|t| self.dist[t as usize] + p.distance(nav.cell_center(t)))
+            .fold(f32::INFINITY, f32::min)
     }
 
     /// Heap bytes held.

@@ -16,7 +16,11 @@ use simcore::topdown::{MapMarker, MapPath, PATH_COLORS, render_topdown};
 use simcore::{Pose, World};
 
 #[derive(Parser)]
-#[command(name = "simcore", version, about = "The activevln-rs continuous VLN simulator")]
+#[command(
+    name = "simcore",
+    version,
+    about = "The activevln-rs continuous VLN simulator"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -130,24 +134,36 @@ fn progress_bar(len: u64, what: &str) -> ProgressBar {
 }
 
 fn load_world(spec: &str) -> Result<World> {
-    let scene = SceneSource::default().load(spec).with_context(|| format!("loading scene {spec}"))?;
-    World::build(scene, &NavMeshSettings::default()).with_context(|| format!("building scene {spec}"))
+    let scene = SceneSource::default()
+        .load(spec)
+        .with_context(|| format!("loading scene {spec}"))?;
+    World::build(scene, &NavMeshSettings::default())
+        .with_context(|| format!("building scene {spec}"))
 }
 
 fn main() -> Result<()> {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
         .with_writer(std::io::stderr)
         .init();
     match Cli::parse().command {
-        Command::GenScenes { split, count, start, out, maps } => {
+        Command::GenScenes {
+            split,
+            count,
+            start,
+            out,
+            maps,
+        } => {
             let split: Split = split.parse().map_err(|e| anyhow::anyhow!("--split: {e}"))?;
             let pb = progress_bar(count as u64, "generating");
             for index in start..start + count {
                 let scene = generate_split_scene(split, index, &ProcgenConfig::default());
                 let path = out.join(format!("{}.glb", scene_id(split, index)));
                 if let Some(dir) = path.parent() {
-                    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+                    std::fs::create_dir_all(dir)
+                        .with_context(|| format!("creating {}", dir.display()))?;
                 }
                 simcore::save_scene(&scene, &path)?;
                 if maps {
@@ -160,7 +176,17 @@ fn main() -> Result<()> {
             pb.finish_and_clear();
             println!("wrote {count} {split} scenes under {}", out.display());
         }
-        Command::Render { scene, pos, yaw, seed, width, height, hfov, out, depth_out } => {
+        Command::Render {
+            scene,
+            pos,
+            yaw,
+            seed,
+            width,
+            height,
+            hfov,
+            out,
+            depth_out,
+        } => {
             let world = load_world(&scene)?;
             let pose = match pos {
                 Some(p) => {
@@ -171,15 +197,28 @@ fn main() -> Result<()> {
                 }
                 None => {
                     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed);
-                    Pose::new(world.navmesh().random_navigable_point(&mut rng), yaw.to_radians())
+                    Pose::new(
+                        world.navmesh().random_navigable_point(&mut rng),
+                        yaw.to_radians(),
+                    )
                 }
             };
-            let cam = CameraConfig { width, height, hfov_deg: hfov, depth: depth_out.is_some(), ..Default::default() };
-            cam.validate().map_err(|p| anyhow::anyhow!("bad camera: {}", p.join("; ")))?;
+            let cam = CameraConfig {
+                width,
+                height,
+                hfov_deg: hfov,
+                depth: depth_out.is_some(),
+                ..Default::default()
+            };
+            cam.validate()
+                .map_err(|p| anyhow::anyhow!("bad camera: {}", p.join("; ")))?;
             let frame = world.renderer.render(&pose, &cam);
             frame.save_png(&out)?;
             if let (Some(path), Some(depth)) = (depth_out, &frame.depth) {
-                let grey: Vec<u8> = depth.iter().map(|d| ((d / 10.0).clamp(0.0, 1.0) * 255.0) as u8).collect();
+                let grey: Vec<u8> = depth
+                    .iter()
+                    .map(|d| ((d / 10.0).clamp(0.0, 1.0) * 255.0) as u8)
+                    .collect();
                 image::save_buffer(&path, &grey, width, height, image::ColorType::L8)
                     .with_context(|| format!("writing {}", path.display()))?;
             }
@@ -192,34 +231,76 @@ fn main() -> Result<()> {
                 out.display()
             );
         }
-        Command::Topdown { scene, paths, shortest_seed, scale, out } => {
+        Command::Topdown {
+            scene,
+            paths,
+            shortest_seed,
+            scale,
+            out,
+        } => {
             let world = load_world(&scene)?;
             let mut lines: Vec<MapPath> = Vec::new();
             let mut markers = Vec::new();
             if let Some(file) = paths {
                 for (i, pts) in read_paths(&file)?.into_iter().enumerate() {
-                    lines.push(MapPath { points: pts, color: PATH_COLORS[i % PATH_COLORS.len()], width_px: 3.0 });
+                    lines.push(MapPath {
+                        points: pts,
+                        color: PATH_COLORS[i % PATH_COLORS.len()],
+                        width_px: 3.0,
+                    });
                 }
             }
             if let Some(seed) = shortest_seed {
                 let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed);
                 let nav = world.navmesh();
-                let (a, b) = (nav.random_navigable_point(&mut rng), nav.random_navigable_point(&mut rng));
-                let path = world.paths.shortest_path(a, b).context("the two points are not connected")?;
-                println!("shortest path {:.2} m, {} corners", path.length, path.points.len());
-                markers.push(MapMarker { position: b, color: [20, 160, 60], radius_m: 3.0, filled: false });
-                lines.push(MapPath { points: path.points, color: PATH_COLORS[0], width_px: 3.0 });
+                let (a, b) = (
+                    nav.random_navigable_point(&mut rng),
+                    nav.random_navigable_point(&mut rng),
+                );
+                let path = world
+                    .paths
+                    .shortest_path(a, b)
+                    .context("the two points are not connected")?;
+                println!(
+                    "shortest path {:.2} m, {} corners",
+                    path.length,
+                    path.points.len()
+                );
+                markers.push(MapMarker {
+                    position: b,
+                    color: [20, 160, 60],
+                    radius_m: 3.0,
+                    filled: false,
+                });
+                lines.push(MapPath {
+                    points: path.points,
+                    color: PATH_COLORS[0],
+                    width_px: 3.0,
+                });
             }
             let img = render_topdown(&world, &lines, &markers, scale);
             simcore::topdown::save_png(&img, &out)?;
             println!("wrote {}", out.display());
         }
-        Command::Bench { scenes, frames, steps, pairs } => {
-            let cfg = simcore::bench::BenchConfig { scenes, frames, steps, pairs, ..Default::default() };
+        Command::Bench {
+            scenes,
+            frames,
+            steps,
+            pairs,
+        } => {
+            let cfg = simcore::bench::BenchConfig {
+                scenes,
+                frames,
+                steps,
+                pairs,
+                ..Default::default()
+            };
             let pb = ProgressBar::new_spinner();
             let figures = simcore::bench::run(&cfg, |what| pb.set_message(what.to_string()))?;
             pb.finish_and_clear();
-            println!("simcore bench: {scenes} train apartments, {frames} frames/resolution/scene, {steps} steps/scene");
+            println!(
+                "simcore bench: {scenes} train apartments, {frames} frames/resolution/scene, {steps} steps/scene"
+            );
             for f in figures {
                 println!("{:<52} {:>12.1} {}", f.name, f.value, f.unit);
             }
@@ -229,8 +310,12 @@ fn main() -> Result<()> {
 }
 
 fn read_paths(file: &Path) -> Result<Vec<Vec<Vec3>>> {
-    let text = std::fs::read_to_string(file).with_context(|| format!("reading {}", file.display()))?;
-    let raw: Vec<Vec<[f32; 3]>> =
-        serde_json::from_str(&text).with_context(|| format!("{}: expected a list of paths of [x, y, z]", file.display()))?;
-    Ok(raw.into_iter().map(|p| p.into_iter().map(Vec3::from).collect()).collect())
+    let text =
+        std::fs::read_to_string(file).with_context(|| format!("reading {}", file.display()))?;
+    let raw: Vec<Vec<[f32; 3]>> = serde_json::from_str(&text)
+        .with_context(|| format!("{}: expected a list of paths of [x, y, z]", file.display()))?;
+    Ok(raw
+        .into_iter()
+        .map(|p| p.into_iter().map(Vec3::from).collect())
+        .collect())
 }

@@ -56,19 +56,19 @@ impl NavMeshSettings {
                 self.cell_size
             ));
         }
-        if !(self.agent_height > 0.0) {
+        if self.agent_height.is_nan() || self.agent_height <= 0.0 {
             p.push(format!(
                 "agent_height {} must be positive",
                 self.agent_height
             ));
         }
-        if !(self.agent_radius >= 0.0) {
+        if self.agent_radius.is_nan() || self.agent_radius < 0.0 {
             p.push(format!(
                 "agent_radius {} must be non-negative",
                 self.agent_radius
             ));
         }
-        if !(self.max_climb >= 0.0) {
+        if self.max_climb.is_nan() || self.max_climb < 0.0 {
             p.push(format!("max_climb {} must be non-negative", self.max_climb));
         }
         if !(0.0..90.0).contains(&self.max_slope_deg) {
@@ -247,10 +247,10 @@ impl NavMesh {
         // Distance from each cell centre to the nearest edge; an edge cell's is half a cell.
         let mut dist = vec![f32::INFINITY; n];
         let mut heap = std::collections::BinaryHeap::new();
-        for s in 0..n {
-            if (0..8).step_by(2).any(|d| self.links[s][d] == NONE) {
-                dist[s] = 0.5 * cs;
-                heap.push(std::cmp::Reverse((dist[s].to_bits(), s as u32)));
+        for (s, d) in dist.iter_mut().enumerate() {
+            if (0..8).step_by(2).any(|k| self.links[s][k] == NONE) {
+                *d = 0.5 * cs;
+                heap.push(std::cmp::Reverse((d.to_bits(), s as u32)));
             }
         }
         while let Some(std::cmp::Reverse((bits, s))) = heap.pop() {
@@ -698,7 +698,7 @@ fn rasterize(
         let tri = m.corners(t);
         let n = (tri[1] - tri[0]).cross(tri[2] - tri[0]);
         let len = n.length();
-        if !(len > 1e-12) {
+        if len.is_nan() || len <= 1e-12 {
             continue;
         }
         let walkable = n.y / len >= cos_slope;

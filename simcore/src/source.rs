@@ -34,13 +34,17 @@ impl SceneSource {
 
 /// `Some((split, index))` for `procgen/<split>/<index>`, `None` for anything else (a file).
 pub fn parse_procgen_id(id: &str) -> Result<Option<(Split, u32)>> {
-    let Some(rest) = id.strip_prefix("procgen/") else { return Ok(None) };
+    let Some(rest) = id.strip_prefix("procgen/") else {
+        return Ok(None);
+    };
     let bad = |why: String| Error::bad_scene(Path::new(id), why);
     let (split, index) = rest
         .split_once('/')
         .ok_or_else(|| bad("a procedural scene id is procgen/<split>/<index>".into()))?;
     let split: Split = split.parse().map_err(|e| bad(format!("{e}")))?;
-    let index = index.parse::<u32>().map_err(|_| bad(format!("scene index {index:?} is not a number")))?;
+    let index = index
+        .parse::<u32>()
+        .map_err(|_| bad(format!("scene index {index:?} is not a number")))?;
     Ok(Some((split, index)))
 }
 
@@ -50,13 +54,18 @@ mod tests {
 
     #[test]
     fn procgen_ids_parse_and_bad_ones_are_named() {
-        assert_eq!(parse_procgen_id("procgen/train/17").unwrap(), Some((Split::Train, 17)));
+        assert_eq!(
+            parse_procgen_id("procgen/train/17").unwrap(),
+            Some((Split::Train, 17))
+        );
         assert_eq!(parse_procgen_id("mp3d/x/x.glb").unwrap(), None);
         let e = parse_procgen_id("procgen/nope/1").unwrap_err().to_string();
         assert!(e.contains("procgen/nope/1") && e.contains("nope"), "{e}");
         let e = parse_procgen_id("procgen/train/x").unwrap_err().to_string();
         assert!(e.contains("\"x\""), "{e}");
-        let s = SceneSource::default().load(&crate::procgen::scene_id(Split::ValUnseen, 3)).unwrap();
+        let s = SceneSource::default()
+            .load(&crate::procgen::scene_id(Split::ValUnseen, 3))
+            .unwrap();
         assert_eq!(s.id, crate::procgen::scene_id(Split::ValUnseen, 3));
     }
 }

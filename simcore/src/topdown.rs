@@ -172,8 +172,8 @@ fn blend(img: &mut RgbImage, u: i32, v: i32, color: [u8; 3], alpha: f32) {
         return;
     }
     let px = img.get_pixel_mut(u as u32, v as u32);
-    for k in 0..3 {
-        px.0[k] = (px.0[k] as f32 * (1.0 - alpha) + color[k] as f32 * alpha).round() as u8;
+    for (c, &k) in px.0.iter_mut().zip(&color) {
+        *c = (*c as f32 * (1.0 - alpha) + k as f32 * alpha).round() as u8;
     }
 }
 

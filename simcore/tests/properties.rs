@@ -21,14 +21,20 @@ fn worlds() -> &'static Vec<Arc<World>> {
         (0..20)
             .map(|i| {
                 let scene = generate_split_scene(Split::Train, i, &ProcgenConfig::default());
-                Arc::new(World::build(scene, &NavMeshSettings::default()).expect("generated scenes are navigable"))
+                Arc::new(
+                    World::build(scene, &NavMeshSettings::default())
+                        .expect("generated scenes are navigable"),
+                )
             })
             .collect()
     })
 }
 
 fn random_pose(w: &World, rng: &mut Pcg64Mcg) -> Pose {
-    Pose::new(w.navmesh().random_navigable_point(rng), rng.random_range(-3.14..3.14))
+    Pose::new(
+        w.navmesh().random_navigable_point(rng),
+        rng.random_range(-std::f32::consts::PI..std::f32::consts::PI),
+    )
 }
 
 /// Whether the straight move `a → b` passes through geometry, probed by rays at three heights
@@ -39,7 +45,9 @@ fn crosses_geometry(w: &World, a: Vec3, b: Vec3) -> bool {
     if len < 1e-6 {
         return false;
     }
-    [0.3, 0.9, 1.4].iter().any(|&h| w.rays.cast(a + Vec3::Y * h, d / len, len).is_some())
+    [0.3, 0.9, 1.4]
+        .iter()
+        .any(|&h| w.rays.cast(a + Vec3::Y * h, d / len, len).is_some())
 }
 
 proptest! {
@@ -89,18 +97,30 @@ proptest! {
 fn regenerated_scene_is_identical() {
     for i in [0, 7, 19] {
         let cfg = ProcgenConfig::default();
-        assert_eq!(generate_split_scene(Split::Train, i, &cfg), worlds()[i as usize].scene);
+        assert_eq!(
+            generate_split_scene(Split::Train, i, &cfg),
+            worlds()[i as usize].scene
+        );
     }
 }
 
 #[test]
 fn renders_identical_on_one_and_two_threads() {
-    let cam = CameraConfig { width: 64, height: 64, depth: true, ..Default::default() };
+    let cam = CameraConfig {
+        width: 64,
+        height: 64,
+        depth: true,
+        ..Default::default()
+    };
     for w in worlds().iter().take(4) {
         let mut rng = Pcg64Mcg::seed_from_u64(3);
         let poses: Vec<Pose> = (0..24).map(|_| random_pose(w, &mut rng)).collect();
         let run = |threads| {
-            rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap().install(|| w.renderer.render_batch(&poses, &cam))
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| w.renderer.render_batch(&poses, &cam))
         };
         assert_eq!(run(1), run(2));
     }
@@ -115,7 +135,11 @@ fn gltf_round_trip_renders_the_same_image() {
         let back = simcore::load_scene(&path).unwrap();
         assert_eq!(back, w.scene);
         let again = World::build(back, &NavMeshSettings::default()).unwrap();
-        let cam = CameraConfig { width: 96, height: 96, ..Default::default() };
+        let cam = CameraConfig {
+            width: 96,
+            height: 96,
+            ..Default::default()
+        };
         let mut rng = Pcg64Mcg::seed_from_u64(i as u64);
         for _ in 0..8 {
             let p = random_pose(w, &mut rng);
