@@ -32,6 +32,9 @@ pub struct BenchConfig {
     pub pairs: usize,
     /// Resolutions (square) to render.
     pub resolutions: Vec<u32>,
+    /// Also render the same apartments with every triangle split into `k²` (0: skip), to show
+    /// how the renderer scales with scan-like triangle counts.
+    pub tessellate: u32,
 }
 
 impl Default for BenchConfig {
@@ -42,6 +45,7 @@ impl Default for BenchConfig {
             steps: 20_000,
             pairs: 200,
             resolutions: vec![64, 128],
+            tessellate: 5,
         }
     }
 }
@@ -145,6 +149,45 @@ pub fn run(cfg: &BenchConfig, mut progress: impl FnMut(&str)) -> Result<Vec<Figu
             "frames/CPU-s",
         ));
         std::hint::black_box(checksum);
+    }
+
+    if cfg.tessellate > 1 {
+        progress("rendering tessellated scenes");
+        let k = cfg.tessellate;
+        let heavy: Vec<World> = worlds
+            .iter()
+            .map(|w| World::build(tessellate(&w.scene, k), &nav_settings))
+            .collect::<Result<_>>()?;
+        let tris = heavy
+            .iter()
+            .map(|w| w.scene.mesh.triangles.len())
+            .sum::<usize>() as f64
+            / n;
+        out.push(fig(
+            format!("tessellated ({k}x{k} per triangle) triangles (mean)"),
+            tris,
+            "tris",
+        ));
+        let cam = CameraConfig::default();
+        let mut rng = Pcg64Mcg::seed_from_u64(7);
+        let mut target = crate::render::RenderTarget::default();
+        let frames = cfg.frames.min(1000);
+        let poses: Vec<Vec<Pose>> = heavy
+            .iter()
+            .map(|w| (0..frames).map(|_| random_pose(w, &mut rng)).collect())
+            .collect();
+        let t0 = ThreadTime::now();
+        for (w, ps) in heavy.iter().zip(&poses) {
+            for p in ps {
+                std::hint::black_box(w.renderer.render_with(p, &cam, &mut target));
+            }
+        }
+        let cpu = t0.elapsed().as_secs_f64();
+        out.push(fig(
+            "RGB 64x64 tessellated, 1 thread",
+            (heavy.len() * frames) as f64 / cpu,
+            "frames/CPU-s",
+        ));
     }
 
     progress("motion");
@@ -259,4 +302,49 @@ pub fn run(cfg: &BenchConfig, mut progress: impl FnMut(&str)) -> Result<Vec<Figu
         ));
     }
     Ok(out)
+}
+
+/// The same scene with every triangle split into `k²` smaller ones (UVs interpolated), so it
+/// renders the same image with many more triangles.
+pub fn tessellate(scene: &crate::scene::Scene, k: u32) -> crate::scene::Scene {
+    let m = &scene.mesh;
+    let mut mesh = crate::scene::Mesh::default();
+    let mut segments = scene.segments.clone();
+    let per = k * k;
+    for s in &mut segments {
+        s.tris = s.tris.start * per..s.tris.end * per;
+    }
+    let kf = k as f32;
+    for t in 0..m.triangles.len() {
+        let [a, b, c] = m.corners(t);
+        let idx = m.triangles[t];
+        let uv = idx.map(|i| m.uvs[i as usize]);
+        let at = |i: u32, j: u32| {
+            let (u, v) = (i as f32 / kf, j as f32 / kf);
+            let p = a + (b - a) * u + (c - a) * v;
+            let q = [
+                uv[0][0] + (uv[1][0] - uv[0][0]) * u + (uv[2][0] - uv[0][0]) * v,
+                uv[0][1] + (uv[1][1] - uv[0][1]) * u + (uv[2][1] - uv[0][1]) * v,
+            ];
+            (p, q)
+        };
+        let mat = m.tri_material[t];
+        for j in 0..k {
+            for i in 0..k - j {
+                let (p0, q0) = at(i, j);
+                let (p1, q1) = at(i + 1, j);
+                let (p2, q2) = at(i, j + 1);
+                mesh.push_triangle([p0, p1, p2], [q0, q1, q2], mat);
+                if i + j + 1 < k {
+                    let (p3, q3) = at(i + 1, j + 1);
+                    mesh.push_triangle([p1, p3, p2], [q1, q3, q2], mat);
+                }
+            }
+        }
+    }
+    crate::scene::Scene {
+        mesh,
+        segments,
+        ..scene.clone()
+    }
 }

@@ -143,6 +143,9 @@ struct Setup {
     c: [f32; 3],
     tri: u32,
     back: bool,
+    /// Pixel-centre bounds the triangle can cover (`[x0, x1, y0, y1]`, inclusive of the
+    /// projected extent; the whole image when a corner is behind the camera).
+    bounds: [f32; 4],
 }
 
 /// A scene prepared for rendering: triangles in BVH order with shading constants.
@@ -466,12 +469,35 @@ impl View {
             return None;
         }
         let inv = 1.0 / det;
+        // With every corner in front of the camera the projection is a plain 2-D triangle and
+        // its bounding box limits the scan; otherwise the hit functions alone decide.
+        let bounds = if v.iter().all(|p| p.z >= NEAR) {
+            let (mut x0, mut x1, mut y0, mut y1) = (
+                f32::INFINITY,
+                f32::NEG_INFINITY,
+                f32::INFINITY,
+                f32::NEG_INFINITY,
+            );
+            for p in &v {
+                let (x, y) = (p.x / p.z, p.y / p.z);
+                (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
+            }
+            [x0 - 1.0, x1 + 1.0, y0 - 1.0, y1 + 1.0]
+        } else {
+            [
+                f32::NEG_INFINITY,
+                f32::INFINITY,
+                f32::NEG_INFINITY,
+                f32::INFINITY,
+            ]
+        };
         Some(Setup {
             a: [e[0].x * inv, e[1].x * inv, e[2].x * inv],
             b: [e[0].y * inv, e[1].y * inv, e[2].y * inv],
             c: [e[0].z * inv, e[1].z * inv, e[2].z * inv],
             tri: ti,
             back,
+            bounds,
         })
     }
 }
@@ -493,10 +519,13 @@ fn scan(
     let sa = s.a[0] + s.a[1] + s.a[2];
     let sb = s.b[0] + s.b[1] + s.b[2];
     let sc = s.c[0] + s.c[1] + s.c[2];
-    for y in 0..h {
+    let [bx0, bx1, by0, by1] = s.bounds;
+    let y0 = (by0 - 0.5).ceil().clamp(0.0, h as f32) as usize;
+    let y1 = ((by1 - 0.5).floor() + 1.0).clamp(0.0, h as f32) as usize;
+    for y in y0..y1 {
         let py = y as f32 + 0.5;
         // Interval [lo, hi] of pixel-centre x where every λ_k(x) = a_k x + r_k >= 0.
-        let (mut lo, mut hi) = (0.5_f32, w as f32 - 0.5);
+        let (mut lo, mut hi) = (bx0.max(0.5), bx1.min(w as f32 - 0.5));
         for k in 0..3 {
             let r = s.b[k] * py + s.c[k];
             let a = s.a[k];
