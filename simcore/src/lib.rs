@@ -9,9 +9,11 @@
 pub mod bench;
 pub mod cache;
 pub mod catalog;
+pub mod datagen;
 pub mod dataset;
 pub mod episode;
 pub mod error;
+pub mod evaluate;
 pub mod expert;
 pub mod fixtures;
 pub mod geodesic;
