@@ -14,6 +14,7 @@ pub mod error;
 pub mod fixtures;
 pub mod geodesic;
 pub mod gltf_io;
+pub mod instruction;
 pub mod metrics;
 pub mod motion;
 pub mod navmesh;
