@@ -939,6 +939,13 @@ fn plan<R: Rng + ?Sized>(an: &PathAnalysis, d: Detail, rng: &mut R) -> Vec<Claus
     for (idx, &(_, _, ev)) in evs.iter().enumerate() {
         match ev {
             Ev::Turn(i) => {
+                let slight = matches!(
+                    an.turns[i].kind,
+                    TurnKind::SlightLeft | TurnKind::SlightRight
+                );
+                if slight && !turn_at.contains_key(&i) && rng.random_bool(0.35) {
+                    continue;
+                }
                 out.push(Clause::Turn(i, turn_at.get(&i).copied()));
                 let leg = an.turns[i].leg_after_m;
                 let next_is_turn = matches!(evs.get(idx + 1), Some((_, _, Ev::Turn(_))));
@@ -1022,6 +1029,8 @@ struct Realiser<'a> {
     patterns: Vec<usize>,
     /// The room named last.
     last_room: Option<u32>,
+    /// The motion verb used last.
+    last_go: &'static str,
 }
 
 impl Realiser<'_> {
@@ -1069,9 +1078,15 @@ impl Realiser<'_> {
         n: Option<u32>,
         rng: &mut R,
     ) -> String {
-        let cands: Vec<usize> = (0..PATTERNS.len())
+        let mut cands: Vec<usize> = (0..PATTERNS.len())
             .filter(|&i| kinds.contains(&PATTERNS[i].kind))
             .collect();
+        // No template twice in a row ("continue into the kitchen, continue into the ...").
+        if cands.len() > 1
+            && let Some(last) = self.patterns.last()
+        {
+            cands.retain(|c| c != last);
+        }
         let pi = *pick(rng, &cands);
         self.patterns.push(pi);
         let t = PATTERNS[pi].template;
@@ -1082,7 +1097,12 @@ impl Realiser<'_> {
             let close = open + rest[open..].find('}').expect("templates close their slots");
             let slot = &rest[open + 1..close];
             let text = match slot {
-                "go" => pick(rng, &GO).to_string(),
+                "go" => {
+                    let verbs: Vec<&'static str> =
+                        GO.iter().copied().filter(|v| *v != self.last_go).collect();
+                    self.last_go = *pick(rng, &verbs);
+                    self.last_go.to_string()
+                }
                 "past" => pick(rng, &PAST).to_string(),
                 "stop" => pick(rng, &STOP).to_string(),
                 "room" => self.name_room(room.expect("room slot")),
@@ -1099,7 +1119,7 @@ impl Realiser<'_> {
         out
     }
 
-    fn render<R: Rng + ?Sized>(&mut self, c: &Clause, prev: Option<&Clause>, rng: &mut R) -> Piece {
+    fn render<R: Rng + ?Sized>(&mut self, c: &Clause, rng: &mut R) -> Piece {
         use PatternKind as K;
         let normal = |text| Piece {
             text,
@@ -1161,8 +1181,9 @@ impl Realiser<'_> {
                 normal(self.fill(kinds, None, Some(o), None, None, rng))
             }
             Clause::Stop(lm, room) => {
-                let just_entered = matches!(prev, Some(Clause::Enter(r)) if Some(*r) == room)
-                    || matches!(prev, Some(Clause::EnterPrefix(r)) if Some(*r) == room);
+                // "Enter the kitchen and stop in the kitchen": once the final room has been
+                // named, just stop.
+                let just_entered = room.is_some_and(|r| self.rooms.contains(&r));
                 let text = match (lm, room) {
                     (Some(o), _) => {
                         let kinds: &[K] = if self.an.stop_distance_m <= self.cfg.next_to_m {
@@ -1306,11 +1327,11 @@ pub fn generate_from_analysis(
                 turns: Vec::new(),
                 patterns: Vec::new(),
                 last_room: None,
+                last_go: "",
             };
             let mut pieces = Vec::new();
-            for (i, c) in clauses.iter().enumerate() {
-                let prev = i.checked_sub(1).map(|j| &clauses[j]);
-                pieces.push(r.render(c, prev, rng));
+            for c in &clauses {
+                pieces.push(r.render(c, rng));
             }
             let g = GeneratedInstruction {
                 text: assemble(&pieces, rng),
@@ -1711,6 +1732,21 @@ mod tests {
         for w in ["walk", "turn", "left", "right", "stop", "the", "kitchen"] {
             assert!(vocab.index_of(w).is_some(), "missing {w}");
         }
+    }
+
+    #[test]
+    fn degenerate_paths_do_not_panic() {
+        let f = fixture();
+        let world = &f.worlds[0];
+        let mut rng = Pcg64Mcg::seed_from_u64(3);
+        assert!(generate_instructions(world, &[], &[], &mut rng, 2).len() == 2);
+        let p = f.cases[0].poses[0];
+        let one = generate_instructions(world, &[p], &[Action::Stop], &mut rng, 3);
+        assert_eq!(one.len(), 3);
+        assert!(
+            one.iter()
+                .all(|g| g.text.ends_with('.') && g.turns.is_empty())
+        );
     }
 
     #[test]
