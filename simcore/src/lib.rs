@@ -18,6 +18,7 @@ pub mod expert;
 pub mod fixtures;
 pub mod geodesic;
 pub mod gltf_io;
+pub mod instruction;
 pub mod metrics;
 pub mod motion;
 pub mod navmesh;
