@@ -1,3 +1,22 @@
 //! learner: action vocabulary, policy, imitation learning, GRPO, checkpoints and evaluation.
 //!
-//! Not built yet: the policy/IL and GRPO issues fill this crate.
+//! Built so far:
+//! - [`actions`]: the merged-action vocabulary (FORWARD 25/50/75, LEFT/RIGHT 15/30/45, STOP,
+//!   END_OF_TURN) and primitive ↔ turn conversion;
+//! - [`policy`]: the multi-turn (and single-turn) transformer policy, its teacher-forced
+//!   forward pass, KV-cached decoding and weight bytes;
+//! - [`kv_cache`]: the per-layer key/value cache used by decoding.
+//!
+//! The model lives here so that the actor binary can depend on this library for inference
+//! (`Device::flex()`) while the learner trains the same type on `Device::flex().autodiff()`.
+
+pub mod actions;
+pub mod error;
+pub mod kv_cache;
+pub mod policy;
+
+pub use error::{Error, Result};
+pub use policy::{
+    DecodeState, EpisodeDecoder, Paradigm, Policy, PolicyConfig, Sampling, SeqItem, Sequence,
+    SequenceOutput, Turn, episode_sequences,
+};
