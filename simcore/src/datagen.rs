@@ -14,7 +14,9 @@ use rand_pcg::Pcg64Mcg;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::dataset::{Episode, EpisodeDataset, EpisodeInfo, Goal, GtEpisode, Instruction, Vocab, pad_tokens};
+use crate::dataset::{
+    Episode, EpisodeDataset, EpisodeInfo, Goal, GtEpisode, Instruction, Vocab, pad_tokens,
+};
 use crate::episode::{SamplerConfig, sample_path};
 use crate::error::{Error, Result};
 use crate::expert::ExpertConfig;
@@ -67,14 +69,22 @@ pub struct DatasetConfig {
 
 impl Default for DatasetConfig {
     fn default() -> Self {
-        let spec = |split: &str, scenes, paths_per_scene| SplitSpec { split: split.into(), scenes, paths_per_scene };
+        let spec = |split: &str, scenes, paths_per_scene| SplitSpec {
+            split: split.into(),
+            scenes,
+            paths_per_scene,
+        };
         Self {
             name: "quickstart".into(),
             out_dir: PathBuf::from("data/datasets/quickstart"),
             instructions_per_path: 3,
             pad_len: 200,
             min_word_count: 1,
-            splits: vec![spec("train", 40, 17), spec("val_seen", 20, 3), spec("val_unseen", 10, 10)],
+            splits: vec![
+                spec("train", 40, 17),
+                spec("val_seen", 20, 3),
+                spec("val_unseen", 10, 10),
+            ],
             sampler: SamplerConfig::default(),
             motion: MotionConfig::default(),
             expert: ExpertConfig::default(),
@@ -93,9 +103,14 @@ impl DatasetConfig {
 
     /// Parses and validates TOML text from `origin` (a path or "built-in").
     pub fn from_toml(text: &str, origin: &str) -> Result<Self> {
-        let cfg: Self = toml::from_str(text)
-            .map_err(|e| Error::BadConfig { origin: origin.into(), problems: vec![e.to_string()] })?;
-        cfg.validate().map_err(|problems| Error::BadConfig { origin: origin.into(), problems })?;
+        let cfg: Self = toml::from_str(text).map_err(|e| Error::BadConfig {
+            origin: origin.into(),
+            problems: vec![e.to_string()],
+        })?;
+        cfg.validate().map_err(|problems| Error::BadConfig {
+            origin: origin.into(),
+            problems,
+        })?;
         Ok(cfg)
     }
 
@@ -114,12 +129,17 @@ impl DatasetConfig {
         let mut seen = Vec::new();
         for (i, s) in self.splits.iter().enumerate() {
             match s.split.parse::<Split>() {
-                Ok(sp) if seen.contains(&sp) => p.push(format!("splits[{i}].split: {} appears twice", s.split)),
+                Ok(sp) if seen.contains(&sp) => {
+                    p.push(format!("splits[{i}].split: {} appears twice", s.split))
+                }
                 Ok(sp) => seen.push(sp),
                 Err(e) => p.push(format!("splits[{i}].split: {e}")),
             }
             if s.scenes == 0 || s.paths_per_scene == 0 {
-                p.push(format!("splits[{i}] ({}): scenes and paths_per_scene must be at least 1", s.split));
+                p.push(format!(
+                    "splits[{i}] ({}): scenes and paths_per_scene must be at least 1",
+                    s.split
+                ));
             }
         }
         let mut nested = |name: &str, r: std::result::Result<(), Vec<String>>| {
@@ -143,7 +163,10 @@ impl DatasetConfig {
 /// Where a split's files live under a dataset directory.
 pub fn split_files(dir: &Path, split: &str) -> (PathBuf, PathBuf) {
     let d = dir.join(split);
-    (d.join(format!("{split}.json.gz")), d.join(format!("{split}_gt.json.gz")))
+    (
+        d.join(format!("{split}.json.gz")),
+        d.join(format!("{split}_gt.json.gz")),
+    )
 }
 
 /// One generated split, before tokenisation.
@@ -166,7 +189,11 @@ pub struct GenerationReport {
 
 /// Generates the dataset of `cfg` under `cfg.out_dir` unless the same config's files are
 /// already there (`force` regenerates). `progress(done, total)` counts scenes.
-pub fn generate(cfg: &DatasetConfig, force: bool, progress: &(dyn Fn(u64, u64) + Sync)) -> Result<GenerationReport> {
+pub fn generate(
+    cfg: &DatasetConfig,
+    force: bool,
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<GenerationReport> {
     let stamp = cfg.out_dir.join("dataset_config.toml");
     let all_there = cfg.splits.iter().all(|s| {
         let (a, b) = split_files(&cfg.out_dir, &s.split);
@@ -177,11 +204,20 @@ pub fn generate(cfg: &DatasetConfig, force: bool, progress: &(dyn Fn(u64, u64) +
         let mut vocab_size = 0;
         for s in &cfg.splits {
             let ds = EpisodeDataset::read(split_files(&cfg.out_dir, &s.split).0)?;
-            let paths = ds.episodes.iter().map(|e| &e.trajectory_id).collect::<std::collections::BTreeSet<_>>().len();
+            let paths = ds
+                .episodes
+                .iter()
+                .map(|e| &e.trajectory_id)
+                .collect::<std::collections::BTreeSet<_>>()
+                .len();
             vocab_size = ds.instruction_vocab.len();
             splits.push((s.split.clone(), s.scenes, paths, ds.episodes.len()));
         }
-        return Ok(GenerationReport { splits, vocab_size, cached: true });
+        return Ok(GenerationReport {
+            splits,
+            vocab_size,
+            cached: true,
+        });
     }
     let total: u64 = cfg.splits.iter().map(|s| s.scenes as u64).sum();
     let done = std::sync::atomic::AtomicU64::new(0);
@@ -196,7 +232,10 @@ pub fn generate(cfg: &DatasetConfig, force: bool, progress: &(dyn Fn(u64, u64) +
             .into_par_iter()
             .map(|index| {
                 let out = scene_episodes(cfg, split, index, trajectory_base);
-                progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1, total);
+                progress(
+                    done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1,
+                    total,
+                );
                 out
             })
             .collect();
@@ -210,39 +249,68 @@ pub fn generate(cfg: &DatasetConfig, force: bool, progress: &(dyn Fn(u64, u64) +
             }
         }
         trajectory_base += spec.scenes as u64 * spec.paths_per_scene as u64;
-        raw.push(RawSplit { split: spec.split.clone(), episodes, gt });
+        raw.push(RawSplit {
+            split: spec.split.clone(),
+            episodes,
+            gt,
+        });
     }
     // One vocabulary for all splits, from the training instructions (all splits if there is
     // no train split), as R2R does.
     let corpus: Vec<&str> = raw
         .iter()
         .filter(|r| r.split == "train" || !raw.iter().any(|q| q.split == "train"))
-        .flat_map(|r| r.episodes.iter().map(|e| e.instruction.instruction_text.as_str()))
+        .flat_map(|r| {
+            r.episodes
+                .iter()
+                .map(|e| e.instruction.instruction_text.as_str())
+        })
         .collect();
     let vocab = Vocab::from_corpus(corpus, cfg.min_word_count);
     let mut splits = Vec::new();
     for (r, spec) in raw.into_iter().zip(&cfg.splits) {
         let mut episodes = r.episodes;
         for e in &mut episodes {
-            e.instruction.instruction_tokens = pad_tokens(vocab.tokenize(&e.instruction.instruction_text), cfg.pad_len);
+            e.instruction.instruction_tokens =
+                pad_tokens(vocab.tokenize(&e.instruction.instruction_text), cfg.pad_len);
         }
-        let paths = episodes.iter().map(|e| &e.trajectory_id).collect::<std::collections::BTreeSet<_>>().len();
+        let paths = episodes
+            .iter()
+            .map(|e| &e.trajectory_id)
+            .collect::<std::collections::BTreeSet<_>>()
+            .len();
         splits.push((r.split.clone(), spec.scenes, paths, episodes.len()));
         let (ep_path, gt_path) = split_files(&cfg.out_dir, &r.split);
         if let Some(dir) = ep_path.parent() {
             std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
         }
-        EpisodeDataset { episodes, instruction_vocab: vocab.clone() }.write(&ep_path)?;
+        EpisodeDataset {
+            episodes,
+            instruction_vocab: vocab.clone(),
+        }
+        .write(&ep_path)?;
         crate::dataset::write_gt(&gt_path, &r.gt)?;
     }
     std::fs::write(&stamp, cfg.to_toml()).map_err(|e| Error::io(&stamp, e))?;
-    Ok(GenerationReport { splits, vocab_size: vocab.len(), cached: false })
+    Ok(GenerationReport {
+        splits,
+        vocab_size: vocab.len(),
+        cached: false,
+    })
 }
 
 /// The episodes of one scene of a split (ids assigned later, tokens empty).
-fn scene_episodes(cfg: &DatasetConfig, split: Split, index: u32, trajectory_base: u64) -> Result<Vec<(Episode, GtEpisode)>> {
+fn scene_episodes(
+    cfg: &DatasetConfig,
+    split: Split,
+    index: u32,
+    trajectory_base: u64,
+) -> Result<Vec<(Episode, GtEpisode)>> {
     let id = scene_id(split, index);
-    let source = SceneSource { scenes_dir: None, procgen: cfg.procgen.clone() };
+    let source = SceneSource {
+        scenes_dir: None,
+        procgen: cfg.procgen.clone(),
+    };
     let world = World::build(source.load(&id)?, &cfg.navmesh)?;
     let lookup = ObjectLookup::new(&world.scene);
     let icfg = InstructionConfig::default();
@@ -263,7 +331,9 @@ fn scene_episodes(cfg: &DatasetConfig, split: Split, index: u32, trajectory_base
             &mut rng,
             cfg.instructions_per_path as usize,
         );
-        let trajectory_id = (trajectory_base + index as u64 * cfg.paths_per_scene(split) as u64 + k as u64 + 1).to_string();
+        let trajectory_id =
+            (trajectory_base + index as u64 * cfg.paths_per_scene(split) as u64 + k as u64 + 1)
+                .to_string();
         let gt = GtEpisode {
             locations: path.expert.locations(),
             actions: path.expert.actions.iter().map(|a| a.id() as u32).collect(),
@@ -276,9 +346,17 @@ fn scene_episodes(cfg: &DatasetConfig, split: Split, index: u32, trajectory_base
                 scene_id: id.clone(),
                 start_position: path.start.position,
                 start_rotation: path.start.rotation_xyzw(),
-                info: EpisodeInfo { geodesic_distance: path.geodesic as f64 },
-                goals: vec![Goal { position: path.goal, radius: Some(3.0) }],
-                instruction: Instruction { instruction_text: text.text, instruction_tokens: Vec::new() },
+                info: EpisodeInfo {
+                    geodesic_distance: path.geodesic as f64,
+                },
+                goals: vec![Goal {
+                    position: path.goal,
+                    radius: Some(3.0),
+                }],
+                instruction: Instruction {
+                    instruction_text: text.text,
+                    instruction_tokens: Vec::new(),
+                },
                 reference_path: path.reference_path.clone(),
             };
             out.push((episode, gt.clone()));
@@ -289,7 +367,10 @@ fn scene_episodes(cfg: &DatasetConfig, split: Split, index: u32, trajectory_base
 
 impl DatasetConfig {
     fn paths_per_scene(&self, split: Split) -> u32 {
-        self.splits.iter().find(|s| s.split.parse::<Split>().ok() == Some(split)).map_or(0, |s| s.paths_per_scene)
+        self.splits
+            .iter()
+            .find(|s| s.split.parse::<Split>().ok() == Some(split))
+            .map_or(0, |s| s.paths_per_scene)
     }
 }
 
@@ -298,7 +379,11 @@ mod tests {
     use super::*;
 
     fn small(dir: &Path) -> DatasetConfig {
-        let spec = |split: &str, scenes, paths_per_scene| SplitSpec { split: split.into(), scenes, paths_per_scene };
+        let spec = |split: &str, scenes, paths_per_scene| SplitSpec {
+            split: split.into(),
+            scenes,
+            paths_per_scene,
+        };
         DatasetConfig {
             out_dir: dir.to_path_buf(),
             splits: vec![spec("train", 3, 2), spec("val_unseen", 2, 2)],
@@ -316,7 +401,10 @@ mod tests {
         let a = EpisodeDataset::read(&ep_path).unwrap();
         let gt = crate::dataset::read_gt(&gt_path).unwrap();
         assert_eq!(a.episodes.len(), rep.splits[0].3);
-        assert!(a.episodes.len() >= 12, "3 scenes x 2 paths x 3 instructions");
+        assert!(
+            a.episodes.len() >= 12,
+            "3 scenes x 2 paths x 3 instructions"
+        );
         for e in &a.episodes {
             assert!(gt.contains_key(&e.episode_id));
             assert_eq!(e.instruction.instruction_tokens.len(), 200);
@@ -333,11 +421,21 @@ mod tests {
     #[test]
     fn config_errors_are_all_listed() {
         let text = "instructions_per_path = 0\n[[splits]]\nsplit = \"nope\"\nscenes = 0\npaths_per_scene = 1\n[sampler]\nmin_geodesic = 20.0\n";
-        let e = DatasetConfig::from_toml(text, "test.toml").unwrap_err().to_string();
-        for needle in ["test.toml", "instructions_per_path", "splits[0].split", "splits[0] (nope)", "sampler.min_geodesic"] {
+        let e = DatasetConfig::from_toml(text, "test.toml")
+            .unwrap_err()
+            .to_string();
+        for needle in [
+            "test.toml",
+            "instructions_per_path",
+            "splits[0].split",
+            "splits[0] (nope)",
+            "sampler.min_geodesic",
+        ] {
             assert!(e.contains(needle), "{needle} missing from {e}");
         }
-        let e = DatasetConfig::from_toml("bogus = 1\n", "x.toml").unwrap_err().to_string();
+        let e = DatasetConfig::from_toml("bogus = 1\n", "x.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("bogus"), "{e}");
     }
 }

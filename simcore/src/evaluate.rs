@@ -34,11 +34,17 @@ pub fn load_worlds(
     source: &SceneSource,
     nav: &NavMeshSettings,
 ) -> Result<BTreeMap<String, Arc<World>>> {
-    let ids: std::collections::BTreeSet<&str> = episodes.iter().map(|e| e.scene_id.as_str()).collect();
+    let ids: std::collections::BTreeSet<&str> =
+        episodes.iter().map(|e| e.scene_id.as_str()).collect();
     let ids: Vec<&str> = ids.into_iter().collect();
     let worlds: Vec<Result<(String, Arc<World>)>> = ids
         .par_iter()
-        .map(|id| Ok((id.to_string(), Arc::new(World::build(source.load(id)?, nav)?))))
+        .map(|id| {
+            Ok((
+                id.to_string(),
+                Arc::new(World::build(source.load(id)?, nav)?),
+            ))
+        })
         .collect();
     worlds.into_iter().collect()
 }
@@ -78,15 +84,28 @@ pub fn evaluate(
     worlds: &BTreeMap<String, Arc<World>>,
     cfg: MetricsConfig,
 ) -> Result<Evaluation> {
-    let bad = |problem: String| Error::BadDataset { path: predictions_path.to_path_buf(), problem };
-    if let Some(extra) = predictions.keys().find(|k| !dataset.episodes.iter().any(|e| &e.episode_id == *k)) {
-        return Err(bad(format!("episode {extra:?} is not in the dataset split")));
+    let bad = |problem: String| Error::BadDataset {
+        path: predictions_path.to_path_buf(),
+        problem,
+    };
+    if let Some(extra) = predictions
+        .keys()
+        .find(|k| !dataset.episodes.iter().any(|e| &e.episode_id == *k))
+    {
+        return Err(bad(format!(
+            "episode {extra:?} is not in the dataset split"
+        )));
     }
     let mut episodes = BTreeMap::new();
     for e in &dataset.episodes {
-        let steps = predictions.get(&e.episode_id).ok_or_else(|| bad(format!("episode {:?} has no prediction", e.episode_id)))?;
+        let steps = predictions
+            .get(&e.episode_id)
+            .ok_or_else(|| bad(format!("episode {:?} has no prediction", e.episode_id)))?;
         if steps.is_empty() {
-            return Err(bad(format!("episode {:?}: empty trajectory (the first entry is the start state)", e.episode_id)));
+            return Err(bad(format!(
+                "episode {:?}: empty trajectory (the first entry is the start state)",
+                e.episode_id
+            )));
         }
         let g = gt.get(&e.episode_id).ok_or_else(|| Error::BadDataset {
             path: predictions_path.to_path_buf(),
@@ -96,7 +115,10 @@ pub fn evaluate(
         episodes.insert(e.episode_id.clone(), score_episode(world, e, g, steps, cfg));
     }
     let all: Vec<EpisodeMetrics> = episodes.values().copied().collect();
-    Ok(Evaluation { summary: MetricsSummary::mean(&all), episodes })
+    Ok(Evaluation {
+        summary: MetricsSummary::mean(&all),
+        episodes,
+    })
 }
 
 /// The expert's trajectories on every episode, as predictions.
@@ -111,10 +133,24 @@ pub fn expert_predictions(
         .par_iter()
         .map(|e| {
             let world = &worlds[&e.scene_id];
-            let t = rollout(&world.paths, e.start_pose(), e.goals[0].position, motion, expert);
-            let mut steps = vec![PredictionStep { position: t.poses[0].position, heading: t.poses[0].yaw, stop: false }];
+            let t = rollout(
+                &world.paths,
+                e.start_pose(),
+                e.goals[0].position,
+                motion,
+                expert,
+            );
+            let mut steps = vec![PredictionStep {
+                position: t.poses[0].position,
+                heading: t.poses[0].yaw,
+                stop: false,
+            }];
             for (a, p) in t.actions.iter().zip(&t.poses[1..]) {
-                steps.push(PredictionStep { position: p.position, heading: p.yaw, stop: *a == Action::Stop });
+                steps.push(PredictionStep {
+                    position: p.position,
+                    heading: p.yaw,
+                    stop: *a == Action::Stop,
+                });
             }
             (e.episode_id.clone(), steps)
         })
@@ -131,7 +167,11 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let cfg = DatasetConfig {
             out_dir: dir.path().to_path_buf(),
-            splits: vec![SplitSpec { split: "val_unseen".into(), scenes: 3, paths_per_scene: 3 }],
+            splits: vec![SplitSpec {
+                split: "val_unseen".into(),
+                scenes: 3,
+                paths_per_scene: 3,
+            }],
             ..Default::default()
         };
         generate(&cfg, false, &|_, _| {}).unwrap();
@@ -142,13 +182,27 @@ mod tests {
         let preds = expert_predictions(&ds, &worlds, &cfg.motion, &cfg.expert);
         let path = dir.path().join("preds.json");
         let ev = evaluate(&ds, &gt, &preds, &path, &worlds, MetricsConfig::default()).unwrap();
-        assert!(ev.summary.success >= 0.99 && ev.summary.spl >= 0.95, "{:?}", ev.summary);
-        assert!(ev.summary.ndtw > 0.95, "the expert replays its own ground truth: {:?}", ev.summary);
+        assert!(
+            ev.summary.success >= 0.99 && ev.summary.spl >= 0.95,
+            "{:?}",
+            ev.summary
+        );
+        assert!(
+            ev.summary.ndtw > 0.95,
+            "the expert replays its own ground truth: {:?}",
+            ev.summary
+        );
         // Stopping at the start fails; a missing episode is named.
         let mut lazy = preds.clone();
         for (id, steps) in lazy.iter_mut() {
             let first = steps[0];
-            *steps = vec![first, PredictionStep { stop: true, ..first }];
+            *steps = vec![
+                first,
+                PredictionStep {
+                    stop: true,
+                    ..first
+                },
+            ];
             let _ = id;
         }
         let ev = evaluate(&ds, &gt, &lazy, &path, &worlds, MetricsConfig::default()).unwrap();
@@ -156,7 +210,12 @@ mod tests {
         let mut missing = preds.clone();
         let gone = missing.keys().next().unwrap().clone();
         missing.remove(&gone);
-        let e = evaluate(&ds, &gt, &missing, &path, &worlds, MetricsConfig::default()).unwrap_err().to_string();
-        assert!(e.contains(&format!("{gone:?}")) && e.contains("preds.json"), "{e}");
+        let e = evaluate(&ds, &gt, &missing, &path, &worlds, MetricsConfig::default())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains(&format!("{gone:?}")) && e.contains("preds.json"),
+            "{e}"
+        );
     }
 }

@@ -8,6 +8,9 @@ use clap::{Parser, Subcommand};
 use glam::Vec3;
 use indicatif::{ProgressBar, ProgressStyle};
 use rand::SeedableRng;
+use simcore::datagen::{DatasetConfig, split_files};
+use simcore::dataset::{EpisodeDataset, GtEpisode};
+use simcore::metrics::{DtwMode, MetricsConfig};
 use simcore::navmesh::NavMeshSettings;
 use simcore::procgen::{ProcgenConfig, Split, generate_split_scene, scene_id};
 use simcore::render::CameraConfig;
@@ -93,6 +96,57 @@ enum Command {
         /// Output PNG.
         #[arg(long)]
         out: PathBuf,
+    },
+    /// Generate a VLN-CE-format dataset from a config (skipped when the same config's files exist).
+    GenDataset {
+        /// Dataset config (TOML), e.g. configs/dataset_quickstart.toml.
+        #[arg(long)]
+        config: PathBuf,
+        /// Regenerate even when the files for this config exist.
+        #[arg(long)]
+        force: bool,
+    },
+    /// Print counts and distributions of a dataset's splits.
+    DatasetStats {
+        /// Dataset directory (holding `<split>/<split>.json.gz`).
+        #[arg(long)]
+        dataset: PathBuf,
+    },
+    /// Write the expert's trajectories on a split as R2R-CE predictions.
+    ExpertPredictions {
+        /// Dataset directory.
+        #[arg(long)]
+        dataset: PathBuf,
+        /// Split name.
+        #[arg(long, default_value = "val_unseen")]
+        split: String,
+        /// Directory that file scene ids are relative to.
+        #[arg(long)]
+        scenes_dir: Option<PathBuf>,
+        /// Output JSON.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Score R2R-CE predictions against a dataset split with the VLN-CE metrics.
+    EvalPredictions {
+        /// Dataset directory.
+        #[arg(long)]
+        dataset: PathBuf,
+        /// Split name.
+        #[arg(long, default_value = "val_unseen")]
+        split: String,
+        /// Predictions JSON (`{episode_id: [{position, heading, stop}, ...]}`).
+        #[arg(long)]
+        predictions: PathBuf,
+        /// Directory that file scene ids are relative to.
+        #[arg(long)]
+        scenes_dir: Option<PathBuf>,
+        /// Use VLN-CE's approximate fastdtw (radius 1) for nDTW instead of exact DTW.
+        #[arg(long)]
+        fastdtw: bool,
+        /// Write per-episode metrics and means here as JSON.
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
     /// Measure render, motion and geodesic throughput on generated apartments.
     Bench {
@@ -282,6 +336,111 @@ fn main() -> Result<()> {
             simcore::topdown::save_png(&img, &out)?;
             println!("wrote {}", out.display());
         }
+        Command::GenDataset { config, force } => {
+            let cfg = DatasetConfig::load(&config)?;
+            let total: u64 = cfg.splits.iter().map(|s| s.scenes as u64).sum();
+            let pb = progress_bar(total, "scenes");
+            let report = simcore::datagen::generate(&cfg, force, &|done, _| pb.set_position(done))?;
+            pb.finish_and_clear();
+            let verb = if report.cached {
+                "already there (same config)"
+            } else {
+                "written"
+            };
+            println!("dataset {} {verb}: {}", cfg.name, cfg.out_dir.display());
+            for (split, scenes, paths, episodes) in &report.splits {
+                println!(
+                    "  {split:<11} {scenes:>4} scenes {paths:>6} paths {episodes:>7} episodes"
+                );
+            }
+            println!("  vocabulary {} words", report.vocab_size);
+        }
+        Command::DatasetStats { dataset } => print!("{}", dataset_stats(&dataset)?),
+        Command::ExpertPredictions {
+            dataset,
+            split,
+            scenes_dir,
+            out,
+        } => {
+            let (ds, _) = read_split(&dataset, &split)?;
+            let cfg = dataset_config_of(&dataset)?;
+            let source = SceneSource {
+                scenes_dir,
+                procgen: cfg.procgen.clone(),
+            };
+            let worlds = simcore::evaluate::load_worlds(&ds.episodes, &source, &cfg.navmesh)?;
+            let preds =
+                simcore::evaluate::expert_predictions(&ds, &worlds, &cfg.motion, &cfg.expert);
+            simcore::dataset::write_predictions(&out, &preds)?;
+            println!(
+                "wrote the expert's predictions for {} episodes to {}",
+                preds.len(),
+                out.display()
+            );
+        }
+        Command::EvalPredictions {
+            dataset,
+            split,
+            predictions,
+            scenes_dir,
+            fastdtw,
+            out,
+        } => {
+            let (ds, gt) = read_split(&dataset, &split)?;
+            let cfg = dataset_config_of(&dataset)?;
+            let preds = simcore::dataset::read_predictions(&predictions)?;
+            let source = SceneSource {
+                scenes_dir,
+                procgen: cfg.procgen.clone(),
+            };
+            let worlds = simcore::evaluate::load_worlds(&ds.episodes, &source, &cfg.navmesh)?;
+            let mcfg = MetricsConfig {
+                dtw_mode: if fastdtw {
+                    DtwMode::VLNCE
+                } else {
+                    DtwMode::Exact
+                },
+                ..Default::default()
+            };
+            let ev = simcore::evaluate::evaluate(&ds, &gt, &preds, &predictions, &worlds, mcfg)?;
+            let s = &ev.summary;
+            println!(
+                "{split}: {} episodes, nDTW by {}",
+                s.episodes,
+                if fastdtw {
+                    "fastdtw (radius 1)"
+                } else {
+                    "exact DTW"
+                }
+            );
+            println!(
+                "  {:>6} {:>6} {:>6} {:>6} {:>6} {:>6} {:>7} {:>6}",
+                "NE", "OSR", "SR", "SPL", "nDTW", "SDTW", "PL", "steps"
+            );
+            println!(
+                "  {:>6.2} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>7.2} {:>6.1}",
+                s.distance_to_goal,
+                s.oracle_success,
+                s.success,
+                s.spl,
+                s.ndtw,
+                s.sdtw,
+                s.path_length,
+                s.steps_taken
+            );
+            if s.distance_to_goal_infinite > 0 {
+                println!(
+                    "  ({} episodes ended where the goal is unreachable; NE averages the others)",
+                    s.distance_to_goal_infinite
+                );
+            }
+            if let Some(path) = out {
+                let text = serde_json::to_string_pretty(&ev).context("encoding results")?;
+                std::fs::write(&path, text)
+                    .with_context(|| format!("writing {}", path.display()))?;
+                println!("wrote {}", path.display());
+            }
+        }
         Command::Bench {
             scenes,
             frames,
@@ -318,4 +477,97 @@ fn read_paths(file: &Path) -> Result<Vec<Vec<Vec3>>> {
         .into_iter()
         .map(|p| p.into_iter().map(Vec3::from).collect())
         .collect())
+}
+
+fn read_split(
+    dir: &Path,
+    split: &str,
+) -> Result<(
+    EpisodeDataset,
+    std::collections::BTreeMap<String, GtEpisode>,
+)> {
+    let (ep, gt) = split_files(dir, split);
+    let ds = EpisodeDataset::read(&ep)?;
+    let gt = simcore::dataset::read_gt(&gt)?;
+    Ok((ds, gt))
+}
+
+/// The generation config stored beside a dataset, or the defaults for foreign datasets.
+fn dataset_config_of(dir: &Path) -> Result<DatasetConfig> {
+    let stamp = dir.join("dataset_config.toml");
+    if stamp.exists() {
+        Ok(DatasetConfig::load(&stamp)?)
+    } else {
+        Ok(DatasetConfig::default())
+    }
+}
+
+/// Counts and distributions of every split found under `dir`.
+fn dataset_stats(dir: &Path) -> Result<String> {
+    use std::fmt::Write;
+    let mut out = String::new();
+    let mut splits: Vec<String> = std::fs::read_dir(dir)
+        .with_context(|| format!("reading {}", dir.display()))?
+        .filter_map(|e| e.ok())
+        .filter(|e| e.path().is_dir())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|s| split_files(dir, s).0.exists())
+        .collect();
+    splits.sort();
+    if splits.is_empty() {
+        bail!("{}: no <split>/<split>.json.gz files", dir.display());
+    }
+    let stats = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        let n = v.len().max(1);
+        let mean = v.iter().sum::<f64>() / n as f64;
+        let q = |f: f64| {
+            v.get(((v.len() as f64 - 1.0) * f).round() as usize)
+                .copied()
+                .unwrap_or(0.0)
+        };
+        format!(
+            "mean {mean:6.2}  min {:6.2}  p25 {:6.2}  median {:6.2}  p75 {:6.2}  max {:6.2}",
+            q(0.0),
+            q(0.25),
+            q(0.5),
+            q(0.75),
+            q(1.0)
+        )
+    };
+    for split in &splits {
+        let (ds, gt) = read_split(dir, split)?;
+        let scenes: std::collections::BTreeSet<_> =
+            ds.episodes.iter().map(|e| &e.scene_id).collect();
+        let paths: std::collections::BTreeSet<_> =
+            ds.episodes.iter().map(|e| &e.trajectory_id).collect();
+        writeln!(
+            out,
+            "{split}: {} episodes, {} paths, {} scenes, vocabulary {} words",
+            ds.episodes.len(),
+            paths.len(),
+            scenes.len(),
+            ds.instruction_vocab.len()
+        )?;
+        let mut geo: Vec<f64> = ds
+            .episodes
+            .iter()
+            .map(|e| e.info.geodesic_distance)
+            .collect();
+        let mut steps: Vec<f64> = ds
+            .episodes
+            .iter()
+            .filter_map(|e| gt.get(&e.episode_id))
+            .map(|g| g.actions.len() as f64)
+            .collect();
+        let mut words: Vec<f64> = ds
+            .episodes
+            .iter()
+            .map(|e| simcore::dataset::split_words(&e.instruction.instruction_text).len() as f64)
+            .collect();
+        writeln!(out, "  geodesic path length (m)  {}", stats(&mut geo))?;
+        writeln!(out, "  expert actions |tau*|     {}", stats(&mut steps))?;
+        writeln!(out, "  instruction words         {}", stats(&mut words))?;
+    }
+    Ok(out)
 }
