@@ -544,15 +544,16 @@ pub fn analyze_path(
         {
             continue;
         }
+        // Passed in its own room ("walk past the sofa" while still in the kitchen misleads).
         let obj = &scene.objects[s.object as usize];
-        let here = room_per_pose[s.closest_pose];
-        if obj.room.is_some() && here.is_some() && obj.room != here {
-            continue;
-        }
         let visit = visits
             .iter()
             .position(|v| v.first <= s.closest_pose && s.closest_pose <= v.last)
             .unwrap_or(usize::MAX);
+        let here = visits.get(visit).map(|v| v.room);
+        if obj.room.is_some() && obj.room != here {
+            continue;
+        }
         passed_by_visit.entry(visit).or_default().push(s);
     }
     let mut passed: Vec<(usize, u32)> = Vec::new();
@@ -885,7 +886,7 @@ impl Detail {
 }
 
 /// Builds the clause plan of one instruction.
-fn plan<R: Rng + ?Sized>(an: &PathAnalysis, d: Detail, rng: &mut R) -> Vec<Clause> {
+fn plan<R: Rng + ?Sized>(scene: &Scene, an: &PathAnalysis, d: Detail, rng: &mut R) -> Vec<Clause> {
     // Events in path order: (pose index, order within the index, event).
     #[derive(Clone, Copy)]
     enum Ev {
@@ -903,6 +904,7 @@ fn plan<R: Rng + ?Sized>(an: &PathAnalysis, d: Detail, rng: &mut R) -> Vec<Claus
     // Landmarks right where a left / right turn happens may become "turn left at the X".
     let mut turn_at: HashMap<usize, u32> = HashMap::new();
     let mut used_at: Vec<u32> = Vec::new();
+    let obj_room = |o: u32| scene.objects[o as usize].room;
     for &o in &an.passed {
         let s = an.sighting(o).expect("passed landmarks are sighted");
         let turn = an.turns.iter().position(|t| {
@@ -910,6 +912,7 @@ fn plan<R: Rng + ?Sized>(an: &PathAnalysis, d: Detail, rng: &mut R) -> Vec<Claus
                 && s.closest_pose + 3 >= t.start
                 && s.closest_pose <= t.end + 3
                 && s.first_seen <= t.start
+                && (obj_room(o).is_none() || obj_room(o) == an.room_per_pose[t.start])
         });
         match turn {
             Some(t) if !turn_at.contains_key(&t) && rng.random_bool(0.5) => {
@@ -1315,7 +1318,7 @@ pub fn generate_from_analysis(
         let mut best: Option<GeneratedInstruction> = None;
         let mut detail = Detail::random(rng);
         for _attempt in 0..8 {
-            let clauses = plan(analysis, detail, rng);
+            let clauses = plan(scene, analysis, detail, rng);
             let mut r = Realiser {
                 scene,
                 an: analysis,
@@ -1393,7 +1396,8 @@ mod tests {
         for &target in &sp.points[1..] {
             for _ in 0..2000 {
                 let d = target - pose.position;
-                if (d.x * d.x + d.z * d.z).sqrt() < 0.125 {
+                let dist = (d.x * d.x + d.z * d.z).sqrt();
+                if dist < 0.125 {
                     break;
                 }
                 let diff = wrap_angle(Pose::yaw_towards(pose.position, target) - pose.yaw);
@@ -1407,6 +1411,13 @@ mod tests {
                     actions.push(act);
                     pose.yaw = wrap_angle(pose.yaw + s * turn);
                 } else {
+                    let next = pose.position + pose.forward() * 0.25;
+                    let e = target - next;
+                    if dist < 0.25 && (e.x * e.x + e.z * e.z).sqrt() >= dist {
+                        // Overshooting would not get closer: this corner is reached.
+                        poses.pop();
+                        break;
+                    }
                     actions.push(Action::MoveForward);
                     pose.position += pose.forward() * 0.25;
                     pose.position.y = target.y;
@@ -1519,6 +1530,8 @@ mod tests {
         let f = fixture();
         assert!(f.cases.len() >= 70, "{} paths", f.cases.len());
         assert!(f.cases.iter().all(|c| c.instrs.len() == 3));
+        // The dense paths are sane: about one pose per 0.25 m or 15 degrees.
+        assert!(f.cases.iter().all(|c| c.poses.len() < 400));
     }
 
     #[test]
@@ -1752,7 +1765,7 @@ mod tests {
     #[test]
     fn print_examples() {
         let f = fixture();
-        for c in f.cases.iter().take(10) {
+        for c in f.cases.iter().step_by(8).take(10) {
             let scene = &f.worlds[c.world].scene;
             println!(
                 "[{} | {} poses] {}",
