@@ -321,7 +321,7 @@ fn scene_episodes(
             tracing::warn!(scene = %id, path = k, "no path found within the sampling constraints");
             continue;
         };
-        let mut rng = Pcg64Mcg::seed_from_u64(seed ^ 0x1a57_2u64);
+        let mut rng = Pcg64Mcg::seed_from_u64(seed ^ 0x1a57_2000_u64);
         let texts = generate_instructions_with(
             &world,
             &lookup,
