@@ -148,6 +148,25 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Draw one episode: a top-down map with its reference path and the expert's trajectory,
+    /// and a strip of the RGB frames the expert sees.
+    EpisodeFigure {
+        /// Dataset directory.
+        #[arg(long)]
+        dataset: PathBuf,
+        /// Split name.
+        #[arg(long, default_value = "val_unseen")]
+        split: String,
+        /// Episode id (default: the first).
+        #[arg(long)]
+        episode: Option<String>,
+        /// Frames in the strip.
+        #[arg(long, default_value_t = 8)]
+        frames: usize,
+        /// Output prefix: writes `<prefix>_topdown.png` and `<prefix>_frames.png`.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Measure render, motion and geodesic throughput on generated apartments.
     Bench {
         /// Number of train apartments.
@@ -440,6 +459,91 @@ fn main() -> Result<()> {
                     .with_context(|| format!("writing {}", path.display()))?;
                 println!("wrote {}", path.display());
             }
+        }
+        Command::EpisodeFigure {
+            dataset,
+            split,
+            episode,
+            frames,
+            out,
+        } => {
+            let (ds, _) = read_split(&dataset, &split)?;
+            let cfg = dataset_config_of(&dataset)?;
+            let ep = match &episode {
+                Some(id) => ds
+                    .episodes
+                    .iter()
+                    .find(|e| &e.episode_id == id)
+                    .with_context(|| format!("no episode {id:?} in {split}"))?,
+                None => ds.episodes.first().context("the split has no episodes")?,
+            };
+            let source = SceneSource {
+                scenes_dir: None,
+                procgen: cfg.procgen.clone(),
+            };
+            let world = World::build(source.load(&ep.scene_id)?, &cfg.navmesh)?;
+            let goal = ep.goals[0].position;
+            let t = simcore::expert::rollout(
+                &world.paths,
+                ep.start_pose(),
+                goal,
+                &cfg.motion,
+                &cfg.expert,
+            );
+            let lines = [
+                MapPath {
+                    points: ep.reference_path.clone(),
+                    color: PATH_COLORS[0],
+                    width_px: 4.0,
+                },
+                MapPath {
+                    points: t.locations(),
+                    color: PATH_COLORS[2],
+                    width_px: 2.0,
+                },
+            ];
+            let markers = [MapMarker {
+                position: goal,
+                color: PATH_COLORS[0],
+                radius_m: 3.0,
+                filled: false,
+            }];
+            let map = render_topdown(&world, &lines, &markers, 40.0);
+            let map_path = PathBuf::from(format!("{}_topdown.png", out.display()));
+            simcore::topdown::save_png(&map, &map_path)?;
+            // Evenly spaced frames along the expert's trajectory, at the agent's 64x64.
+            let cam = CameraConfig::default();
+            let n = frames.clamp(1, t.poses.len());
+            let picks: Vec<usize> = (0..n)
+                .map(|i| i * (t.poses.len() - 1) / (n - 1).max(1))
+                .collect();
+            let (w, h) = (cam.width, cam.height);
+            let mut strip = image::RgbImage::new(w * n as u32 + 2 * (n as u32 - 1), h);
+            for (k, &i) in picks.iter().enumerate() {
+                let f = world.renderer.render(&t.poses[i], &cam);
+                let img = image::RgbImage::from_raw(w, h, f.rgb).context("frame size")?;
+                image::imageops::overlay(&mut strip, &img, (k as u32 * (w + 2)) as i64, 0);
+            }
+            let strip = image::imageops::resize(
+                &strip,
+                strip.width() * 2,
+                h * 2,
+                image::imageops::FilterType::Nearest,
+            );
+            let strip_path = PathBuf::from(format!("{}_frames.png", out.display()));
+            strip
+                .save(&strip_path)
+                .with_context(|| format!("writing {}", strip_path.display()))?;
+            println!(
+                "episode {} ({}): {}",
+                ep.episode_id, ep.scene_id, ep.instruction.instruction_text
+            );
+            println!(
+                "wrote {} and {} (frames at steps {picks:?} of {})",
+                map_path.display(),
+                strip_path.display(),
+                t.actions.len()
+            );
         }
         Command::Bench {
             scenes,
