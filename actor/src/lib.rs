@@ -1,3 +1,8 @@
-//! actor: the rollout worker (scene cache, multi-turn rollouts, transport clients).
+//! actor: the rollout worker. It runs multi-turn episodes in simcore worlds with a turn policy
+//! (the learner's snapshot, uniform random, or the expert), enforces the step budget (dynamic
+//! early stopping) and reports each turn and the episode's metrics.
 //!
-//! Not built yet: the rollout-plane issue fills this crate. Nothing may depend on it.
+//! Nothing depends on this crate; it depends on simcore, the learner's policy and the transport.
+
+pub mod drivers;
+pub mod runner;

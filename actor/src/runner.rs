@@ -1,0 +1,229 @@
+//! Running one episode: render, ask the policy for a turn, execute its primitives, report the
+//! turn; stop on STOP, or once the step budget is spent (dynamic early stopping: the learner
+//! sets the budget to min(α·|τ*|, cap) primitive steps). Metrics are scored exactly as
+//! `simcore eval-predictions` scores them.
+
+use learner::actions::turn_to_primitives;
+use simcore::Pose;
+use simcore::dataset::{Episode, GtEpisode, PredictionStep};
+use simcore::metrics::{EpisodeMetrics, MetricsConfig};
+use simcore::motion::{Action, MotionConfig, step};
+use simcore::render::{CameraConfig, Frame, RenderTarget};
+use simcore::world::World;
+
+use crate::drivers::{TurnDecision, TurnPolicy};
+
+/// How an episode ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum EndReason {
+    /// The policy called STOP.
+    Stopped,
+    /// The step budget ran out first (early stop: a failure).
+    EarlyStopped,
+}
+
+/// The result of one episode.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EpisodeRun {
+    /// The state after reset, then after every primitive action (R2R-CE prediction format).
+    pub steps: Vec<PredictionStep>,
+    /// VLN-CE metrics.
+    pub metrics: EpisodeMetrics,
+    /// Why it ended.
+    pub end: EndReason,
+    /// Primitive actions executed (STOP included).
+    pub primitive_steps: u32,
+    /// Turns taken.
+    pub turns: u32,
+    /// Forward moves that collided.
+    pub collisions: u32,
+}
+
+/// One turn as it happened, for streaming.
+pub struct TurnEvent<'a> {
+    /// Turn index from 0.
+    pub index: u32,
+    /// The pose the frame was taken from.
+    pub pose: Pose,
+    /// The frame the policy saw.
+    pub frame: &'a Frame,
+    /// What it decided.
+    pub decision: &'a TurnDecision,
+}
+
+/// Runs `episode` in `world` with `policy`. `budget` caps primitive steps; `on_turn` sees every
+/// turn before its actions run. Fails only when the policy fails.
+#[allow(clippy::too_many_arguments)]
+pub fn run_episode(
+    world: &World,
+    episode: &Episode,
+    gt: &GtEpisode,
+    policy: &mut dyn TurnPolicy,
+    budget: u32,
+    camera: &CameraConfig,
+    motion: &MotionConfig,
+    metrics: MetricsConfig,
+    mut on_turn: impl FnMut(TurnEvent<'_>),
+) -> Result<EpisodeRun, String> {
+    let mut pose = episode.start_pose();
+    let mut steps = vec![PredictionStep {
+        position: pose.position,
+        heading: pose.yaw,
+        stop: false,
+    }];
+    let (mut prims, mut turns, mut collisions) = (0u32, 0u32, 0u32);
+    let mut target = RenderTarget::default();
+    let end = 'episode: loop {
+        if prims >= budget {
+            break EndReason::EarlyStopped;
+        }
+        let frame = world.renderer.render_with(&pose, camera, &mut target);
+        let decision = policy.next_turn(&frame.rgb, &pose)?;
+        on_turn(TurnEvent {
+            index: turns,
+            pose,
+            frame: &frame,
+            decision: &decision,
+        });
+        turns += 1;
+        let actions = turn_to_primitives(&decision.chunk);
+        // A turn without actions still costs a step, so a policy cannot stall forever.
+        if actions.is_empty() {
+            prims += 1;
+        }
+        for a in actions {
+            if a == Action::Stop {
+                prims += 1;
+                steps.push(PredictionStep {
+                    position: pose.position,
+                    heading: pose.yaw,
+                    stop: true,
+                });
+                break 'episode EndReason::Stopped;
+            }
+            if prims >= budget {
+                break 'episode EndReason::EarlyStopped;
+            }
+            let o = step(world.navmesh(), pose, a, motion);
+            collisions += o.collided as u32;
+            pose = o.pose;
+            prims += 1;
+            steps.push(PredictionStep {
+                position: pose.position,
+                heading: pose.yaw,
+                stop: false,
+            });
+        }
+    };
+    let metrics = simcore::evaluate::score_episode(world, episode, gt, &steps, metrics);
+    Ok(EpisodeRun {
+        steps,
+        metrics,
+        end,
+        primitive_steps: prims,
+        turns,
+        collisions,
+    })
+}
+
+/// The early-stopping budget: min(α·|τ*|, cap) primitive steps.
+pub fn step_budget(expert_len: usize, alpha: f32, cap: u32) -> u32 {
+    ((alpha * expert_len as f32).ceil() as u32).min(cap).max(1)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::drivers::{ExpertDriver, RandomDriver};
+    use simcore::datagen::{DatasetConfig, SplitSpec, generate, split_files};
+    use simcore::dataset::EpisodeDataset;
+    use simcore::source::SceneSource;
+
+    #[test]
+    fn expert_in_turns_matches_the_in_process_expert_and_budget_stops_early() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().to_path_buf();
+        let cfg = DatasetConfig {
+            out_dir: dir.clone(),
+            splits: vec![SplitSpec {
+                split: "val_unseen".into(),
+                scenes: 2,
+                paths_per_scene: 2,
+            }],
+            ..Default::default()
+        };
+        generate(&cfg, true, &|_, _| {}).unwrap();
+        let (ep, gtp) = split_files(&dir, "val_unseen");
+        let ds = EpisodeDataset::read(&ep).unwrap();
+        let gt = simcore::dataset::read_gt(&gtp).unwrap();
+        let worlds =
+            simcore::evaluate::load_worlds(&ds.episodes, &SceneSource::default(), &cfg.navmesh)
+                .unwrap();
+        let preds = simcore::evaluate::expert_predictions(&ds, &worlds, &cfg.motion, &cfg.expert);
+        let cam = CameraConfig::default();
+        for e in &ds.episodes {
+            let w = &worlds[&e.scene_id];
+            let g = &gt[&e.episode_id];
+            let prims: Vec<Action> = g
+                .actions
+                .iter()
+                .map(|&a| Action::from_id(a as u8).unwrap())
+                .collect();
+            let mut turns = 0;
+            let run = run_episode(
+                w,
+                e,
+                g,
+                &mut ExpertDriver::new(&prims, 3),
+                1000,
+                &cam,
+                &cfg.motion,
+                MetricsConfig::default(),
+                |_| turns += 1,
+            )
+            .unwrap();
+            assert_eq!(run.end, EndReason::Stopped);
+            assert_eq!(
+                run.steps, preds[&e.episode_id],
+                "same trajectory as the in-process expert"
+            );
+            assert_eq!(run.metrics.success, 1.0);
+            assert_eq!(run.turns, turns);
+            assert!(
+                (run.turns as usize) < prims.len(),
+                "chunks merge primitives"
+            );
+            // Half the expert's length: early-stopped, a failure.
+            let short = run_episode(
+                w,
+                e,
+                g,
+                &mut ExpertDriver::new(&prims, 3),
+                (prims.len() / 2) as u32,
+                &cam,
+                &cfg.motion,
+                MetricsConfig::default(),
+                |_| {},
+            )
+            .unwrap();
+            assert_eq!(short.end, EndReason::EarlyStopped);
+            assert_eq!(short.primitive_steps, (prims.len() / 2) as u32);
+            assert_eq!(short.metrics.success, 0.0);
+            let rnd = run_episode(
+                w,
+                e,
+                g,
+                &mut RandomDriver::new(1, 3),
+                120,
+                &cam,
+                &cfg.motion,
+                MetricsConfig::default(),
+                |_| {},
+            )
+            .unwrap();
+            assert!(rnd.primitive_steps <= 120);
+        }
+        assert_eq!(step_budget(45, 2.0, 120), 90);
+        assert_eq!(step_budget(80, 2.0, 120), 120);
+    }
+}
