@@ -1,0 +1,259 @@
+//! The learner's task scheduler: hands tasks to connected actors (a few queued per actor so
+//! their preloaders can look ahead), tracks what is in flight where, re-issues an actor's
+//! in-flight tasks when it restarts (a new hello with another pid) or falls silent (no heartbeat
+//! within the timeout), and counts every task's episode end exactly once.
+//!
+//! Pure bookkeeping: the caller moves messages between it and the transport.
+
+use std::collections::{BTreeMap, VecDeque};
+use std::time::{Duration, Instant};
+
+use shm_schema::{EpisodeEnd, TaskAssignment};
+
+/// What the scheduler knows of one actor.
+#[derive(Clone, Debug)]
+struct ActorSlot {
+    pid: u32,
+    last_seen: Instant,
+    alive: bool,
+}
+
+/// Why an episode end was not counted.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Ignored {
+    /// The task had already finished (a re-issued duplicate, or a late report).
+    Duplicate,
+    /// No such task was ever issued.
+    Unknown,
+}
+
+/// Counters for logs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct SchedulerStats {
+    /// Tasks sent to actors, re-issues included.
+    pub sent: u64,
+    /// Tasks put back in the queue because their actor restarted or went silent.
+    pub reissued: u64,
+    /// Episode ends not counted (duplicates, unknown tasks).
+    pub ignored: u64,
+    /// Actor restarts seen (a hello from a known actor id with a new pid).
+    pub restarts: u64,
+}
+
+/// Task bookkeeping for one batch of work.
+pub struct Scheduler {
+    per_actor: usize,
+    heartbeat_timeout: Duration,
+    queue: VecDeque<TaskAssignment>,
+    in_flight: BTreeMap<u64, (u32, TaskAssignment)>,
+    done: BTreeMap<u64, EpisodeEnd>,
+    actors: BTreeMap<u32, ActorSlot>,
+    total: usize,
+    stats: SchedulerStats,
+}
+
+impl Scheduler {
+    /// A scheduler keeping up to `per_actor` tasks queued at each actor, declaring an actor
+    /// dead after `heartbeat_timeout` of silence.
+    pub fn new(per_actor: usize, heartbeat_timeout: Duration) -> Self {
+        Self {
+            per_actor: per_actor.max(1),
+            heartbeat_timeout,
+            queue: VecDeque::new(),
+            in_flight: BTreeMap::new(),
+            done: BTreeMap::new(),
+            actors: BTreeMap::new(),
+            total: 0,
+            stats: SchedulerStats::default(),
+        }
+    }
+
+    /// Adds tasks to run (task ids must be unique).
+    pub fn submit(&mut self, tasks: impl IntoIterator<Item = TaskAssignment>) {
+        for t in tasks {
+            self.queue.push_back(t);
+            self.total += 1;
+        }
+    }
+
+    /// An actor said hello. A known actor id with a new pid has restarted: its in-flight tasks
+    /// go back to the front of the queue.
+    pub fn on_hello(&mut self, actor: u32, pid: u32, now: Instant) {
+        let restarted = self.actors.get(&actor).is_some_and(|a| a.pid != pid);
+        let revived = self.actors.get(&actor).is_some_and(|a| !a.alive);
+        self.actors.insert(actor, ActorSlot { pid, last_seen: now, alive: true });
+        if restarted {
+            self.stats.restarts += 1;
+        }
+        if restarted || revived {
+            self.requeue_actor(actor);
+        }
+    }
+
+    /// An actor is alive.
+    pub fn on_heartbeat(&mut self, actor: u32, now: Instant) {
+        if let Some(a) = self.actors.get_mut(&actor) {
+            a.last_seen = now;
+        }
+    }
+
+    /// Marks actors silent for longer than the timeout as dead and re-queues their tasks;
+    /// returns the actors declared dead now.
+    pub fn check_timeouts(&mut self, now: Instant) -> Vec<u32> {
+        let dead: Vec<u32> = self
+            .actors
+            .iter()
+            .filter(|(_, a)| a.alive && now.duration_since(a.last_seen) > self.heartbeat_timeout)
+            .map(|(&id, _)| id)
+            .collect();
+        for &id in &dead {
+            if let Some(a) = self.actors.get_mut(&id) {
+                a.alive = false;
+            }
+            self.requeue_actor(id);
+        }
+        dead
+    }
+
+    fn requeue_actor(&mut self, actor: u32) {
+        let ids: Vec<u64> = self.in_flight.iter().filter(|(_, (a, _))| *a == actor).map(|(&id, _)| id).collect();
+        // Re-issue in the original order, ahead of untouched work.
+        for id in ids.into_iter().rev() {
+            if let Some((_, task)) = self.in_flight.remove(&id) {
+                self.queue.push_front(task);
+                self.stats.reissued += 1;
+            }
+        }
+    }
+
+    /// Hands queued tasks to live actors with room, through `send(actor, task)`; a task whose
+    /// send fails stays queued. Returns how many were sent.
+    pub fn dispatch<E>(&mut self, mut send: impl FnMut(u32, &TaskAssignment) -> Result<(), E>) -> usize {
+        let mut sent = 0;
+        let live: Vec<u32> = self.actors.iter().filter(|(_, a)| a.alive).map(|(&id, _)| id).collect();
+        'outer: loop {
+            let mut progressed = false;
+            for &actor in &live {
+                let load = self.in_flight.values().filter(|(a, _)| *a == actor).count();
+                if load >= self.per_actor {
+                    continue;
+                }
+                let Some(task) = self.queue.pop_front() else { break 'outer };
+                if send(actor, &task).is_err() {
+                    self.queue.push_front(task);
+                    continue;
+                }
+                self.in_flight.insert(task.task_id, (actor, task));
+                self.stats.sent += 1;
+                sent += 1;
+                progressed = true;
+            }
+            if !progressed {
+                break;
+            }
+        }
+        sent
+    }
+
+    /// Counts an episode end, once per task.
+    pub fn on_episode_end(&mut self, end: &EpisodeEnd) -> Result<(), Ignored> {
+        if self.done.contains_key(&end.task_id) {
+            self.stats.ignored += 1;
+            return Err(Ignored::Duplicate);
+        }
+        let known = self.in_flight.remove(&end.task_id).is_some() || self.queue.iter().any(|t| t.task_id == end.task_id);
+        if !known {
+            self.stats.ignored += 1;
+            return Err(Ignored::Unknown);
+        }
+        // A report for a task that had been re-queued still counts; drop the queued copy.
+        self.queue.retain(|t| t.task_id != end.task_id);
+        self.done.insert(end.task_id, *end);
+        Ok(())
+    }
+
+    /// Whether every submitted task has finished.
+    pub fn finished(&self) -> bool {
+        self.done.len() == self.total
+    }
+
+    /// Finished episodes by task id.
+    pub fn results(&self) -> &BTreeMap<u64, EpisodeEnd> {
+        &self.done
+    }
+
+    /// Tasks not yet finished.
+    pub fn remaining(&self) -> usize {
+        self.total - self.done.len()
+    }
+
+    /// Actors currently believed alive.
+    pub fn live_actors(&self) -> usize {
+        self.actors.values().filter(|a| a.alive).count()
+    }
+
+    /// Counters.
+    pub fn stats(&self) -> SchedulerStats {
+        self.stats
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn task(id: u64) -> TaskAssignment {
+        TaskAssignment { task_id: id, ..Default::default() }
+    }
+
+    fn end(id: u64) -> EpisodeEnd {
+        EpisodeEnd { task_id: id, ..Default::default() }
+    }
+
+    #[test]
+    fn restart_reissues_in_flight_tasks_and_counts_each_once() {
+        let t0 = Instant::now();
+        let mut s = Scheduler::new(2, Duration::from_secs(5));
+        s.submit((1..=6).map(task));
+        s.on_hello(0, 100, t0);
+        s.on_hello(1, 200, t0);
+        let mut sent = Vec::new();
+        assert_eq!(s.dispatch(|a, t| -> Result<(), ()> { sent.push((a, t.task_id)); Ok(()) }), 4);
+        assert_eq!(sent, vec![(0, 1), (1, 2), (0, 3), (1, 4)]);
+        s.on_episode_end(&end(1)).unwrap();
+        // Actor 1 crashes and comes back with a new pid: tasks 2 and 4 are re-issued first.
+        s.on_hello(1, 201, t0);
+        assert_eq!(s.stats().restarts, 1);
+        let mut again = Vec::new();
+        s.dispatch(|a, t| -> Result<(), ()> { again.push((a, t.task_id)); Ok(()) });
+        assert_eq!(again, vec![(0, 2), (1, 4), (1, 5)]);
+        // A late report of task 2 from before the crash counts; the re-run's report does not.
+        s.on_episode_end(&end(2)).unwrap();
+        assert_eq!(s.on_episode_end(&end(2)), Err(Ignored::Duplicate));
+        assert_eq!(s.on_episode_end(&end(99)), Err(Ignored::Unknown));
+        for id in [3, 4, 5] {
+            s.on_episode_end(&end(id)).unwrap();
+        }
+        s.dispatch(|_, _| -> Result<(), ()> { Ok(()) });
+        s.on_episode_end(&end(6)).unwrap();
+        assert!(s.finished());
+        assert_eq!(s.results().len(), 6);
+    }
+
+    #[test]
+    fn silent_actor_is_declared_dead_and_failed_sends_stay_queued() {
+        let t0 = Instant::now();
+        let mut s = Scheduler::new(1, Duration::from_millis(100));
+        s.submit((1..=2).map(task));
+        s.on_hello(0, 1, t0);
+        s.on_hello(1, 2, t0);
+        s.dispatch(|a, _| if a == 1 { Err(()) } else { Ok(()) });
+        assert_eq!(s.stats().sent, 1);
+        s.on_heartbeat(1, t0 + Duration::from_millis(150));
+        assert_eq!(s.check_timeouts(t0 + Duration::from_millis(200)), vec![0]);
+        assert_eq!(s.live_actors(), 1);
+        let mut got = Vec::new();
+        s.dispatch(|a, t| -> Result<(), ()> { got.push((a, t.task_id)); Ok(()) });
+        assert_eq!(got, vec![(1, 1)], "task 1 moved to the live actor");
+    }
+}
