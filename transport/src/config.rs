@@ -1,0 +1,109 @@
+//! Transport configuration.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use shm_schema::validate_run_id;
+
+use crate::TransportError;
+
+/// Which implementation carries the messages.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum TransportKind {
+    /// Zero-copy shared memory.
+    Iceoryx2,
+    /// HTTP/JSON with base64 PNG frames (the paper's baseline).
+    Http,
+}
+
+/// Everything both sides must agree on. Learner and actors of one run use the same values.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TransportConfig {
+    /// Which implementation. Default: iceoryx2.
+    pub kind: TransportKind,
+    /// Run id; service names are `activevln/<run_id>/…`.
+    pub run_id: String,
+    /// iceoryx2 file prefix (isolates runs and test suites). Default: `avln_`.
+    pub iox_prefix: String,
+    /// iceoryx2 root directory for service and node files. Default: `/tmp/iceoryx2/activevln/`.
+    pub iox_root: PathBuf,
+    /// Most actors in the run; actor ids are `0..max_actors`. Default: 8.
+    pub max_actors: usize,
+    /// Largest frame of a turn record in bytes. Default: 128 × 128 × 3.
+    pub max_frame_bytes: usize,
+    /// Largest policy snapshot in bytes. Default: 16 MiB.
+    pub max_snapshot_bytes: usize,
+    /// Turn records / episode ends the learner's queue holds per actor before senders wait.
+    /// Default: 128.
+    pub queue_depth: usize,
+    /// How long a send waits for a full queue before failing with
+    /// [`TransportError::Backpressure`]. Default: 2 s.
+    pub send_timeout: Duration,
+    /// HTTP: the learner binds this address, actors connect to it. Default: `127.0.0.1:0`
+    /// (a free port; the learner's [`crate::LearnerEndpoint::actor_config`] has the real one).
+    pub http_addr: String,
+}
+
+impl TransportConfig {
+    /// Defaults for `run_id` with the given kind.
+    pub fn new(kind: TransportKind, run_id: &str) -> Self {
+        Self {
+            kind,
+            run_id: run_id.to_owned(),
+            iox_prefix: "avln_".to_owned(),
+            iox_root: PathBuf::from("/tmp/iceoryx2/activevln/"),
+            max_actors: 8,
+            max_frame_bytes: 128 * 128 * 3,
+            max_snapshot_bytes: 16 << 20,
+            queue_depth: 128,
+            send_timeout: Duration::from_secs(2),
+            http_addr: "127.0.0.1:0".to_owned(),
+        }
+    }
+
+    /// Checks every field, reporting all problems at once.
+    pub fn validate(&self) -> Result<(), TransportError> {
+        let mut problems = Vec::new();
+        if let Err(e) = validate_run_id(&self.run_id) {
+            problems.push(e.to_string());
+        }
+        if self.iox_prefix.is_empty()
+            || self.iox_prefix.len() > 32
+            || !self
+                .iox_prefix
+                .bytes()
+                .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
+        {
+            problems.push(format!(
+                "iox_prefix {:?} must be 1 to 32 bytes of [A-Za-z0-9_-]",
+                self.iox_prefix
+            ));
+        }
+        if !self.iox_root.is_absolute() {
+            problems.push(format!(
+                "iox_root {} must be absolute",
+                self.iox_root.display()
+            ));
+        }
+        if self.max_actors == 0 || self.max_actors > 1024 {
+            problems.push(format!(
+                "max_actors {} must be in 1..=1024",
+                self.max_actors
+            ));
+        }
+        if self.max_frame_bytes == 0 {
+            problems.push("max_frame_bytes must be positive".to_owned());
+        }
+        if self.max_snapshot_bytes == 0 {
+            problems.push("max_snapshot_bytes must be positive".to_owned());
+        }
+        if self.queue_depth == 0 {
+            problems.push("queue_depth must be positive".to_owned());
+        }
+        if problems.is_empty() {
+            Ok(())
+        } else {
+            Err(TransportError::Config(problems.join("; ")))
+        }
+    }
+}

@@ -1,0 +1,602 @@
+//! The HTTP/JSON baseline (the ActiveVLN paper's design): the learner runs a `tiny_http` server,
+//! actors talk to it with `ureq` over keep-alive connections. Frames travel as base64 PNG inside
+//! JSON (PNG at the `image` crate's fast compression); snapshots as a raw octet-stream body with
+//! the header in `x-` headers. Worker threads on the learner decode requests in parallel.
+//!
+//! Routes: `GET/POST /hello`, `GET /tasks/<actor>?wait_ms=N` (long poll), `POST /turns`,
+//! `POST /episode-ends`, `POST /heartbeat`, `GET /policy?after=V`, `GET /control?after=SEQ`.
+
+use std::collections::{HashMap, VecDeque};
+use std::io::{Cursor, Read};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use base64::Engine;
+use base64::engine::general_purpose::STANDARD as B64;
+use image::codecs::png::{PngDecoder, PngEncoder};
+use image::{ExtendedColorType, ImageDecoder, ImageEncoder};
+use serde::{Deserialize, Serialize};
+use shm_schema::{
+    Control, ControlCommand, EpisodeEnd, Heartbeat, Hello, PolicySnapshotHeader, Role,
+    TaskAssignment, TurnRecordHeader, check_hello,
+};
+
+use crate::{
+    ActorEndpoint, LearnerEndpoint, LearnerEvent, OwnedLearnerEvent, PolicySnapshot,
+    TransportConfig, TransportError, TransportKind, TurnRef,
+};
+
+/// Longest a task long-poll is held on the server.
+const MAX_LONG_POLL: Duration = Duration::from_secs(5);
+
+#[derive(Serialize, Deserialize)]
+struct TurnJson {
+    header: TurnRecordHeader,
+    png_b64: String,
+}
+
+fn color_type(channels: u32) -> Result<ExtendedColorType, TransportError> {
+    match channels {
+        1 => Ok(ExtendedColorType::L8),
+        3 => Ok(ExtendedColorType::Rgb8),
+        4 => Ok(ExtendedColorType::Rgba8),
+        c => Err(TransportError::Protocol(format!(
+            "cannot PNG-encode {c} channels"
+        ))),
+    }
+}
+
+/// PNG-encodes then base64-encodes a frame.
+fn encode_frame(h: &TurnRecordHeader, frame: &[u8]) -> Result<String, TransportError> {
+    let mut png = Vec::with_capacity(frame.len() / 2);
+    PngEncoder::new(&mut png)
+        .write_image(
+            frame,
+            h.frame_width,
+            h.frame_height,
+            color_type(h.frame_channels)?,
+        )
+        .map_err(|e| TransportError::Protocol(format!("png encode: {e}")))?;
+    Ok(B64.encode(png))
+}
+
+fn decode_frame(h: &TurnRecordHeader, b64: &str) -> Result<Vec<u8>, TransportError> {
+    let png = B64
+        .decode(b64)
+        .map_err(|e| TransportError::Protocol(format!("base64: {e}")))?;
+    let dec = PngDecoder::new(Cursor::new(png))
+        .map_err(|e| TransportError::Protocol(format!("png decode: {e}")))?;
+    let (w, hgt) = dec.dimensions();
+    if (w, hgt) != (h.frame_width, h.frame_height) {
+        return Err(TransportError::Protocol(format!(
+            "png is {w}x{hgt}, header says {}x{}",
+            h.frame_width, h.frame_height
+        )));
+    }
+    let mut out = vec![0; dec.total_bytes() as usize];
+    dec.read_image(&mut out)
+        .map_err(|e| TransportError::Protocol(format!("png decode: {e}")))?;
+    h.check_frame(&out)?;
+    Ok(out)
+}
+
+#[derive(Default)]
+struct State {
+    tasks: HashMap<u32, VecDeque<TaskAssignment>>,
+    policy: Option<(PolicySnapshotHeader, Arc<Vec<u8>>)>,
+    controls: Vec<Control>,
+    events: VecDeque<OwnedLearnerEvent>,
+}
+
+struct Shared {
+    state: Mutex<State>,
+    tasks_cv: Condvar,
+    events_cv: Condvar,
+    hello: Hello,
+    max_frame_bytes: usize,
+    stop: AtomicBool,
+}
+
+impl Shared {
+    fn lock(&self) -> MutexGuard<'_, State> {
+        self.state.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    fn push_event(&self, e: OwnedLearnerEvent) {
+        self.lock().events.push_back(e);
+        self.events_cv.notify_all();
+    }
+}
+
+type Reply = tiny_http::Response<Cursor<Vec<u8>>>;
+
+fn text(code: u16, body: &str) -> Reply {
+    tiny_http::Response::from_string(body).with_status_code(code)
+}
+
+fn json<T: Serialize>(v: &T) -> Reply {
+    let body = serde_json::to_vec(v).unwrap_or_default();
+    tiny_http::Response::from_data(body).with_header(
+        tiny_http::Header::from_bytes(&b"Content-Type"[..], &b"application/json"[..])
+            .unwrap_or_else(|_| unreachable_header()),
+    )
+}
+
+fn unreachable_header() -> tiny_http::Header {
+    // Only reached if a constant header fails to parse, which it does not.
+    tiny_http::Header::from_bytes(&b"X-Invalid"[..], &b"1"[..]).unwrap_or_else(|_| {
+        panic!("constant header must parse");
+    })
+}
+
+fn header(name: &str, v: u64) -> tiny_http::Header {
+    tiny_http::Header::from_bytes(name.as_bytes(), v.to_string().as_bytes())
+        .unwrap_or_else(|_| unreachable_header())
+}
+
+fn query_u64(url: &str, key: &str) -> Option<u64> {
+    let q = url.split_once('?')?.1;
+    q.split('&').find_map(|kv| {
+        let (k, v) = kv.split_once('=')?;
+        (k == key).then(|| v.parse().ok()).flatten()
+    })
+}
+
+fn body_json<T: for<'de> Deserialize<'de>>(req: &mut tiny_http::Request) -> Result<T, Reply> {
+    let mut buf = Vec::new();
+    req.as_reader()
+        .read_to_end(&mut buf)
+        .map_err(|e| text(400, &e.to_string()))?;
+    serde_json::from_slice(&buf).map_err(|e| text(400, &format!("bad json: {e}")))
+}
+
+fn handle(sh: &Shared, mut req: tiny_http::Request) {
+    let url = req.url().to_owned();
+    let path = url.split('?').next().unwrap_or("").to_owned();
+    let method = req.method().clone();
+    use tiny_http::Method::{Get, Post};
+    let reply: Reply = match (&method, path.as_str()) {
+        (Get, "/hello") => json(&sh.hello),
+        (Post, "/hello") => match body_json::<Hello>(&mut req) {
+            Ok(hello) => match check_hello(&sh.hello, &hello) {
+                Ok(()) => {
+                    sh.push_event(OwnedLearnerEvent::Hello(hello));
+                    text(200, "ok")
+                }
+                Err(error) => {
+                    let msg = error.to_string();
+                    sh.push_event(OwnedLearnerEvent::HelloRefused { hello, error });
+                    text(409, &msg)
+                }
+            },
+            Err(r) => r,
+        },
+        (Post, "/turns") => match body_json::<TurnJson>(&mut req) {
+            Ok(t) if t.header.frame_len() > sh.max_frame_bytes => text(413, "frame too large"),
+            Ok(t) => match decode_frame(&t.header, &t.png_b64) {
+                Ok(frame) => {
+                    sh.push_event(OwnedLearnerEvent::Turn {
+                        header: t.header,
+                        frame,
+                    });
+                    text(200, "ok")
+                }
+                Err(e) => text(400, &e.to_string()),
+            },
+            Err(r) => r,
+        },
+        (Post, "/episode-ends") => match body_json::<EpisodeEnd>(&mut req) {
+            Ok(e) => {
+                sh.push_event(OwnedLearnerEvent::EpisodeEnd(e));
+                text(200, "ok")
+            }
+            Err(r) => r,
+        },
+        (Post, "/heartbeat") => match body_json::<Heartbeat>(&mut req) {
+            Ok(h) => {
+                sh.push_event(OwnedLearnerEvent::Heartbeat(h));
+                text(200, "ok")
+            }
+            Err(r) => r,
+        },
+        (Get, p) if p.starts_with("/tasks/") => match p["/tasks/".len()..].parse::<u32>() {
+            Ok(actor) => {
+                let wait = Duration::from_millis(query_u64(&url, "wait_ms").unwrap_or(0))
+                    .min(MAX_LONG_POLL);
+                let deadline = Instant::now() + wait;
+                let mut st = sh.lock();
+                loop {
+                    if let Some(t) = st.tasks.get_mut(&actor).and_then(|q| q.pop_front()) {
+                        break json(&t);
+                    }
+                    let left = deadline.saturating_duration_since(Instant::now());
+                    if left.is_zero() || sh.stop.load(Ordering::Relaxed) {
+                        break text(204, "");
+                    }
+                    st = sh
+                        .tasks_cv
+                        .wait_timeout(st, left)
+                        .unwrap_or_else(|p| p.into_inner())
+                        .0;
+                }
+            }
+            Err(_) => text(400, "bad actor id"),
+        },
+        (Get, "/policy") => {
+            let after = query_u64(&url, "after");
+            let snap = sh.lock().policy.clone();
+            match snap {
+                Some((h, bytes)) if after.is_none_or(|a| h.version > a) => {
+                    tiny_http::Response::from_data(bytes.as_ref().clone())
+                        .with_header(header("x-version", h.version))
+                        .with_header(header("x-byte-len", h.byte_len))
+                        .with_header(header("x-checksum", h.checksum))
+                        .with_header(header("x-shape-hash", h.model_shape_hash))
+                }
+                _ => text(204, ""),
+            }
+        }
+        (Get, "/control") => {
+            let after = query_u64(&url, "after").unwrap_or(0);
+            let list: Vec<Control> = sh
+                .lock()
+                .controls
+                .iter()
+                .filter(|c| c.seq > after)
+                .copied()
+                .collect();
+            json(&list)
+        }
+        _ => text(404, "no such route"),
+    };
+    // A client that went away is not the server's problem.
+    let _ = req.respond(reply);
+}
+
+/// The learner's HTTP endpoint: a server and its worker threads.
+pub(crate) struct HttpLearner {
+    cfg: TransportConfig,
+    shared: Arc<Shared>,
+    server: Arc<tiny_http::Server>,
+    workers: Vec<JoinHandle<()>>,
+    control_seq: u64,
+}
+
+impl HttpLearner {
+    pub(crate) fn new(cfg: &TransportConfig) -> Result<Self, TransportError> {
+        let server = tiny_http::Server::http(&cfg.http_addr).map_err(|e| TransportError::Http {
+            op: "bind",
+            detail: format!("{}: {e}", cfg.http_addr),
+        })?;
+        let addr = server
+            .server_addr()
+            .to_ip()
+            .ok_or_else(|| TransportError::Config("http server is not on an IP socket".into()))?;
+        let mut cfg = cfg.clone();
+        cfg.http_addr = addr.to_string();
+        let server = Arc::new(server);
+        let shared = Arc::new(Shared {
+            state: Mutex::new(State::default()),
+            tasks_cv: Condvar::new(),
+            events_cv: Condvar::new(),
+            hello: Hello::new(Role::Learner, 0, std::process::id()),
+            max_frame_bytes: cfg.max_frame_bytes,
+            stop: AtomicBool::new(false),
+        });
+        // Long polls hold a worker each, so there is one per actor plus some for the rest.
+        let n_workers = cfg.max_actors + 4;
+        let workers = (0..n_workers)
+            .map(|_| {
+                let (server, shared) = (server.clone(), shared.clone());
+                std::thread::spawn(move || {
+                    while !shared.stop.load(Ordering::Relaxed) {
+                        match server.recv_timeout(Duration::from_millis(100)) {
+                            Ok(Some(req)) => handle(&shared, req),
+                            Ok(None) => {}
+                            Err(_) => break,
+                        }
+                    }
+                })
+            })
+            .collect();
+        Ok(Self {
+            cfg,
+            shared,
+            server,
+            workers,
+            control_seq: 0,
+        })
+    }
+}
+
+impl Drop for HttpLearner {
+    fn drop(&mut self) {
+        self.shared.stop.store(true, Ordering::Relaxed);
+        self.shared.tasks_cv.notify_all();
+        self.server.unblock();
+        for w in self.workers.drain(..) {
+            let _ = w.join();
+        }
+    }
+}
+
+impl LearnerEndpoint for HttpLearner {
+    fn kind(&self) -> TransportKind {
+        TransportKind::Http
+    }
+
+    fn actor_config(&self) -> TransportConfig {
+        self.cfg.clone()
+    }
+
+    fn send_task(&mut self, actor_id: u32, task: &TaskAssignment) -> Result<(), TransportError> {
+        self.shared
+            .lock()
+            .tasks
+            .entry(actor_id)
+            .or_default()
+            .push_back(*task);
+        self.shared.tasks_cv.notify_all();
+        Ok(())
+    }
+
+    fn publish_policy_raw(
+        &mut self,
+        header: &PolicySnapshotHeader,
+        bytes: &[u8],
+    ) -> Result<(), TransportError> {
+        if bytes.len() > self.cfg.max_snapshot_bytes {
+            return Err(TransportError::TooLarge {
+                what: "policy snapshot",
+                len: bytes.len(),
+                max: self.cfg.max_snapshot_bytes,
+            });
+        }
+        let bytes = Arc::new(bytes.to_vec());
+        self.shared.lock().policy = Some((*header, bytes));
+        Ok(())
+    }
+
+    fn publish_control(&mut self, command: ControlCommand) -> Result<Control, TransportError> {
+        self.control_seq += 1;
+        let c = Control::new(self.control_seq, command);
+        self.shared.lock().controls.push(c);
+        Ok(c)
+    }
+
+    fn poll(
+        &mut self,
+        on_event: &mut dyn FnMut(LearnerEvent<'_>),
+    ) -> Result<usize, TransportError> {
+        let events = std::mem::take(&mut self.shared.lock().events);
+        let n = events.len();
+        for e in events {
+            match e {
+                OwnedLearnerEvent::Hello(h) => on_event(LearnerEvent::Hello(h)),
+                OwnedLearnerEvent::HelloRefused { hello, error } => {
+                    on_event(LearnerEvent::HelloRefused { hello, error })
+                }
+                OwnedLearnerEvent::Turn { header, frame } => {
+                    on_event(LearnerEvent::Turn(TurnRef {
+                        header: &header,
+                        frame: &frame,
+                    }))
+                }
+                OwnedLearnerEvent::EpisodeEnd(e) => on_event(LearnerEvent::EpisodeEnd(e)),
+                OwnedLearnerEvent::Heartbeat(h) => on_event(LearnerEvent::Heartbeat(h)),
+            }
+        }
+        Ok(n)
+    }
+
+    fn wait(&mut self, timeout: Duration) -> Result<bool, TransportError> {
+        let st = self.shared.lock();
+        let (st, _) = self
+            .shared
+            .events_cv
+            .wait_timeout_while(st, timeout, |s| s.events.is_empty())
+            .unwrap_or_else(|p| p.into_inner());
+        Ok(!st.events.is_empty())
+    }
+}
+
+/// An actor's HTTP endpoint: a keep-alive client.
+pub(crate) struct HttpActor {
+    actor_id: u32,
+    base: String,
+    agent: ureq::Agent,
+    max_frame_bytes: usize,
+    last_policy: Option<u64>,
+    last_control: u64,
+    controls: VecDeque<Control>,
+}
+
+fn http_err(op: &'static str) -> impl FnOnce(ureq::Error) -> TransportError {
+    move |e| match e {
+        ureq::Error::Status(code, resp) => TransportError::Http {
+            op,
+            detail: format!("status {code}: {}", resp.into_string().unwrap_or_default()),
+        },
+        other => TransportError::Http {
+            op,
+            detail: other.to_string(),
+        },
+    }
+}
+
+fn io_err(op: &'static str) -> impl FnOnce(std::io::Error) -> TransportError {
+    move |e| TransportError::Http {
+        op,
+        detail: e.to_string(),
+    }
+}
+
+impl HttpActor {
+    pub(crate) fn new(cfg: &TransportConfig, actor_id: u32) -> Result<Self, TransportError> {
+        let agent = ureq::AgentBuilder::new()
+            .timeout_connect(Duration::from_secs(5))
+            .timeout(MAX_LONG_POLL + Duration::from_secs(30))
+            .build();
+        let mut me = Self {
+            actor_id,
+            base: format!("http://{}", cfg.http_addr),
+            agent,
+            max_frame_bytes: cfg.max_frame_bytes,
+            last_policy: None,
+            last_control: 0,
+            controls: VecDeque::new(),
+        };
+        let hello = Hello::new(Role::Actor, actor_id, std::process::id());
+        let learner: Hello = me
+            .agent
+            .get(&format!("{}/hello", me.base))
+            .call()
+            .map_err(http_err("get hello"))?
+            .into_json()
+            .map_err(io_err("get hello"))?;
+        check_hello(&hello, &learner)?;
+        me.send_hello(&hello)?;
+        Ok(me)
+    }
+
+    fn post<T: Serialize>(&self, route: &str, v: &T) -> Result<(), TransportError> {
+        self.agent
+            .post(&format!("{}{route}", self.base))
+            .send_json(v)
+            .map_err(http_err("post"))?;
+        Ok(())
+    }
+
+    fn get_task(&self, wait: Duration) -> Result<Option<TaskAssignment>, TransportError> {
+        let resp = self
+            .agent
+            .get(&format!("{}/tasks/{}", self.base, self.actor_id))
+            .query("wait_ms", &wait.as_millis().to_string())
+            .call()
+            .map_err(http_err("get task"))?;
+        if resp.status() == 204 {
+            return Ok(None);
+        }
+        Ok(Some(resp.into_json().map_err(io_err("get task"))?))
+    }
+}
+
+impl ActorEndpoint for HttpActor {
+    fn actor_id(&self) -> u32 {
+        self.actor_id
+    }
+
+    fn send_hello(&mut self, hello: &Hello) -> Result<(), TransportError> {
+        match self
+            .agent
+            .post(&format!("{}/hello", self.base))
+            .send_json(hello)
+        {
+            Ok(_) => Ok(()),
+            // The learner refused our schema; reproduce its check locally for a typed error.
+            Err(ureq::Error::Status(409, resp)) => {
+                let learner = Hello::new(Role::Learner, 0, 0);
+                match check_hello(&learner, hello) {
+                    Err(e) => Err(e.into()),
+                    Ok(()) => Err(TransportError::Protocol(
+                        resp.into_string().unwrap_or_default(),
+                    )),
+                }
+            }
+            Err(e) => Err(http_err("post hello")(e)),
+        }
+    }
+
+    fn try_recv_task(&mut self) -> Result<Option<TaskAssignment>, TransportError> {
+        self.get_task(Duration::ZERO)
+    }
+
+    fn recv_task(&mut self, timeout: Duration) -> Result<Option<TaskAssignment>, TransportError> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            if let Some(t) = self.get_task(left.min(MAX_LONG_POLL))? {
+                return Ok(Some(t));
+            }
+            if Instant::now() >= deadline {
+                return Ok(None);
+            }
+        }
+    }
+
+    fn latest_policy(&mut self) -> Result<Option<PolicySnapshot>, TransportError> {
+        let mut req = self.agent.get(&format!("{}/policy", self.base));
+        if let Some(v) = self.last_policy {
+            req = req.query("after", &v.to_string());
+        }
+        let resp = req.call().map_err(http_err("get policy"))?;
+        if resp.status() == 204 {
+            return Ok(None);
+        }
+        let num = |name: &str| -> Result<u64, TransportError> {
+            resp.header(name)
+                .and_then(|v| v.parse().ok())
+                .ok_or_else(|| TransportError::Protocol(format!("policy reply lacks {name}")))
+        };
+        let header = PolicySnapshotHeader {
+            version: num("x-version")?,
+            byte_len: num("x-byte-len")?,
+            checksum: num("x-checksum")?,
+            model_shape_hash: num("x-shape-hash")?,
+        };
+        let mut bytes = Vec::with_capacity(header.byte_len as usize);
+        resp.into_reader()
+            .read_to_end(&mut bytes)
+            .map_err(io_err("get policy"))?;
+        self.last_policy = Some(header.version);
+        header.verify(&bytes)?;
+        Ok(Some(PolicySnapshot { header, bytes }))
+    }
+
+    fn try_recv_control(&mut self) -> Result<Option<Control>, TransportError> {
+        if self.controls.is_empty() {
+            let list: Vec<Control> = self
+                .agent
+                .get(&format!("{}/control", self.base))
+                .query("after", &self.last_control.to_string())
+                .call()
+                .map_err(http_err("get control"))?
+                .into_json()
+                .map_err(io_err("get control"))?;
+            if let Some(last) = list.last() {
+                self.last_control = last.seq;
+            }
+            self.controls.extend(list);
+        }
+        Ok(self.controls.pop_front())
+    }
+
+    fn send_turn(&mut self, header: &TurnRecordHeader, frame: &[u8]) -> Result<(), TransportError> {
+        header.check_frame(frame)?;
+        if frame.len() > self.max_frame_bytes {
+            return Err(TransportError::TooLarge {
+                what: "frame",
+                len: frame.len(),
+                max: self.max_frame_bytes,
+            });
+        }
+        let png_b64 = encode_frame(header, frame)?;
+        self.post(
+            "/turns",
+            &TurnJson {
+                header: *header,
+                png_b64,
+            },
+        )
+    }
+
+    fn send_episode_end(&mut self, end: &EpisodeEnd) -> Result<(), TransportError> {
+        self.post("/episode-ends", end)
+    }
+
+    fn send_heartbeat(&mut self, heartbeat: &Heartbeat) -> Result<(), TransportError> {
+        self.post("/heartbeat", heartbeat)
+    }
+}

@@ -1,0 +1,703 @@
+//! The iceoryx2 transport: one `ipc` publish-subscribe service per stream, each paired with an
+//! event service of the same name that the sender notifies after every send.
+//!
+//! Sizing: every service allows `max_actors + 4` nodes; actor → learner streams allow
+//! `max_actors` publishers. Tasks go to a per-actor service so each reaches one actor only.
+//! Snapshots and the learner's hello keep a history of 1 so late joiners get the newest; the
+//! learner's `poll` calls `update_connections` so that history reaches them. Senders that could
+//! block use `RetryUntilDelivered` with a handler that gives up after `send_timeout`, so a
+//! crashed receiver can never block a sender forever.
+
+use std::collections::HashMap;
+use std::time::{Duration, Instant};
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::port::{BackpressureAction, BackpressureInfo};
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+use shm_schema::{
+    Control, ControlCommand, EpisodeEnd, Heartbeat, Hello, PolicySnapshotHeader, Role,
+    ServiceNames, TaskAssignment, TurnRecordHeader, check_hello,
+};
+
+use crate::error::iox_err;
+use crate::{
+    ActorEndpoint, LearnerEndpoint, LearnerEvent, PolicySnapshot, TransportConfig, TransportError,
+    TransportKind, TurnRef,
+};
+
+type Ipc = ipc::Service;
+
+/// The learner's sending side of one actor's task service.
+type TaskPort = (Publisher<Ipc, TaskAssignment, ()>, Notifier<Ipc>);
+
+/// What [`cleanup_stale`] did.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct CleanupReport {
+    /// Dead nodes whose resources were removed.
+    pub removed: usize,
+    /// Dead nodes whose removal failed (e.g. owned by another user).
+    pub failed: usize,
+}
+
+/// The iceoryx2 config isolated by `cfg.iox_prefix` and `cfg.iox_root`.
+fn iox_config(cfg: &TransportConfig) -> Result<Config, TransportError> {
+    set_log_level_from_env_or(LogLevel::Error);
+    let mut c = Config::global_config().clone();
+    c.global.prefix = FileName::new(cfg.iox_prefix.as_bytes()).map_err(iox_err("prefix"))?;
+    let mut root = cfg.iox_root.to_string_lossy().into_owned();
+    if !root.ends_with('/') {
+        root.push('/');
+    }
+    std::fs::create_dir_all(&root)
+        .map_err(|e| TransportError::Config(format!("cannot create iox_root {root}: {e}")))?;
+    c.global
+        .set_root_path(&Path::new(root.as_bytes()).map_err(iox_err("root path"))?);
+    Ok(c)
+}
+
+/// Removes the resources (shared memory, sockets, service entries) of dead nodes of this run's
+/// iceoryx2 config. Call it when a learner starts and after an actor crashed. A no-op for HTTP.
+pub fn cleanup_stale(cfg: &TransportConfig) -> Result<CleanupReport, TransportError> {
+    if cfg.kind != TransportKind::Iceoryx2 {
+        return Ok(CleanupReport::default());
+    }
+    let c = iox_config(cfg)?;
+    let mut report = CleanupReport::default();
+    Node::<Ipc>::list(&c, |state| {
+        if let NodeState::Dead(view) = state {
+            match view.try_remove_stale_resources() {
+                Ok(()) => report.removed += 1,
+                Err(_) => report.failed += 1,
+            }
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(iox_err("node list"))?;
+    Ok(report)
+}
+
+fn node(c: &Config, name: &str) -> Result<Node<Ipc>, TransportError> {
+    NodeBuilder::new()
+        .config(c)
+        .name(&NodeName::new(name).map_err(iox_err("node name"))?)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<Ipc>()
+        .map_err(iox_err("node create"))
+}
+
+fn sname(s: &str) -> Result<ServiceName, TransportError> {
+    ServiceName::new(s).map_err(iox_err("service name"))
+}
+
+/// The settings of every stream; both sides open with identical values.
+struct Sizes {
+    nodes: usize,
+    actors: usize,
+    queue: usize,
+}
+
+impl Sizes {
+    fn of(cfg: &TransportConfig) -> Self {
+        Self {
+            nodes: cfg.max_actors + 4,
+            actors: cfg.max_actors,
+            queue: cfg.queue_depth,
+        }
+    }
+}
+
+/// Actor → learner fixed-size stream (episode ends, heartbeats, hellos): lossless, bounded.
+fn up_service<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
+    node: &Node<Ipc>,
+    name: &str,
+    s: &Sizes,
+    lossy: bool,
+) -> Result<PubSubFactory<Ipc, T, ()>, TransportError> {
+    node.service_builder(&sname(name)?)
+        .publish_subscribe::<T>()
+        .max_publishers(s.actors)
+        .max_subscribers(2)
+        .max_nodes(s.nodes)
+        .subscriber_max_buffer_size(s.queue)
+        .subscriber_max_borrowed_samples(2)
+        .enable_safe_overflow(lossy)
+        .open_or_create()
+        .map_err(iox_err("open up-stream service"))
+}
+
+fn turn_service(
+    node: &Node<Ipc>,
+    name: &str,
+    s: &Sizes,
+) -> Result<PubSubFactory<Ipc, [u8], TurnRecordHeader>, TransportError> {
+    node.service_builder(&sname(name)?)
+        .publish_subscribe::<[u8]>()
+        .user_header::<TurnRecordHeader>()
+        .max_publishers(s.actors)
+        .max_subscribers(2)
+        .max_nodes(s.nodes)
+        .subscriber_max_buffer_size(s.queue)
+        .subscriber_max_borrowed_samples(2)
+        .enable_safe_overflow(false)
+        .open_or_create()
+        .map_err(iox_err("open turn service"))
+}
+
+fn task_service(
+    node: &Node<Ipc>,
+    name: &str,
+    s: &Sizes,
+) -> Result<PubSubFactory<Ipc, TaskAssignment, ()>, TransportError> {
+    node.service_builder(&sname(name)?)
+        .publish_subscribe::<TaskAssignment>()
+        .max_publishers(2)
+        .max_subscribers(2)
+        .max_nodes(4)
+        .subscriber_max_buffer_size(s.queue)
+        .enable_safe_overflow(false)
+        .open_or_create()
+        .map_err(iox_err("open task service"))
+}
+
+/// Learner → actors broadcast with a history: the newest `history` messages reach late joiners.
+fn down_service<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
+    node: &Node<Ipc>,
+    name: &str,
+    s: &Sizes,
+    history: usize,
+) -> Result<PubSubFactory<Ipc, T, ()>, TransportError> {
+    node.service_builder(&sname(name)?)
+        .publish_subscribe::<T>()
+        .max_publishers(1)
+        .max_subscribers(s.actors + 1)
+        .max_nodes(s.nodes)
+        .history_size(history)
+        .subscriber_max_buffer_size(history.max(16))
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(iox_err("open broadcast service"))
+}
+
+fn policy_service(
+    node: &Node<Ipc>,
+    name: &str,
+    s: &Sizes,
+) -> Result<PubSubFactory<Ipc, [u8], PolicySnapshotHeader>, TransportError> {
+    node.service_builder(&sname(name)?)
+        .publish_subscribe::<[u8]>()
+        .user_header::<PolicySnapshotHeader>()
+        .max_publishers(1)
+        .max_subscribers(s.actors + 1)
+        .max_nodes(s.nodes)
+        .history_size(1)
+        .subscriber_max_buffer_size(1)
+        .subscriber_max_borrowed_samples(1)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(iox_err("open policy service"))
+}
+
+fn event_service(
+    node: &Node<Ipc>,
+    name: &str,
+    s: &Sizes,
+) -> Result<iceoryx2::service::port_factory::event::PortFactory<Ipc>, TransportError> {
+    node.service_builder(&sname(name)?)
+        .event()
+        .max_notifiers(s.actors + 2)
+        .max_listeners(2)
+        .max_nodes(s.nodes)
+        .open_or_create()
+        .map_err(iox_err("open event service"))
+}
+
+fn notifier(node: &Node<Ipc>, name: &str, s: &Sizes) -> Result<Notifier<Ipc>, TransportError> {
+    event_service(node, name, s)?
+        .notifier_builder()
+        .create()
+        .map_err(iox_err("notifier create"))
+}
+
+fn listener(node: &Node<Ipc>, name: &str, s: &Sizes) -> Result<Listener<Ipc>, TransportError> {
+    event_service(node, name, s)?
+        .listener_builder()
+        .create()
+        .map_err(iox_err("listener create"))
+}
+
+/// A publisher that retries a full queue for at most `timeout`, then fails the send.
+fn bounded_retry(timeout: Duration) -> impl Fn(&BackpressureInfo) -> BackpressureAction + Send {
+    move |info: &BackpressureInfo| {
+        if info.elapsed_time >= timeout {
+            BackpressureAction::DiscardDataAndFail
+        } else {
+            BackpressureAction::Retry
+        }
+    }
+}
+
+/// Creates a subscriber and connects it at once: before `update_connections` a publisher
+/// silently drops what it sends to it (iceoryx2 #305).
+macro_rules! subscriber {
+    ($factory:expr) => {{
+        let sub = $factory
+            .subscriber_builder()
+            .create()
+            .map_err(iox_err("subscriber create"))?;
+        sub.update_connections()
+            .map_err(iox_err("subscriber update_connections"))?;
+        sub
+    }};
+}
+
+fn send_err(service: &'static str) -> impl FnOnce(iceoryx2::port::SendError) -> TransportError {
+    move |e| match e {
+        iceoryx2::port::SendError::UnableToDeliver => TransportError::Backpressure { service },
+        other => TransportError::Iceoryx {
+            op: service,
+            detail: format!("{other:?}"),
+        },
+    }
+}
+
+fn notify(n: &Notifier<Ipc>) -> Result<(), TransportError> {
+    n.notify().map(|_| ()).map_err(iox_err("notify"))
+}
+
+/// The learner's iceoryx2 endpoint.
+pub(crate) struct IoxLearner {
+    cfg: TransportConfig,
+    names: ServiceNames,
+    sizes: Sizes,
+    node: Node<Ipc>,
+    hello: Hello,
+    tasks: HashMap<u32, TaskPort>,
+    task_factories: HashMap<u32, PubSubFactory<Ipc, TaskAssignment, ()>>,
+    policy: Publisher<Ipc, [u8], PolicySnapshotHeader>,
+    control: Publisher<Ipc, Control, ()>,
+    control_seq: u64,
+    learner_hello: Publisher<Ipc, Hello, ()>,
+    turns: Subscriber<Ipc, [u8], TurnRecordHeader>,
+    ends: Subscriber<Ipc, EpisodeEnd, ()>,
+    heartbeats: Subscriber<Ipc, Heartbeat, ()>,
+    hellos: Subscriber<Ipc, Hello, ()>,
+    listeners: Vec<Listener<Ipc>>,
+    waitset: WaitSet<Ipc>,
+}
+
+impl IoxLearner {
+    pub(crate) fn new(cfg: &TransportConfig) -> Result<Self, TransportError> {
+        cleanup_stale(cfg)?;
+        let c = iox_config(cfg)?;
+        let names = ServiceNames::for_run(&cfg.run_id)?;
+        let s = Sizes::of(cfg);
+        let node = node(&c, "learner")?;
+        let policy = policy_service(&node, &names.policy, &s)?
+            .publisher_builder()
+            .initial_max_slice_len(cfg.max_snapshot_bytes)
+            .max_loaned_samples(1)
+            .create()
+            .map_err(iox_err("policy publisher"))?;
+        let control = down_service::<Control>(&node, &names.control, &s, 4)?
+            .publisher_builder()
+            .create()
+            .map_err(iox_err("control publisher"))?;
+        let learner_hello = down_service::<Hello>(&node, &names.learner_hello, &s, 1)?
+            .publisher_builder()
+            .create()
+            .map_err(iox_err("hello publisher"))?;
+        let hello = Hello::new(Role::Learner, 0, std::process::id());
+        learner_hello
+            .send_copy(hello)
+            .map_err(send_err("learner hello"))?;
+        let turns = subscriber!(turn_service(&node, &names.turns, &s)?);
+        let ends = subscriber!(up_service::<EpisodeEnd>(
+            &node,
+            &names.episode_ends,
+            &s,
+            false
+        )?);
+        let heartbeats = subscriber!(up_service::<Heartbeat>(&node, &names.heartbeat, &s, true)?);
+        let hellos = subscriber!(up_service::<Hello>(&node, &names.hello, &s, false)?);
+        let listeners = [
+            &names.turns,
+            &names.episode_ends,
+            &names.heartbeat,
+            &names.hello,
+        ]
+        .into_iter()
+        .map(|n| listener(&node, n, &s))
+        .collect::<Result<Vec<_>, _>>()?;
+        let waitset = WaitSetBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<Ipc>()
+            .map_err(iox_err("waitset create"))?;
+        Ok(Self {
+            cfg: cfg.clone(),
+            names,
+            sizes: s,
+            node,
+            hello,
+            tasks: HashMap::new(),
+            task_factories: HashMap::new(),
+            policy,
+            control,
+            control_seq: 0,
+            learner_hello,
+            turns,
+            ends,
+            heartbeats,
+            hellos,
+            listeners,
+            waitset,
+        })
+    }
+}
+
+impl LearnerEndpoint for IoxLearner {
+    fn kind(&self) -> TransportKind {
+        TransportKind::Iceoryx2
+    }
+
+    fn actor_config(&self) -> TransportConfig {
+        self.cfg.clone()
+    }
+
+    fn send_task(&mut self, actor_id: u32, task: &TaskAssignment) -> Result<(), TransportError> {
+        if !self.tasks.contains_key(&actor_id) {
+            let name = self.names.tasks_for(actor_id);
+            let f = task_service(&self.node, &name, &self.sizes)?;
+            let p = f
+                .publisher_builder()
+                .backpressure_strategy(BackpressureStrategy::DiscardData)
+                .create()
+                .map_err(iox_err("task publisher"))?;
+            let n = notifier(&self.node, &name, &self.sizes)?;
+            self.task_factories.insert(actor_id, f);
+            self.tasks.insert(actor_id, (p, n));
+        }
+        let (p, n) = &self.tasks[&actor_id];
+        let delivered = p.send_copy(*task).map_err(send_err("tasks"))?;
+        if delivered == 0 {
+            return Err(TransportError::NotDelivered { actor_id });
+        }
+        notify(n)
+    }
+
+    fn publish_policy_raw(
+        &mut self,
+        header: &PolicySnapshotHeader,
+        bytes: &[u8],
+    ) -> Result<(), TransportError> {
+        if bytes.len() > self.cfg.max_snapshot_bytes {
+            return Err(TransportError::TooLarge {
+                what: "policy snapshot",
+                len: bytes.len(),
+                max: self.cfg.max_snapshot_bytes,
+            });
+        }
+        let mut s = self
+            .policy
+            .loan_slice_uninit(bytes.len())
+            .map_err(iox_err("policy loan"))?;
+        *s.user_header_mut() = *header;
+        s.write_from_slice(bytes)
+            .send()
+            .map_err(send_err("policy"))?;
+        Ok(())
+    }
+
+    fn publish_control(&mut self, command: ControlCommand) -> Result<Control, TransportError> {
+        self.control_seq += 1;
+        let c = Control::new(self.control_seq, command);
+        self.control.send_copy(c).map_err(send_err("control"))?;
+        Ok(c)
+    }
+
+    fn poll(
+        &mut self,
+        on_event: &mut dyn FnMut(LearnerEvent<'_>),
+    ) -> Result<usize, TransportError> {
+        // Deliver history (newest snapshot, learner hello, controls) to subscribers that joined.
+        self.policy
+            .update_connections()
+            .map_err(iox_err("policy update_connections"))?;
+        self.learner_hello
+            .update_connections()
+            .map_err(iox_err("hello update_connections"))?;
+        self.control
+            .update_connections()
+            .map_err(iox_err("control update_connections"))?;
+        let mut n = 0;
+        while let Some(s) = self.hellos.receive().map_err(iox_err("receive hello"))? {
+            n += 1;
+            let hello = *s.payload();
+            match check_hello(&self.hello, &hello) {
+                Ok(()) => on_event(LearnerEvent::Hello(hello)),
+                Err(error) => on_event(LearnerEvent::HelloRefused { hello, error }),
+            }
+        }
+        while let Some(s) = self.turns.receive().map_err(iox_err("receive turn"))? {
+            n += 1;
+            let header = s.user_header();
+            let frame = s.payload();
+            header.check_frame(frame)?;
+            on_event(LearnerEvent::Turn(TurnRef { header, frame }));
+        }
+        while let Some(s) = self
+            .ends
+            .receive()
+            .map_err(iox_err("receive episode end"))?
+        {
+            n += 1;
+            on_event(LearnerEvent::EpisodeEnd(*s.payload()));
+        }
+        while let Some(s) = self
+            .heartbeats
+            .receive()
+            .map_err(iox_err("receive heartbeat"))?
+        {
+            n += 1;
+            on_event(LearnerEvent::Heartbeat(*s.payload()));
+        }
+        Ok(n)
+    }
+
+    fn wait(&mut self, timeout: Duration) -> Result<bool, TransportError> {
+        let mut fired = false;
+        {
+            let guards = self
+                .listeners
+                .iter()
+                .map(|l| self.waitset.attach_notification(l))
+                .collect::<Result<Vec<_>, _>>()
+                .map_err(iox_err("waitset attach"))?;
+            self.waitset
+                .wait_and_process_once_with_timeout(
+                    |_| {
+                        fired = true;
+                        CallbackProgression::Stop
+                    },
+                    timeout,
+                )
+                .map_err(iox_err("waitset wait"))?;
+            drop(guards);
+        }
+        // Drain the notifications before the caller polls: data is always written before its
+        // notification, so nothing is lost, and a stale notification cannot wake us again.
+        for l in &self.listeners {
+            l.try_wait(|_| {}).map_err(iox_err("listener drain"))?;
+        }
+        Ok(fired)
+    }
+}
+
+/// An actor's iceoryx2 endpoint.
+pub(crate) struct IoxActor {
+    actor_id: u32,
+    max_frame_bytes: usize,
+    hello: Hello,
+    learner_hello_checked: bool,
+    last_policy: Option<u64>,
+    last_control: u64,
+    // Field order is drop order: ports before the node.
+    tasks: Subscriber<Ipc, TaskAssignment, ()>,
+    task_listener: Listener<Ipc>,
+    policy: Subscriber<Ipc, [u8], PolicySnapshotHeader>,
+    control: Subscriber<Ipc, Control, ()>,
+    learner_hello: Subscriber<Ipc, Hello, ()>,
+    turns: Publisher<Ipc, [u8], TurnRecordHeader>,
+    turns_n: Notifier<Ipc>,
+    ends: Publisher<Ipc, EpisodeEnd, ()>,
+    ends_n: Notifier<Ipc>,
+    heartbeats: Publisher<Ipc, Heartbeat, ()>,
+    heartbeats_n: Notifier<Ipc>,
+    hellos: Publisher<Ipc, Hello, ()>,
+    hellos_n: Notifier<Ipc>,
+    _node: Node<Ipc>,
+}
+
+impl IoxActor {
+    pub(crate) fn new(cfg: &TransportConfig, actor_id: u32) -> Result<Self, TransportError> {
+        let c = iox_config(cfg)?;
+        let names = ServiceNames::for_run(&cfg.run_id)?;
+        let s = Sizes::of(cfg);
+        let node = node(&c, &format!("actor-{actor_id}"))?;
+        let task_name = names.tasks_for(actor_id);
+        let tasks = subscriber!(task_service(&node, &task_name, &s)?);
+        let task_listener = listener(&node, &task_name, &s)?;
+        let policy = subscriber!(policy_service(&node, &names.policy, &s)?);
+        let control = subscriber!(down_service::<Control>(&node, &names.control, &s, 4)?);
+        let learner_hello = subscriber!(down_service::<Hello>(&node, &names.learner_hello, &s, 1)?);
+        let turns = turn_service(&node, &names.turns, &s)?
+            .publisher_builder()
+            .initial_max_slice_len(cfg.max_frame_bytes)
+            .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+            .set_backpressure_handler(bounded_retry(cfg.send_timeout))
+            .create()
+            .map_err(iox_err("turn publisher"))?;
+        let ends = up_service::<EpisodeEnd>(&node, &names.episode_ends, &s, false)?
+            .publisher_builder()
+            .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+            .set_backpressure_handler(bounded_retry(cfg.send_timeout))
+            .create()
+            .map_err(iox_err("episode-end publisher"))?;
+        let heartbeats = up_service::<Heartbeat>(&node, &names.heartbeat, &s, true)?
+            .publisher_builder()
+            .create()
+            .map_err(iox_err("heartbeat publisher"))?;
+        let hellos = up_service::<Hello>(&node, &names.hello, &s, false)?
+            .publisher_builder()
+            .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+            .set_backpressure_handler(bounded_retry(cfg.send_timeout))
+            .create()
+            .map_err(iox_err("hello publisher"))?;
+        let mut me = Self {
+            actor_id,
+            max_frame_bytes: cfg.max_frame_bytes,
+            hello: Hello::new(Role::Actor, actor_id, std::process::id()),
+            learner_hello_checked: false,
+            last_policy: None,
+            last_control: 0,
+            tasks,
+            task_listener,
+            policy,
+            control,
+            learner_hello,
+            turns,
+            turns_n: notifier(&node, &names.turns, &s)?,
+            ends,
+            ends_n: notifier(&node, &names.episode_ends, &s)?,
+            heartbeats,
+            heartbeats_n: notifier(&node, &names.heartbeat, &s)?,
+            hellos,
+            hellos_n: notifier(&node, &names.hello, &s)?,
+            _node: node,
+        };
+        me.check_learner_hello()?;
+        let hello = me.hello;
+        me.send_hello(&hello)?;
+        Ok(me)
+    }
+
+    /// Checks the learner's hello once it has arrived; refuses a mismatched learner.
+    fn check_learner_hello(&mut self) -> Result<(), TransportError> {
+        if self.learner_hello_checked {
+            return Ok(());
+        }
+        while let Some(s) = self
+            .learner_hello
+            .receive()
+            .map_err(iox_err("receive hello"))?
+        {
+            check_hello(&self.hello, s.payload())?;
+            self.learner_hello_checked = true;
+        }
+        Ok(())
+    }
+}
+
+impl ActorEndpoint for IoxActor {
+    fn actor_id(&self) -> u32 {
+        self.actor_id
+    }
+
+    fn send_hello(&mut self, hello: &Hello) -> Result<(), TransportError> {
+        self.hellos.send_copy(*hello).map_err(send_err("hello"))?;
+        notify(&self.hellos_n)
+    }
+
+    fn try_recv_task(&mut self) -> Result<Option<TaskAssignment>, TransportError> {
+        self.check_learner_hello()?;
+        Ok(self
+            .tasks
+            .receive()
+            .map_err(iox_err("receive task"))?
+            .map(|s| *s.payload()))
+    }
+
+    fn recv_task(&mut self, timeout: Duration) -> Result<Option<TaskAssignment>, TransportError> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(t) = self.try_recv_task()? {
+                return Ok(Some(t));
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Ok(None);
+            }
+            self.task_listener
+                .timed_wait(|_| {}, left)
+                .map_err(iox_err("task wait"))?;
+        }
+    }
+
+    fn latest_policy(&mut self) -> Result<Option<PolicySnapshot>, TransportError> {
+        self.check_learner_hello()?;
+        let mut newest = None;
+        while let Some(s) = self.policy.receive().map_err(iox_err("receive policy"))? {
+            let header = *s.user_header();
+            if self.last_policy.is_some_and(|v| header.version <= v) {
+                continue;
+            }
+            // Mark it seen first: a corrupt snapshot is refused once, not on every call.
+            self.last_policy = Some(header.version);
+            header.verify(s.payload())?;
+            newest = Some(PolicySnapshot {
+                header,
+                bytes: s.payload().to_vec(),
+            });
+        }
+        Ok(newest)
+    }
+
+    fn try_recv_control(&mut self) -> Result<Option<Control>, TransportError> {
+        while let Some(s) = self.control.receive().map_err(iox_err("receive control"))? {
+            let c = *s.payload();
+            if c.seq > self.last_control {
+                self.last_control = c.seq;
+                return Ok(Some(c));
+            }
+        }
+        Ok(None)
+    }
+
+    fn send_turn(&mut self, header: &TurnRecordHeader, frame: &[u8]) -> Result<(), TransportError> {
+        header.check_frame(frame)?;
+        if frame.len() > self.max_frame_bytes {
+            return Err(TransportError::TooLarge {
+                what: "frame",
+                len: frame.len(),
+                max: self.max_frame_bytes,
+            });
+        }
+        let mut s = self
+            .turns
+            .loan_slice_uninit(frame.len())
+            .map_err(iox_err("turn loan"))?;
+        *s.user_header_mut() = *header;
+        s.write_from_slice(frame)
+            .send()
+            .map_err(send_err("turns"))?;
+        notify(&self.turns_n)
+    }
+
+    fn send_episode_end(&mut self, end: &EpisodeEnd) -> Result<(), TransportError> {
+        self.ends
+            .send_copy(*end)
+            .map_err(send_err("episode-ends"))?;
+        notify(&self.ends_n)
+    }
+
+    fn send_heartbeat(&mut self, heartbeat: &Heartbeat) -> Result<(), TransportError> {
+        self.heartbeats
+            .send_copy(*heartbeat)
+            .map_err(send_err("heartbeat"))?;
+        notify(&self.heartbeats_n)
+    }
+}
