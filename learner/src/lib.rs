@@ -14,6 +14,7 @@ pub mod actions;
 pub mod error;
 pub mod kv_cache;
 pub mod policy;
+pub mod scheduler;
 
 pub use error::{Error, Result};
 pub use policy::{
