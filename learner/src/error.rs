@@ -3,8 +3,9 @@
 /// Everything that can go wrong in the learner library.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
-    /// A [`crate::policy::PolicyConfig`] failed validation.
-    #[error("invalid policy config: {0}")]
+    /// A config ([`crate::policy::PolicyConfig`], [`crate::grpo::GrpoConfig`], a reward or a
+    /// sampler) failed validation.
+    #[error("invalid config: {0}")]
     InvalidConfig(String),
     /// A sequence would not fit the model's positional range.
     #[error("sequence of {len} tokens exceeds max_seq_len {max}")]
@@ -52,6 +53,71 @@ pub enum Error {
     /// A batch without sequences.
     #[error("empty batch")]
     EmptyBatch,
+    /// A batch of per-trajectory values does not split into whole groups.
+    #[error("{len} trajectories do not form whole groups of {group_size}")]
+    GroupLayout {
+        /// Trajectories given.
+        len: usize,
+        /// The group size.
+        group_size: usize,
+    },
+    /// A group index outside the sampler.
+    #[error("group {group} out of range ({count} groups)")]
+    GroupIndex {
+        /// The index used.
+        group: usize,
+        /// Groups in the sampler.
+        count: usize,
+    },
+    /// A rollout was reported for a group that was already accepted.
+    #[error("group {0} was already accepted")]
+    GroupAlreadyAccepted(usize),
+    /// A group without members.
+    #[error("empty group")]
+    EmptyGroup,
+    /// DAPO's filter did not fill the batch within its generation rounds.
+    #[error(
+        "dapo filter kept {kept} of {target} groups after {rounds} generation rounds; raise dapo_max_rounds (0 = unlimited) or use easier prompts"
+    )]
+    DapoRoundsExceeded {
+        /// Rounds generated.
+        rounds: usize,
+        /// Groups kept.
+        kept: usize,
+        /// Groups wanted.
+        target: usize,
+    },
+    /// Per-sequence values do not match the batch size.
+    #[error("{got} sequences given, batch has {expected}")]
+    BatchSize {
+        /// Sequences given.
+        got: usize,
+        /// Sequences in the batch.
+        expected: usize,
+    },
+    /// Per-token values do not match a sequence's action tokens.
+    #[error("sequence {sequence}: {got} per-token values, {expected} action tokens")]
+    TokenCount {
+        /// The sequence index.
+        sequence: usize,
+        /// Values given.
+        got: usize,
+        /// Action tokens in the sequence.
+        expected: usize,
+    },
+    /// A loss input has the wrong shape.
+    #[error("{name} has shape {got:?}, expected {expected:?}")]
+    ShapeMismatch {
+        /// Which input.
+        name: &'static str,
+        /// Its shape.
+        got: Vec<usize>,
+        /// The shape of `logp`.
+        expected: Vec<usize>,
+    },
+    /// A loss over a batch without any action token.
+    #[error("no valid (action) tokens in the batch")]
+    NoValidTokens,
     /// Weights could not be encoded or decoded.
     #[error("weights: {0}")]
     Record(#[from] burn::store::RecordError),

@@ -5,18 +5,25 @@
 //!   END_OF_TURN) and primitive ↔ turn conversion;
 //! - [`policy`]: the multi-turn (and single-turn) transformer policy, its teacher-forced
 //!   forward pass, KV-cached decoding and weight bytes;
-//! - [`kv_cache`]: the per-layer key/value cache used by decoding.
+//! - [`kv_cache`]: the per-layer key/value cache used by decoding;
+//! - [`reward`]: the RL rewards (soft success, hard success, path alignment);
+//! - [`grpo`]: group advantages, dynamic sampling, the clipped surrogate loss, global-norm
+//!   gradient clipping and [`GrpoConfig`].
 //!
 //! The model lives here so that the actor binary can depend on this library for inference
 //! (`Device::flex()`) while the learner trains the same type on `Device::flex().autodiff()`.
 
 pub mod actions;
 pub mod error;
+pub mod grpo;
 pub mod kv_cache;
 pub mod policy;
+pub mod reward;
 
 pub use error::{Error, Result};
+pub use grpo::{AdvantageNorm, GrpoConfig, LossAgg};
 pub use policy::{
     DecodeState, EpisodeDecoder, Paradigm, Policy, PolicyConfig, Sampling, SeqItem, Sequence,
     SequenceOutput, Turn, episode_sequences,
 };
+pub use reward::{EpisodeOutcome, Reward, RewardKind};
