@@ -26,4 +26,4 @@ pub use policy::{
     DecodeState, EpisodeDecoder, Paradigm, Policy, PolicyConfig, Sampling, SeqItem, Sequence,
     SequenceOutput, Turn, episode_sequences,
 };
-pub use reward::{EpisodeOutcome, Reward, RewardKind};
+pub use reward::{EpisodeOutcome, Reward, RewardKind, any_success};

@@ -89,6 +89,12 @@ impl EpisodeOutcome {
     }
 }
 
+/// Whether any member of a group succeeded: the test [`crate::grpo::GroupSampler::report`]
+/// wants (ActiveVLN re-rolls on `task_success`, not on a positive reward).
+pub fn any_success(group: &[EpisodeOutcome]) -> bool {
+    group.iter().any(EpisodeOutcome::success)
+}
+
 /// A reward and its parts; `total = success_term + ndtw_term`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Reward {
@@ -203,6 +209,19 @@ mod tests {
         o.early_stopped = true;
         let r = soft.reward(&o);
         assert!(!r.success && r.total == 0.0);
+    }
+
+    #[test]
+    fn any_success_uses_the_success_test() {
+        let mut early = outcome(true, 0.5);
+        early.early_stopped = true;
+        assert!(!any_success(&[
+            outcome(false, 0.0),
+            outcome(true, 3.0),
+            early
+        ]));
+        assert!(any_success(&[outcome(false, 0.0), outcome(true, 2.5)]));
+        assert!(!any_success(&[]));
     }
 
     #[test]
