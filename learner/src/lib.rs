@@ -14,10 +14,12 @@
 //! (`Device::flex()`) while the learner trains the same type on `Device::flex().autodiff()`.
 
 pub mod actions;
+pub mod config;
 pub mod error;
 pub mod grpo;
 pub mod kv_cache;
 pub mod policy;
+pub mod process;
 pub mod reward;
 pub mod scheduler;
 

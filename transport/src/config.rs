@@ -42,6 +42,9 @@ pub struct TransportConfig {
     /// HTTP: the learner binds this address, actors connect to it. Default: `127.0.0.1:0`
     /// (a free port; the learner's [`crate::LearnerEndpoint::actor_config`] has the real one).
     pub http_addr: String,
+    /// Announce this layout version in hellos instead of [`shm_schema::LAYOUT_VERSION`]. Only
+    /// for testing that a mismatched peer is refused; `None` in every real run.
+    pub layout_version_override: Option<u32>,
 }
 
 impl TransportConfig {
@@ -58,7 +61,17 @@ impl TransportConfig {
             queue_depth: 128,
             send_timeout: Duration::from_secs(2),
             http_addr: "127.0.0.1:0".to_owned(),
+            layout_version_override: None,
         }
+    }
+
+    /// This process's hello for `role`, with the layout version override applied.
+    pub fn hello(&self, role: shm_schema::Role, actor_id: u32) -> shm_schema::Hello {
+        let mut h = shm_schema::Hello::new(role, actor_id, std::process::id());
+        if let Some(v) = self.layout_version_override {
+            h.layout_version = v;
+        }
+        h
     }
 
     /// Checks every field, reporting all problems at once.

@@ -281,7 +281,7 @@ impl HttpLearner {
             state: Mutex::new(State::default()),
             tasks_cv: Condvar::new(),
             events_cv: Condvar::new(),
-            hello: Hello::new(Role::Learner, 0, std::process::id()),
+            hello: cfg.hello(Role::Learner, 0),
             max_frame_bytes: cfg.max_frame_bytes,
             stop: AtomicBool::new(false),
         });
@@ -448,7 +448,7 @@ impl HttpActor {
             last_control: 0,
             controls: VecDeque::new(),
         };
-        let hello = Hello::new(Role::Actor, actor_id, std::process::id());
+        let hello = cfg.hello(Role::Actor, actor_id);
         let learner: Hello = me
             .agent
             .get(&format!("{}/hello", me.base))

@@ -311,7 +311,7 @@ impl IoxLearner {
             .publisher_builder()
             .create()
             .map_err(iox_err("hello publisher"))?;
-        let hello = Hello::new(Role::Learner, 0, std::process::id());
+        let hello = cfg.hello(Role::Learner, 0);
         learner_hello
             .send_copy(hello)
             .map_err(send_err("learner hello"))?;
@@ -560,7 +560,7 @@ impl IoxActor {
         let mut me = Self {
             actor_id,
             max_frame_bytes: cfg.max_frame_bytes,
-            hello: Hello::new(Role::Actor, actor_id, std::process::id()),
+            hello: cfg.hello(Role::Actor, actor_id),
             learner_hello_checked: false,
             last_policy: None,
             last_control: 0,

@@ -1,0 +1,264 @@
+//! The run configuration (`configs/*.toml` other than `dataset_*`): one file that `launch`, the
+//! learner and every actor read, so all processes of a run agree. Loaded with every problem
+//! reported at once; the resolved file is written into the run directory.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use simcore::render::CameraConfig;
+
+/// Which transport carries the rollout plane.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TransportChoice {
+    /// Zero-copy shared memory (the default).
+    Iceoryx2,
+    /// HTTP/JSON with base64 PNG frames (the paper's baseline).
+    Http,
+}
+
+/// Which policy a collection stage runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CollectPolicy {
+    /// The shortest-path expert.
+    Expert,
+    /// Uniformly random turns.
+    Random,
+}
+
+/// Process topology and bookkeeping.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RunSection {
+    /// Run name; the run directory is `<runs_dir>/<name>-<timestamp>` (default "quickstart").
+    pub name: String,
+    /// Where run directories go (default "runs").
+    pub runs_dir: PathBuf,
+    /// Number of actor processes (default 2).
+    pub actors: u32,
+    /// Transport (default iceoryx2).
+    pub transport: TransportChoice,
+    /// Master seed (default 0).
+    pub seed: u64,
+    /// Restarts allowed per actor before the run fails (default 3).
+    pub max_restarts: u32,
+    /// An actor silent this long is declared dead and its tasks re-issued (default 20 s).
+    pub heartbeat_timeout_s: f64,
+    /// Tasks queued at each actor at once, so its preloader can look ahead (default 2).
+    pub tasks_per_actor: u32,
+}
+
+impl Default for RunSection {
+    fn default() -> Self {
+        Self {
+            name: "quickstart".into(),
+            runs_dir: PathBuf::from("runs"),
+            actors: 2,
+            transport: TransportChoice::Iceoryx2,
+            seed: 0,
+            max_restarts: 3,
+            heartbeat_timeout_s: 20.0,
+            tasks_per_actor: 2,
+        }
+    }
+}
+
+/// The dataset a run uses.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DatasetSection {
+    /// A dataset generation config (default `configs/dataset_quickstart.toml`), relative to the
+    /// working directory; `launch` generates the dataset when its files are missing.
+    pub config: PathBuf,
+}
+
+impl Default for DatasetSection {
+    fn default() -> Self {
+        Self { config: PathBuf::from("configs/dataset_quickstart.toml") }
+    }
+}
+
+/// How actors run episodes.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ActorSection {
+    /// Scene cache budget per actor in MiB (default 256).
+    pub scene_cache_mb: usize,
+    /// Preload the scenes of queued tasks on a background thread (default true).
+    pub preload: bool,
+    /// The agent's camera (default 64×64, HFOV 90, 1.25 m).
+    pub camera: CameraConfig,
+    /// Dynamic early stopping: budget = min(alpha · |τ*|, cap) primitive steps (default on).
+    pub early_stop: bool,
+    /// α of the budget (default 2).
+    pub early_stop_alpha: f32,
+    /// Cap of the budget (default 120 primitive steps).
+    pub early_stop_cap: u32,
+    /// Step limit without early stopping (default 500, VLN-CE's).
+    pub max_episode_steps: u32,
+    /// Merged actions per turn (default 3).
+    pub max_chunk: usize,
+}
+
+impl Default for ActorSection {
+    fn default() -> Self {
+        Self {
+            scene_cache_mb: 256,
+            preload: true,
+            camera: CameraConfig::default(),
+            early_stop: true,
+            early_stop_alpha: 2.0,
+            early_stop_cap: 120,
+            max_episode_steps: 500,
+            max_chunk: 3,
+        }
+    }
+}
+
+impl ActorSection {
+    /// The step budget of an episode whose expert takes `expert_len` primitive actions.
+    pub fn step_budget(&self, expert_len: usize) -> u32 {
+        if self.early_stop {
+            ((self.early_stop_alpha * expert_len as f32).ceil() as u32).clamp(1, self.early_stop_cap)
+        } else {
+            self.max_episode_steps
+        }
+    }
+}
+
+/// A stage that runs a fixed policy on episodes and records their ends (the rollout plane's
+/// own end-to-end check, and baselines).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CollectSection {
+    /// Policy (default expert).
+    pub policy: CollectPolicy,
+    /// Dataset split (default "train").
+    pub split: String,
+    /// How many episodes, from the start of the split (default 50).
+    pub episodes: usize,
+}
+
+impl Default for CollectSection {
+    fn default() -> Self {
+        Self { policy: CollectPolicy::Expert, split: "train".into(), episodes: 50 }
+    }
+}
+
+/// The whole run configuration.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RunConfig {
+    /// Topology.
+    pub run: RunSection,
+    /// Dataset.
+    pub dataset: DatasetSection,
+    /// Actors.
+    pub actor: ActorSection,
+    /// A fixed-policy collection stage, if any.
+    pub collect: Option<CollectSection>,
+}
+
+/// Splits the datasets know.
+const SPLITS: [&str; 4] = ["train", "val_seen", "val_unseen", "test"];
+
+impl RunConfig {
+    /// Reads, parses and validates `path`; the error lists every problem and names the file.
+    pub fn load(path: &Path) -> crate::Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| crate::Error::InvalidConfig(format!("{}: {e}", path.display())))?;
+        Self::from_toml(&text, &path.display().to_string())
+    }
+
+    /// Parses and validates TOML text from `origin`.
+    pub fn from_toml(text: &str, origin: &str) -> crate::Result<Self> {
+        let cfg: Self = toml::from_str(text).map_err(|e| crate::Error::InvalidConfig(format!("{origin}: {e}")))?;
+        cfg.validate().map_err(|p| crate::Error::InvalidConfig(format!("{origin}:\n  - {}", p.join("\n  - "))))?;
+        Ok(cfg)
+    }
+
+    /// Lists every problem, each naming its field.
+    pub fn validate(&self) -> Result<(), Vec<String>> {
+        let mut p = Vec::new();
+        let r = &self.run;
+        if r.name.is_empty() || !r.name.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_') {
+            p.push(format!("run.name {:?} must be non-empty [A-Za-z0-9_-]", r.name));
+        }
+        if !(1..=64).contains(&r.actors) {
+            p.push(format!("run.actors {} is outside 1..=64", r.actors));
+        }
+        if r.heartbeat_timeout_s.is_nan() || r.heartbeat_timeout_s <= 0.0 {
+            p.push(format!("run.heartbeat_timeout_s {} must be positive", r.heartbeat_timeout_s));
+        }
+        if r.tasks_per_actor == 0 {
+            p.push("run.tasks_per_actor must be at least 1".into());
+        }
+        let a = &self.actor;
+        if let Err(e) = a.camera.validate() {
+            p.extend(e.into_iter().map(|m| format!("actor.camera.{m}")));
+        }
+        if a.early_stop_alpha.is_nan() || a.early_stop_alpha <= 0.0 {
+            p.push(format!("actor.early_stop_alpha {} must be positive", a.early_stop_alpha));
+        }
+        if a.early_stop_cap == 0 || a.max_episode_steps == 0 {
+            p.push("actor.early_stop_cap and actor.max_episode_steps must be at least 1".into());
+        }
+        if !(1..=learner_max_chunk()).contains(&a.max_chunk) {
+            p.push(format!("actor.max_chunk {} is outside 1..={}", a.max_chunk, learner_max_chunk()));
+        }
+        if a.scene_cache_mb == 0 {
+            p.push("actor.scene_cache_mb must be at least 1".into());
+        }
+        if let Some(c) = &self.collect {
+            if !SPLITS.contains(&c.split.as_str()) {
+                p.push(format!("collect.split {:?} is not one of {SPLITS:?}", c.split));
+            }
+            if c.episodes == 0 {
+                p.push("collect.episodes must be at least 1".into());
+            }
+        }
+        if p.is_empty() { Ok(()) } else { Err(p) }
+    }
+
+    /// The resolved config as TOML.
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("run configs serialise")
+    }
+}
+
+/// Most merged actions a turn may hold (the action-token budget of a turn record).
+fn learner_max_chunk() -> usize {
+    shm_schema::MAX_TURN_TOKENS - 1
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_problem_is_listed_with_its_field() {
+        let text = "[run]\nactors = 0\nname = \"bad name\"\n[actor]\nmax_chunk = 9\n[actor.camera]\nwidth = 0\n[collect]\nsplit = \"nope\"\nepisodes = 0\n";
+        let e = RunConfig::from_toml(text, "x.toml").unwrap_err().to_string();
+        for needle in ["x.toml", "run.actors", "run.name", "actor.max_chunk", "actor.camera.width", "collect.split", "collect.episodes"] {
+            assert!(e.contains(needle), "{needle} missing in {e}");
+        }
+        let e = RunConfig::from_toml("[run]\nactorz = 2\n", "y.toml").unwrap_err().to_string();
+        assert!(e.contains("actorz") && e.contains("y.toml"), "{e}");
+    }
+
+    #[test]
+    fn budgets_follow_alpha_and_cap() {
+        let a = ActorSection::default();
+        assert_eq!(a.step_budget(45), 90);
+        assert_eq!(a.step_budget(70), 120);
+        let off = ActorSection { early_stop: false, ..ActorSection::default() };
+        assert_eq!(off.step_budget(45), 500);
+    }
+
+    #[test]
+    fn resolved_config_round_trips() {
+        let cfg = RunConfig { collect: Some(CollectSection::default()), ..Default::default() };
+        assert_eq!(RunConfig::from_toml(&cfg.to_toml(), "resolved").unwrap(), cfg);
+    }
+}

@@ -1,0 +1,90 @@
+//! What every process of a run (launch, learner, actors) is told on its command line, and the
+//! transport configuration all of them derive from it identically.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use transport::{TransportConfig, TransportKind};
+
+use crate::config::{RunConfig, TransportChoice};
+
+/// Command-line arguments shared by the learner and actor processes (launch fills them in).
+#[derive(Clone, Debug, clap::Args)]
+pub struct ProcessArgs {
+    /// The run's resolved config (`<run-dir>/config.toml`).
+    #[arg(long)]
+    pub config: PathBuf,
+    /// The run directory (logs, results, checkpoints).
+    #[arg(long)]
+    pub run_dir: PathBuf,
+    /// Run id: service names are `activevln/<run-id>/...`, so runs never meet.
+    #[arg(long)]
+    pub run_id: String,
+    /// iceoryx2 file prefix (isolates test suites).
+    #[arg(long, default_value = "avln_")]
+    pub iox_prefix: String,
+    /// iceoryx2 root directory (absolute).
+    #[arg(long, default_value = "/tmp/iceoryx2/activevln/")]
+    pub iox_root: PathBuf,
+    /// HTTP transport: the learner's address.
+    #[arg(long, default_value = "127.0.0.1:0")]
+    pub http_addr: String,
+    /// Testing hook: announce this schema layout version instead of the real one.
+    #[arg(long, hide = true)]
+    pub layout_version: Option<u32>,
+}
+
+impl ProcessArgs {
+    /// The transport configuration of this run.
+    pub fn transport(&self, cfg: &RunConfig) -> TransportConfig {
+        let kind = match cfg.run.transport {
+            TransportChoice::Iceoryx2 => TransportKind::Iceoryx2,
+            TransportChoice::Http => TransportKind::Http,
+        };
+        let mut t = TransportConfig::new(kind, &self.run_id);
+        t.iox_prefix = self.iox_prefix.clone();
+        t.iox_root = self.iox_root.clone();
+        t.http_addr = self.http_addr.clone();
+        t.max_actors = cfg.run.actors as usize;
+        let cam = &cfg.actor.camera;
+        t.max_frame_bytes = (cam.width * cam.height * 3) as usize;
+        t.send_timeout = Duration::from_secs(5);
+        t.layout_version_override = self.layout_version;
+        t
+    }
+
+    /// As command-line arguments, for spawning a child process.
+    pub fn to_args(&self) -> Vec<String> {
+        let mut v = vec![
+            "--config".into(),
+            self.config.display().to_string(),
+            "--run-dir".into(),
+            self.run_dir.display().to_string(),
+            "--run-id".into(),
+            self.run_id.clone(),
+            "--iox-prefix".into(),
+            self.iox_prefix.clone(),
+            "--iox-root".into(),
+            self.iox_root.display().to_string(),
+            "--http-addr".into(),
+            self.http_addr.clone(),
+        ];
+        if let Some(l) = self.layout_version {
+            v.extend(["--layout-version".into(), l.to_string()]);
+        }
+        v
+    }
+}
+
+/// Exit code of a process that refused its peer's schema: launch does not restart it.
+pub const EXIT_SCHEMA_MISMATCH: i32 = 3;
+/// Exit code of a process that could not start (bad config, missing files).
+pub const EXIT_BAD_SETUP: i32 = 2;
+
+/// Split names as carried in [`shm_schema::EpisodeRef::split`].
+pub const SPLIT_CODES: [&str; 4] = ["train", "val_seen", "val_unseen", "test"];
+
+/// The code of a split name.
+pub fn split_code(name: &str) -> Option<u32> {
+    SPLIT_CODES.iter().position(|s| *s == name).map(|i| i as u32)
+}
