@@ -52,6 +52,46 @@ pub enum Error {
     /// A batch without sequences.
     #[error("empty batch")]
     EmptyBatch,
+    /// A file or directory operation failed.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file or directory.
+        path: std::path::PathBuf,
+        /// The underlying error.
+        source: std::io::Error,
+    },
+    /// A checkpoint file is truncated, altered or unparseable.
+    #[error("checkpoint file {} is corrupt: {reason}", path.display())]
+    CorruptFile {
+        /// The offending file.
+        path: std::path::PathBuf,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// A checkpoint written by a newer format version.
+    #[error("{}: checkpoint format version {found} is newer than the supported {supported}", path.display())]
+    UnsupportedFormat {
+        /// The metadata file.
+        path: std::path::PathBuf,
+        /// Version found.
+        found: u64,
+        /// Newest version this build reads.
+        supported: u32,
+    },
+    /// A checkpoint's weights do not fit the model the caller expects.
+    #[error("checkpoint {} does not fit the expected model: {details}", path.display())]
+    ModelShapeMismatch {
+        /// The checkpoint directory.
+        path: std::path::PathBuf,
+        /// Every differing parameter with both shapes, and differing config fields.
+        details: String,
+    },
+    /// A checkpoint cannot be written or is not a checkpoint.
+    #[error("checkpoint: {0}")]
+    InvalidCheckpoint(String),
+    /// Weights could not be encoded as safetensors.
+    #[error("safetensors: {0}")]
+    Safetensors(String),
     /// Weights could not be encoded or decoded.
     #[error("weights: {0}")]
     Record(#[from] burn::store::RecordError),

@@ -5,16 +5,20 @@
 //!   END_OF_TURN) and primitive ↔ turn conversion;
 //! - [`policy`]: the multi-turn (and single-turn) transformer policy, its teacher-forced
 //!   forward pass, KV-cached decoding and weight bytes;
-//! - [`kv_cache`]: the per-layer key/value cache used by decoding.
+//! - [`kv_cache`]: the per-layer key/value cache used by decoding;
+//! - [`checkpoint`]: atomic, hash-verified checkpoint directories (safetensors weights,
+//!   optimiser state, metadata) for resuming and exporting runs.
 //!
 //! The model lives here so that the actor binary can depend on this library for inference
 //! (`Device::flex()`) while the learner trains the same type on `Device::flex().autodiff()`.
 
 pub mod actions;
+pub mod checkpoint;
 pub mod error;
 pub mod kv_cache;
 pub mod policy;
 
+pub use checkpoint::{Checkpoint, Meta, OptimizerState, RunState, Stage};
 pub use error::{Error, Result};
 pub use policy::{
     DecodeState, EpisodeDecoder, Paradigm, Policy, PolicyConfig, Sampling, SeqItem, Sequence,

@@ -1,0 +1,261 @@
+//! `learner checkpoint …`: list a run's checkpoints, inspect, verify, export and diff them.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+use burn::tensor::Device;
+use clap::Subcommand;
+use learner::Policy;
+use learner::checkpoint::{Checkpoint, FileStatus, META_FILE, Meta, TensorDiff};
+
+/// `learner checkpoint` subcommands.
+#[derive(Debug, Subcommand)]
+pub enum CheckpointCommand {
+    /// List a run's checkpoints: step, stage, metrics, size, which is latest
+    List {
+        /// Run directory (holding `checkpoints/`) or the checkpoints directory itself
+        run_dir: PathBuf,
+    },
+    /// Show a checkpoint's config, step, stage, parameter counts, metrics and schema version
+    Inspect {
+        /// Checkpoint directory
+        ckpt_dir: PathBuf,
+    },
+    /// Re-hash every file; exits non-zero when any is missing or altered
+    Verify {
+        /// Checkpoint directory
+        ckpt_dir: PathBuf,
+    },
+    /// Write the weights as a standalone safetensors file with the config in its header
+    Export {
+        /// Checkpoint directory
+        ckpt_dir: PathBuf,
+        /// Output file
+        #[arg(long, short)]
+        out: PathBuf,
+    },
+    /// Compare two checkpoints: config, run state, per-tensor differences, metrics
+    Diff {
+        /// First checkpoint directory
+        a: PathBuf,
+        /// Second checkpoint directory
+        b: PathBuf,
+    },
+}
+
+/// Runs one `checkpoint` subcommand.
+pub fn run(cmd: CheckpointCommand) -> Result<ExitCode> {
+    match cmd {
+        CheckpointCommand::List { run_dir } => list(&run_dir),
+        CheckpointCommand::Inspect { ckpt_dir } => inspect(&ckpt_dir),
+        CheckpointCommand::Verify { ckpt_dir } => verify(&ckpt_dir),
+        CheckpointCommand::Export { ckpt_dir, out } => export(&ckpt_dir, &out),
+        CheckpointCommand::Diff { a, b } => diff(&a, &b),
+    }
+}
+
+fn list(run_dir: &Path) -> Result<ExitCode> {
+    let entries = Checkpoint::list(run_dir)
+        .with_context(|| format!("listing checkpoints of {}", run_dir.display()))?;
+    if entries.is_empty() {
+        println!("no checkpoints in {}", run_dir.display());
+        return Ok(ExitCode::SUCCESS);
+    }
+    println!(
+        "{:<2}{:<20} {:>10} {:<5} {:>10}  metrics",
+        "", "checkpoint", "step", "stage", "size"
+    );
+    for e in entries {
+        let mark = if e.is_latest { "*" } else { " " };
+        match &e.meta {
+            Ok(m) => println!(
+                "{mark} {:<20} {:>10} {:<5} {:>10}  {}",
+                e.name,
+                m.run.step,
+                m.run.stage,
+                human_bytes(e.bytes),
+                metrics_summary(m, 4)
+            ),
+            Err(why) => println!(
+                "{mark} {:<20} {:>10} {:<5} {:>10}  unreadable: {why}",
+                e.name,
+                "?",
+                "?",
+                human_bytes(e.bytes)
+            ),
+        }
+    }
+    if let Some(latest) = Checkpoint::latest(run_dir)? {
+        println!("latest: {}", latest.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn inspect(dir: &Path) -> Result<ExitCode> {
+    let meta = Checkpoint::read_meta(dir).with_context(|| format!("reading {}", dir.display()))?;
+    println!("checkpoint:     {}", dir.display());
+    println!("format version: {}", meta.format_version);
+    println!("created at:     {}", meta.created_at);
+    println!("stage:          {}", meta.run.stage);
+    println!("step:           {}", meta.run.step);
+    println!("epoch:          {}", meta.run.epoch);
+    println!("iteration:      {}", meta.run.iteration);
+    println!("schema version: {}", meta.run.schema_version);
+    println!("rng state:      {:?}", meta.run.rng_state);
+    println!(
+        "optimizer:      {}",
+        if meta.has_optimizer() { "yes" } else { "no" }
+    );
+    println!("model shape:    {}", meta.model_shape_hash);
+    println!("files:");
+    for (name, f) in &meta.files {
+        println!(
+            "  {name:<20} {:>10}  sha256 {}",
+            human_bytes(f.bytes),
+            f.sha256
+        );
+    }
+    println!("config:");
+    let config = toml::to_string(&meta.config).context("formatting the config")?;
+    for line in config.lines() {
+        println!("  {line}");
+    }
+    // Lazily initialised parameters: counting them allocates nothing big.
+    let policy = Policy::new(&meta.config, &Device::flex())
+        .context("building the policy from the checkpoint's config")?;
+    println!("parameters:");
+    let counts = policy.parameter_counts();
+    let total: usize = counts.iter().map(|(_, n)| n).sum();
+    for (module, n) in &counts {
+        println!("  {module:<20} {n:>10}");
+    }
+    println!("  {:<20} {total:>10}", "total");
+    println!("metrics:");
+    if meta.run.metrics.is_empty() {
+        println!("  (none)");
+    }
+    for (k, v) in &meta.run.metrics {
+        println!("  {k:<20} {v}");
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn verify(dir: &Path) -> Result<ExitCode> {
+    let v = match Checkpoint::verify(dir) {
+        Ok(v) => v,
+        Err(e) => {
+            println!("BAD  {META_FILE}: {e}");
+            println!("{}: FAILED", dir.display());
+            return Ok(ExitCode::FAILURE);
+        }
+    };
+    println!("ok   {META_FILE}");
+    for (name, status) in &v.files {
+        match status {
+            FileStatus::Ok => println!("ok   {name}"),
+            bad => println!("BAD  {name}: {bad}"),
+        }
+    }
+    if v.is_ok() {
+        println!("{}: OK", dir.display());
+        Ok(ExitCode::SUCCESS)
+    } else {
+        println!("{}: FAILED", dir.display());
+        Ok(ExitCode::FAILURE)
+    }
+}
+
+fn export(dir: &Path, out: &Path) -> Result<ExitCode> {
+    let meta = Checkpoint::export(dir, out)
+        .with_context(|| format!("exporting {} to {}", dir.display(), out.display()))?;
+    println!(
+        "wrote {} ({} tensors, step {}, stage {})",
+        out.display(),
+        meta.model_shape.len(),
+        meta.run.step,
+        meta.run.stage
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+fn diff(a: &Path, b: &Path) -> Result<ExitCode> {
+    let d = Checkpoint::diff(a, b)
+        .with_context(|| format!("comparing {} and {}", a.display(), b.display()))?;
+    println!("a: {}", a.display());
+    println!("b: {}", b.display());
+    println!("config:");
+    if d.config.is_empty() {
+        println!("  identical");
+    }
+    for (k, x, y) in &d.config {
+        println!("  {k}: {x} -> {y}");
+    }
+    println!("run:");
+    if d.run.is_empty() {
+        println!("  identical");
+    }
+    for (k, x, y) in &d.run {
+        println!("  {k}: {x} -> {y}");
+    }
+    println!("tensors:");
+    println!(
+        "  {:<32} {:>12} {:>12} {:>12}",
+        "name", "l2(b-a)", "max|b-a|", "l2(a)"
+    );
+    for t in &d.tensors {
+        match t {
+            TensorDiff::Values {
+                name,
+                l2,
+                max_abs,
+                norm_a,
+            } => println!("  {name:<32} {l2:>12.6e} {max_abs:>12.6e} {norm_a:>12.6e}"),
+            TensorDiff::Shape { name, a, b } => println!("  {name:<32} shape {a:?} -> {b:?}"),
+            TensorDiff::OnlyA(name) => println!("  {name:<32} only in a"),
+            TensorDiff::OnlyB(name) => println!("  {name:<32} only in b"),
+        }
+    }
+    println!("metrics:");
+    if d.metrics.is_empty() {
+        println!("  (none)");
+    }
+    let show = |v: Option<f64>| v.map_or("-".to_owned(), |v| format!("{v}"));
+    for (k, x, y) in &d.metrics {
+        let delta = match (x, y) {
+            (Some(x), Some(y)) => format!("{:+}", y - x),
+            _ => String::new(),
+        };
+        println!("  {k:<20} {} -> {} {delta}", show(*x), show(*y));
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn metrics_summary(meta: &Meta, n: usize) -> String {
+    let mut parts: Vec<String> = meta
+        .run
+        .metrics
+        .iter()
+        .take(n)
+        .map(|(k, v)| format!("{k}={v:.4}"))
+        .collect();
+    if meta.run.metrics.len() > n {
+        parts.push(format!("(+{} more)", meta.run.metrics.len() - n));
+    }
+    parts.join(" ")
+}
+
+fn human_bytes(b: u64) -> String {
+    const UNITS: [&str; 4] = ["B", "KiB", "MiB", "GiB"];
+    let mut v = b as f64;
+    let mut u = 0;
+    while v >= 1024.0 && u + 1 < UNITS.len() {
+        v /= 1024.0;
+        u += 1;
+    }
+    if u == 0 {
+        format!("{b} B")
+    } else {
+        format!("{v:.1} {}", UNITS[u])
+    }
+}
