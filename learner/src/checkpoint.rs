@@ -1260,10 +1260,10 @@ fn unique_suffix() -> String {
     format!("{}-{nanos}", std::process::id())
 }
 
-fn io_err(path: &Path, source: std::io::Error) -> Error {
+fn io_err(path: &Path, error: std::io::Error) -> Error {
     Error::Io {
         path: path.to_path_buf(),
-        source,
+        error,
     }
 }
 

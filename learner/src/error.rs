@@ -53,12 +53,12 @@ pub enum Error {
     #[error("empty batch")]
     EmptyBatch,
     /// A file or directory operation failed.
-    #[error("{}: {source}", path.display())]
+    #[error("{}: {error}", path.display())]
     Io {
         /// The file or directory.
         path: std::path::PathBuf,
-        /// The underlying error.
-        source: std::io::Error,
+        /// The underlying error (shown in the message, so not a `source`).
+        error: std::io::Error,
     },
     /// A checkpoint file is truncated, altered or unparseable.
     #[error("checkpoint file {} is corrupt: {reason}", path.display())]

@@ -11,6 +11,8 @@
 
 use std::process::ExitCode;
 
+use std::io::Write;
+
 use clap::{Parser, Subcommand};
 
 mod cli {
@@ -20,7 +22,7 @@ mod cli {
 
 /// Training-side tools for activevln-rs
 #[derive(Debug, Parser)]
-#[command(name = "learner", version, about)]
+#[command(name = "learner", version)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -36,14 +38,30 @@ enum Command {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    let stdout = std::io::stdout();
+    let mut out = std::io::BufWriter::new(stdout.lock());
     let result = match cli.command {
-        Command::Checkpoint(cmd) => cli::checkpoint::run(cmd),
-    };
+        Command::Checkpoint(cmd) => cli::checkpoint::run(cmd, &mut out),
+    }
+    .and_then(|code| {
+        out.flush()?;
+        Ok(code)
+    });
     match result {
         Ok(code) => code,
+        // A closed pipe (`learner … | head`) is not an error.
+        Err(e) if is_broken_pipe(&e) => ExitCode::SUCCESS,
         Err(e) => {
+            drop(out);
             eprintln!("error: {e:#}");
             ExitCode::FAILURE
         }
     }
+}
+
+fn is_broken_pipe(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| {
+        c.downcast_ref::<std::io::Error>()
+            .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+    })
 }

@@ -157,4 +157,16 @@ fn checkpoint_subcommands() {
         assert!(out.contains(want), "missing {want:?} in\n{out}");
     }
     assert!(out.contains("config:\n  identical"), "{out}");
+
+    // verify: an edited meta.json (still valid JSON) fails too
+    let meta = d3.join("meta.json");
+    let text = std::fs::read_to_string(&meta).unwrap();
+    std::fs::write(&meta, text.replacen("\"step\": 300", "\"step\": 301", 1)).unwrap();
+    let o = learner(&["checkpoint", "verify", s(&d3)]);
+    assert!(!o.status.success(), "{o:?}");
+    let out = stdout(&o);
+    assert!(
+        out.contains("BAD  meta.json") && out.contains("sha256"),
+        "{out}"
+    );
 }

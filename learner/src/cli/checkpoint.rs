@@ -1,5 +1,6 @@
 //! `learner checkpoint …`: list a run's checkpoints, inspect, verify, export and diff them.
 
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -44,165 +45,175 @@ pub enum CheckpointCommand {
     },
 }
 
-/// Runs one `checkpoint` subcommand.
-pub fn run(cmd: CheckpointCommand) -> Result<ExitCode> {
+/// Runs one `checkpoint` subcommand, writing its report to `out`.
+pub fn run(cmd: CheckpointCommand, out: &mut dyn Write) -> Result<ExitCode> {
     match cmd {
-        CheckpointCommand::List { run_dir } => list(&run_dir),
-        CheckpointCommand::Inspect { ckpt_dir } => inspect(&ckpt_dir),
-        CheckpointCommand::Verify { ckpt_dir } => verify(&ckpt_dir),
-        CheckpointCommand::Export { ckpt_dir, out } => export(&ckpt_dir, &out),
-        CheckpointCommand::Diff { a, b } => diff(&a, &b),
+        CheckpointCommand::List { run_dir } => list(out, &run_dir),
+        CheckpointCommand::Inspect { ckpt_dir } => inspect(out, &ckpt_dir),
+        CheckpointCommand::Verify { ckpt_dir } => verify(out, &ckpt_dir),
+        CheckpointCommand::Export {
+            ckpt_dir,
+            out: file,
+        } => export(out, &ckpt_dir, &file),
+        CheckpointCommand::Diff { a, b } => diff(out, &a, &b),
     }
 }
 
-fn list(run_dir: &Path) -> Result<ExitCode> {
+fn list(out: &mut dyn Write, run_dir: &Path) -> Result<ExitCode> {
     let entries = Checkpoint::list(run_dir)
         .with_context(|| format!("listing checkpoints of {}", run_dir.display()))?;
     if entries.is_empty() {
-        println!("no checkpoints in {}", run_dir.display());
+        writeln!(out, "no checkpoints in {}", run_dir.display())?;
         return Ok(ExitCode::SUCCESS);
     }
-    println!(
+    writeln!(
+        out,
         "{:<2}{:<20} {:>10} {:<5} {:>10}  metrics",
         "", "checkpoint", "step", "stage", "size"
-    );
+    )?;
     for e in entries {
         let mark = if e.is_latest { "*" } else { " " };
         match &e.meta {
-            Ok(m) => println!(
+            Ok(m) => writeln!(
+                out,
                 "{mark} {:<20} {:>10} {:<5} {:>10}  {}",
                 e.name,
                 m.run.step,
                 m.run.stage,
                 human_bytes(e.bytes),
                 metrics_summary(m, 4)
-            ),
-            Err(why) => println!(
+            )?,
+            Err(why) => writeln!(
+                out,
                 "{mark} {:<20} {:>10} {:<5} {:>10}  unreadable: {why}",
                 e.name,
                 "?",
                 "?",
                 human_bytes(e.bytes)
-            ),
+            )?,
         }
     }
     if let Some(latest) = Checkpoint::latest(run_dir)? {
-        println!("latest: {}", latest.display());
+        writeln!(out, "latest: {}", latest.display())?;
     }
     Ok(ExitCode::SUCCESS)
 }
 
-fn inspect(dir: &Path) -> Result<ExitCode> {
+fn inspect(out: &mut dyn Write, dir: &Path) -> Result<ExitCode> {
     let meta = Checkpoint::read_meta(dir).with_context(|| format!("reading {}", dir.display()))?;
-    println!("checkpoint:     {}", dir.display());
-    println!("format version: {}", meta.format_version);
-    println!("created at:     {}", meta.created_at);
-    println!("stage:          {}", meta.run.stage);
-    println!("step:           {}", meta.run.step);
-    println!("epoch:          {}", meta.run.epoch);
-    println!("iteration:      {}", meta.run.iteration);
-    println!("schema version: {}", meta.run.schema_version);
-    println!("rng state:      {:?}", meta.run.rng_state);
-    println!(
+    writeln!(out, "checkpoint:     {}", dir.display())?;
+    writeln!(out, "format version: {}", meta.format_version)?;
+    writeln!(out, "created at:     {}", meta.created_at)?;
+    writeln!(out, "stage:          {}", meta.run.stage)?;
+    writeln!(out, "step:           {}", meta.run.step)?;
+    writeln!(out, "epoch:          {}", meta.run.epoch)?;
+    writeln!(out, "iteration:      {}", meta.run.iteration)?;
+    writeln!(out, "schema version: {}", meta.run.schema_version)?;
+    writeln!(out, "rng state:      {:?}", meta.run.rng_state)?;
+    writeln!(
+        out,
         "optimizer:      {}",
         if meta.has_optimizer() { "yes" } else { "no" }
-    );
-    println!("model shape:    {}", meta.model_shape_hash);
-    println!("files:");
+    )?;
+    writeln!(out, "model shape:    {}", meta.model_shape_hash)?;
+    writeln!(out, "files:")?;
     for (name, f) in &meta.files {
-        println!(
+        writeln!(
+            out,
             "  {name:<20} {:>10}  sha256 {}",
             human_bytes(f.bytes),
             f.sha256
-        );
+        )?;
     }
-    println!("config:");
+    writeln!(out, "config:")?;
     let config = toml::to_string(&meta.config).context("formatting the config")?;
     for line in config.lines() {
-        println!("  {line}");
+        writeln!(out, "  {line}")?;
     }
     // Lazily initialised parameters: counting them allocates nothing big.
     let policy = Policy::new(&meta.config, &Device::flex())
         .context("building the policy from the checkpoint's config")?;
-    println!("parameters:");
+    writeln!(out, "parameters:")?;
     let counts = policy.parameter_counts();
     let total: usize = counts.iter().map(|(_, n)| n).sum();
     for (module, n) in &counts {
-        println!("  {module:<20} {n:>10}");
+        writeln!(out, "  {module:<20} {n:>10}")?;
     }
-    println!("  {:<20} {total:>10}", "total");
-    println!("metrics:");
+    writeln!(out, "  {:<20} {total:>10}", "total")?;
+    writeln!(out, "metrics:")?;
     if meta.run.metrics.is_empty() {
-        println!("  (none)");
+        writeln!(out, "  (none)")?;
     }
     for (k, v) in &meta.run.metrics {
-        println!("  {k:<20} {v}");
+        writeln!(out, "  {k:<20} {v}")?;
     }
     Ok(ExitCode::SUCCESS)
 }
 
-fn verify(dir: &Path) -> Result<ExitCode> {
+fn verify(out: &mut dyn Write, dir: &Path) -> Result<ExitCode> {
     let v = match Checkpoint::verify(dir) {
         Ok(v) => v,
         Err(e) => {
-            println!("BAD  {META_FILE}: {e}");
-            println!("{}: FAILED", dir.display());
+            writeln!(out, "BAD  {META_FILE}: {e}")?;
+            writeln!(out, "{}: FAILED", dir.display())?;
             return Ok(ExitCode::FAILURE);
         }
     };
-    println!("ok   {META_FILE}");
+    writeln!(out, "ok   {META_FILE}")?;
     for (name, status) in &v.files {
         match status {
-            FileStatus::Ok => println!("ok   {name}"),
-            bad => println!("BAD  {name}: {bad}"),
+            FileStatus::Ok => writeln!(out, "ok   {name}")?,
+            bad => writeln!(out, "BAD  {name}: {bad}")?,
         }
     }
     if v.is_ok() {
-        println!("{}: OK", dir.display());
+        writeln!(out, "{}: OK", dir.display())?;
         Ok(ExitCode::SUCCESS)
     } else {
-        println!("{}: FAILED", dir.display());
+        writeln!(out, "{}: FAILED", dir.display())?;
         Ok(ExitCode::FAILURE)
     }
 }
 
-fn export(dir: &Path, out: &Path) -> Result<ExitCode> {
-    let meta = Checkpoint::export(dir, out)
-        .with_context(|| format!("exporting {} to {}", dir.display(), out.display()))?;
-    println!(
+fn export(out: &mut dyn Write, dir: &Path, file: &Path) -> Result<ExitCode> {
+    let meta = Checkpoint::export(dir, file)
+        .with_context(|| format!("exporting {} to {}", dir.display(), file.display()))?;
+    writeln!(
+        out,
         "wrote {} ({} tensors, step {}, stage {})",
-        out.display(),
+        file.display(),
         meta.model_shape.len(),
         meta.run.step,
         meta.run.stage
-    );
+    )?;
     Ok(ExitCode::SUCCESS)
 }
 
-fn diff(a: &Path, b: &Path) -> Result<ExitCode> {
+fn diff(out: &mut dyn Write, a: &Path, b: &Path) -> Result<ExitCode> {
     let d = Checkpoint::diff(a, b)
         .with_context(|| format!("comparing {} and {}", a.display(), b.display()))?;
-    println!("a: {}", a.display());
-    println!("b: {}", b.display());
-    println!("config:");
+    writeln!(out, "a: {}", a.display())?;
+    writeln!(out, "b: {}", b.display())?;
+    writeln!(out, "config:")?;
     if d.config.is_empty() {
-        println!("  identical");
+        writeln!(out, "  identical")?;
     }
     for (k, x, y) in &d.config {
-        println!("  {k}: {x} -> {y}");
+        writeln!(out, "  {k}: {x} -> {y}")?;
     }
-    println!("run:");
+    writeln!(out, "run:")?;
     if d.run.is_empty() {
-        println!("  identical");
+        writeln!(out, "  identical")?;
     }
     for (k, x, y) in &d.run {
-        println!("  {k}: {x} -> {y}");
+        writeln!(out, "  {k}: {x} -> {y}")?;
     }
-    println!("tensors:");
-    println!(
+    writeln!(out, "tensors:")?;
+    writeln!(
+        out,
         "  {:<32} {:>12} {:>12} {:>12}",
         "name", "l2(b-a)", "max|b-a|", "l2(a)"
-    );
+    )?;
     for t in &d.tensors {
         match t {
             TensorDiff::Values {
@@ -210,15 +221,18 @@ fn diff(a: &Path, b: &Path) -> Result<ExitCode> {
                 l2,
                 max_abs,
                 norm_a,
-            } => println!("  {name:<32} {l2:>12.6e} {max_abs:>12.6e} {norm_a:>12.6e}"),
-            TensorDiff::Shape { name, a, b } => println!("  {name:<32} shape {a:?} -> {b:?}"),
-            TensorDiff::OnlyA(name) => println!("  {name:<32} only in a"),
-            TensorDiff::OnlyB(name) => println!("  {name:<32} only in b"),
+            } => writeln!(
+                out,
+                "  {name:<32} {l2:>12.6e} {max_abs:>12.6e} {norm_a:>12.6e}"
+            )?,
+            TensorDiff::Shape { name, a, b } => writeln!(out, "  {name:<32} shape {a:?} -> {b:?}")?,
+            TensorDiff::OnlyA(name) => writeln!(out, "  {name:<32} only in a")?,
+            TensorDiff::OnlyB(name) => writeln!(out, "  {name:<32} only in b")?,
         }
     }
-    println!("metrics:");
+    writeln!(out, "metrics:")?;
     if d.metrics.is_empty() {
-        println!("  (none)");
+        writeln!(out, "  (none)")?;
     }
     let show = |v: Option<f64>| v.map_or("-".to_owned(), |v| format!("{v}"));
     for (k, x, y) in &d.metrics {
@@ -226,7 +240,7 @@ fn diff(a: &Path, b: &Path) -> Result<ExitCode> {
             (Some(x), Some(y)) => format!("{:+}", y - x),
             _ => String::new(),
         };
-        println!("  {k:<20} {} -> {} {delta}", show(*x), show(*y));
+        writeln!(out, "  {k:<20} {} -> {} {delta}", show(*x), show(*y))?;
     }
     Ok(ExitCode::SUCCESS)
 }
