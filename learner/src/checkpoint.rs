@@ -611,6 +611,20 @@ impl Checkpoint {
         }
     }
 
+    /// Resumes a run: [`Self::load`] of the checkpoint `latest` points at, or `None` when the
+    /// run has no `latest` yet (`run_dir` as in [`Self::checkpoints_dir`]).
+    #[allow(clippy::type_complexity)]
+    pub fn load_latest(
+        run_dir: &Path,
+        device: &Device,
+    ) -> Result<Option<(PathBuf, Policy, Option<OptimizerState>, Meta)>> {
+        let Some(dir) = Self::latest(run_dir)? else {
+            return Ok(None);
+        };
+        let (policy, optimizer, meta) = Self::load(&dir, device)?;
+        Ok(Some((dir, policy, optimizer, meta)))
+    }
+
     /// The checkpoint `latest` points at, if any (`run_dir` as in [`Self::checkpoints_dir`]).
     pub fn latest(run_dir: &Path) -> Result<Option<PathBuf>> {
         let base = Self::checkpoints_dir(run_dir);

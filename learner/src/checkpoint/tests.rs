@@ -115,6 +115,17 @@ fn save_load_gives_identical_log_probs_and_meta() {
     for want in ["encoder.convs.0.weight", "blocks.0.qkv.weight", "head.bias"] {
         assert!(names.contains(&want), "{want} not in {names:?}");
     }
+    let (latest, resumed, _, _) = Checkpoint::load_latest(run.path(), &device)
+        .unwrap()
+        .unwrap();
+    assert_eq!(latest, dir);
+    assert_eq!(log_probs(&resumed, &frames, &seqs), before);
+    let empty = tempfile::tempdir().unwrap();
+    assert!(
+        Checkpoint::load_latest(empty.path(), &device)
+            .unwrap()
+            .is_none()
+    );
     // Loading on the autodiff device works too.
     let (ad, _, _) = Checkpoint::load(&dir, &device.clone().autodiff()).unwrap();
     assert_eq!(log_probs(&ad.valid(), &frames, &seqs), before);
