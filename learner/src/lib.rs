@@ -9,12 +9,15 @@
 //! - [`reward`]: the RL rewards (soft success, hard success, path alignment);
 //! - [`grpo`]: group advantages, dynamic sampling, the clipped surrogate loss, global-norm
 //!   gradient clipping and [`GrpoConfig`].
+//! - [`checkpoint`]: atomic, hash-verified checkpoint directories (safetensors weights,
+//!   optimiser state, metadata) for resuming and exporting runs.
 //!
 //! The model lives here so that the actor binary can depend on this library for inference
 //! (`Device::flex()`) while the learner trains the same type on `Device::flex().autodiff()`.
 
 pub mod actions;
 pub mod config;
+pub mod checkpoint;
 pub mod error;
 pub mod grpo;
 pub mod kv_cache;
@@ -23,6 +26,7 @@ pub mod process;
 pub mod reward;
 pub mod scheduler;
 
+pub use checkpoint::{Checkpoint, Meta, OptimizerState, RunState, Stage};
 pub use error::{Error, Result};
 pub use grpo::{AdvantageNorm, GrpoConfig, LossAgg};
 pub use policy::{

@@ -1,0 +1,67 @@
+//! The `learner` binary: training-side tools. Each area is one subcommand with its own
+//! sub-enum in [`cli`]; add `train`, `eval`, … as further [`Command`] variants.
+//!
+//! ```text
+//! learner checkpoint list <run-dir>
+//! learner checkpoint inspect <ckpt-dir>
+//! learner checkpoint verify <ckpt-dir>
+//! learner checkpoint export <ckpt-dir> --out model.safetensors
+//! learner checkpoint diff <ckpt-a> <ckpt-b>
+//! ```
+
+use std::process::ExitCode;
+
+use std::io::Write;
+
+use clap::{Parser, Subcommand};
+
+mod cli {
+    //! Subcommand implementations of the `learner` binary.
+    pub mod checkpoint;
+}
+
+/// Training-side tools for activevln-rs
+#[derive(Debug, Parser)]
+#[command(name = "learner", version)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+/// Top-level subcommands; one variant per area.
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// List, inspect, verify, export and compare checkpoints
+    #[command(subcommand)]
+    Checkpoint(cli::checkpoint::CheckpointCommand),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let stdout = std::io::stdout();
+    let mut out = std::io::BufWriter::new(stdout.lock());
+    let result = match cli.command {
+        Command::Checkpoint(cmd) => cli::checkpoint::run(cmd, &mut out),
+    }
+    .and_then(|code| {
+        out.flush()?;
+        Ok(code)
+    });
+    match result {
+        Ok(code) => code,
+        // A closed pipe (`learner … | head`) is not an error.
+        Err(e) if is_broken_pipe(&e) => ExitCode::SUCCESS,
+        Err(e) => {
+            drop(out);
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn is_broken_pipe(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| {
+        c.downcast_ref::<std::io::Error>()
+            .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+    })
+}
