@@ -18,6 +18,7 @@
 pub mod actions;
 pub mod config;
 pub mod checkpoint;
+pub mod collect;
 pub mod error;
 pub mod grpo;
 pub mod kv_cache;

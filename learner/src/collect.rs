@@ -1,0 +1,256 @@
+//! The collection stage: run a fixed policy (expert or random) on the first episodes of a split
+//! through the actors, count each episode end once, and record them. It is the rollout plane's
+//! own end-to-end exercise and gives the baselines the learner is compared with.
+
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use serde::Serialize;
+use shm_schema::{EpisodeEnd, EpisodeRef, EpisodeStatus, PolicyKind, SceneId, TaskAssignment};
+use simcore::datagen::{DatasetConfig, split_files};
+use simcore::dataset::EpisodeDataset;
+use transport::{LearnerEndpoint, LearnerEvent};
+
+use crate::config::{CollectPolicy, CollectSection, RunConfig};
+use crate::process::split_code;
+use crate::scheduler::Scheduler;
+
+/// One finished episode as recorded in `episodes.jsonl`.
+#[derive(Clone, Debug, Serialize)]
+pub struct EpisodeRecord {
+    /// Task id.
+    pub task_id: u64,
+    /// Dataset episode id.
+    pub episode_id: String,
+    /// The actor that ran it.
+    pub actor_id: u32,
+    /// "success", "failed", "early_stopped" or "error".
+    pub status: &'static str,
+    /// Why it failed, for errors.
+    pub reason: String,
+    /// Turns taken.
+    pub turns: u32,
+    /// Collided forward moves.
+    pub collisions: u32,
+    /// Final geodesic distance to the goal (NE).
+    pub distance_to_goal: f32,
+    /// Whether it ended within 3 m after STOP.
+    pub success: bool,
+    /// Oracle success.
+    pub oracle_success: bool,
+    /// SPL.
+    pub spl: f32,
+    /// nDTW.
+    pub ndtw: f32,
+    /// SDTW.
+    pub sdtw: f32,
+    /// Path length.
+    pub path_length: f32,
+    /// Primitive steps taken.
+    pub steps: u32,
+}
+
+/// The name of an episode status.
+pub fn status_name(s: Result<EpisodeStatus, shm_schema::SchemaError>) -> &'static str {
+    match s {
+        Ok(EpisodeStatus::Success) => "success",
+        Ok(EpisodeStatus::Failed) => "failed",
+        Ok(EpisodeStatus::EarlyStopped) => "early_stopped",
+        Ok(EpisodeStatus::Error) | Err(_) => "error",
+    }
+}
+
+impl EpisodeRecord {
+    /// Builds the record of an episode end.
+    pub fn new(end: &EpisodeEnd, episode_id: &str) -> Self {
+        let status = status_name(end.status());
+        let m = &end.metrics;
+        Self {
+            task_id: end.task_id,
+            episode_id: episode_id.to_string(),
+            actor_id: end.actor_id,
+            status,
+            reason: end.reason.as_str().unwrap_or("<undecodable>").to_string(),
+            turns: end.n_turns,
+            collisions: end.collisions,
+            distance_to_goal: m.distance_to_goal,
+            success: status == "success",
+            oracle_success: m.oracle_success != 0,
+            spl: m.spl,
+            ndtw: m.ndtw,
+            sdtw: m.sdtw,
+            path_length: m.path_length,
+            steps: m.steps,
+        }
+    }
+}
+
+/// Means of the recorded episodes that did not fail with an error.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct CollectSummary {
+    /// Episodes finished.
+    pub episodes: usize,
+    /// Episodes that ended in an error (missing scene, bad task...).
+    pub errors: usize,
+    /// Mean NE over finite values.
+    pub ne: f64,
+    /// Oracle success rate.
+    pub osr: f64,
+    /// Success rate.
+    pub sr: f64,
+    /// Mean SPL.
+    pub spl: f64,
+    /// Mean nDTW.
+    pub ndtw: f64,
+    /// Early-stop rate.
+    pub early_stop_rate: f64,
+    /// Tasks re-issued after an actor restart or timeout.
+    pub reissued: u64,
+    /// Actor restarts seen.
+    pub restarts: u64,
+    /// Turn records received.
+    pub turn_records: u64,
+    /// Wall time of the stage in seconds.
+    pub seconds: f64,
+}
+
+impl CollectSummary {
+    /// Aggregates records.
+    pub fn from_records(records: &[EpisodeRecord]) -> Self {
+        let ok: Vec<&EpisodeRecord> = records.iter().filter(|r| r.status != "error").collect();
+        let n = ok.len().max(1) as f64;
+        let mean = |f: &dyn Fn(&EpisodeRecord) -> f64| ok.iter().map(|r| f(r)).sum::<f64>() / n;
+        let finite: Vec<f64> = ok.iter().map(|r| r.distance_to_goal as f64).filter(|d| d.is_finite()).collect();
+        Self {
+            episodes: records.len(),
+            errors: records.len() - ok.len(),
+            ne: finite.iter().sum::<f64>() / finite.len().max(1) as f64,
+            osr: mean(&|r| r.oracle_success as u8 as f64),
+            sr: mean(&|r| r.success as u8 as f64),
+            spl: mean(&|r| r.spl as f64),
+            ndtw: mean(&|r| r.ndtw as f64),
+            early_stop_rate: mean(&|r| (r.status == "early_stopped") as u8 as f64),
+            ..Default::default()
+        }
+    }
+}
+
+/// Builds the tasks of a collection stage.
+pub fn collect_tasks(cfg: &RunConfig, dataset: &DatasetConfig, c: &CollectSection) -> crate::Result<(Vec<TaskAssignment>, Vec<String>)> {
+    let (ep_path, gt_path) = split_files(&dataset.out_dir, &c.split);
+    let bad = |e: simcore::Error| crate::Error::InvalidConfig(e.to_string());
+    let ds = EpisodeDataset::read(&ep_path).map_err(bad)?;
+    let gt = simcore::dataset::read_gt(&gt_path).map_err(bad)?;
+    let code = split_code(&c.split).ok_or_else(|| crate::Error::InvalidConfig(format!("unknown split {}", c.split)))?;
+    let kind = match c.policy {
+        CollectPolicy::Expert => PolicyKind::Expert,
+        CollectPolicy::Random => PolicyKind::Random,
+    };
+    let mut tasks = Vec::new();
+    let mut ids = Vec::new();
+    for (i, e) in ds.episodes.iter().take(c.episodes).enumerate() {
+        let expert_len = gt.get(&e.episode_id).map_or(cfg.actor.max_episode_steps as usize, |g| g.actions.len());
+        let episode_id = SceneId::new(&e.episode_id).map_err(|err| crate::Error::InvalidConfig(err.to_string()))?;
+        tasks.push(TaskAssignment {
+            task_id: i as u64 + 1,
+            episode: EpisodeRef { split: code, reserved: 0, index: i as u64, episode_id },
+            seed: cfg.run.seed.wrapping_mul(0x9e37_79b9_7f4a_7c15).wrapping_add(i as u64),
+            step_budget: cfg.actor.step_budget(expert_len),
+            temperature: 1.0,
+            policy_kind: kind as u32,
+            ..Default::default()
+        });
+        ids.push(e.episode_id.clone());
+    }
+    Ok((tasks, ids))
+}
+
+/// Runs `tasks` through the actors until every one has ended exactly once; appends a line per
+/// episode to `<run_dir>/episodes.jsonl`. `stop` is polled to abort early (Ctrl-C).
+pub fn run_tasks(
+    endpoint: &mut dyn LearnerEndpoint,
+    cfg: &RunConfig,
+    tasks: Vec<TaskAssignment>,
+    episode_ids: &[String],
+    run_dir: &Path,
+    stop: &dyn Fn() -> bool,
+) -> anyhow::Result<(Vec<EpisodeRecord>, CollectSummary)> {
+    use anyhow::Context;
+    let t0 = Instant::now();
+    let timeout = Duration::from_secs_f64(cfg.run.heartbeat_timeout_s);
+    let mut sched = Scheduler::new(cfg.run.tasks_per_actor as usize, timeout);
+    let total = tasks.len();
+    let id_of: BTreeMap<u64, String> = tasks.iter().zip(episode_ids).map(|(t, id)| (t.task_id, id.clone())).collect();
+    sched.submit(tasks);
+    let log_path = run_dir.join("episodes.jsonl");
+    let mut log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&log_path)
+        .with_context(|| format!("opening {}", log_path.display()))?;
+    let pb = indicatif::ProgressBar::new(total as u64);
+    pb.set_style(indicatif::ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} episodes ({eta})").expect("static template"));
+    pb.set_message("rollouts");
+    let mut records = Vec::new();
+    let mut turns = 0u64;
+    let mut last_progress = Instant::now();
+    while !sched.finished() {
+        if stop() {
+            anyhow::bail!("interrupted with {} of {total} episodes done", records.len());
+        }
+        let now = Instant::now();
+        let mut new_records = Vec::new();
+        let n = endpoint.poll(&mut |ev| match ev {
+            LearnerEvent::Hello(h) => {
+                tracing::info!(actor = h.actor_id, pid = h.pid, "actor connected");
+                sched.on_hello(h.actor_id, h.pid, now);
+            }
+            LearnerEvent::HelloRefused { hello, error } => {
+                tracing::error!(actor = hello.actor_id, pid = hello.pid, "refused actor: {error}");
+            }
+            LearnerEvent::Heartbeat(h) => sched.on_heartbeat(h.actor_id, now),
+            LearnerEvent::Turn(_) => turns += 1,
+            LearnerEvent::EpisodeEnd(end) => {
+                sched.on_heartbeat(end.actor_id, now);
+                match sched.on_episode_end(&end) {
+                    Ok(()) => {
+                        let rec = EpisodeRecord::new(&end, id_of.get(&end.task_id).map_or("?", |s| s.as_str()));
+                        if rec.status == "error" {
+                            tracing::warn!(task = end.task_id, episode = %rec.episode_id, actor = end.actor_id, "episode failed: {}", rec.reason);
+                        }
+                        new_records.push(rec);
+                    }
+                    Err(why) => tracing::debug!(task = end.task_id, ?why, "episode end not counted"),
+                }
+            }
+        })?;
+        for r in new_records {
+            serde_json::to_writer(&mut log, &r).context("writing episodes.jsonl")?;
+            log.write_all(b"\n").context("writing episodes.jsonl")?;
+            records.push(r);
+            pb.inc(1);
+            last_progress = Instant::now();
+        }
+        for dead in sched.check_timeouts(now) {
+            tracing::warn!(actor = dead, "actor silent for {timeout:?}; re-issuing its tasks");
+        }
+        let sent = sched.dispatch(|actor, task| endpoint.send_task(actor, task));
+        if n == 0 && sent == 0 {
+            endpoint.wait(Duration::from_millis(20))?;
+        }
+        if last_progress.elapsed() > timeout * 6 {
+            anyhow::bail!("no episode finished for {:?} ({} live actors); giving up", last_progress.elapsed(), sched.live_actors());
+        }
+    }
+    pb.finish_and_clear();
+    log.flush().context("writing episodes.jsonl")?;
+    let mut summary = CollectSummary::from_records(&records);
+    let st = sched.stats();
+    summary.reissued = st.reissued;
+    summary.restarts = st.restarts;
+    summary.turn_records = turns;
+    summary.seconds = t0.elapsed().as_secs_f64();
+    Ok((records, summary))
+}
