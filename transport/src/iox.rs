@@ -32,6 +32,9 @@ use crate::{
 
 type Ipc = ipc::Service;
 
+/// Longest single sleep on a notification before the queues are checked directly again.
+const WAIT_SLICE: Duration = Duration::from_millis(5);
+
 /// The learner's sending side of one actor's task service.
 type TaskPort = (Publisher<Ipc, TaskAssignment, ()>, Notifier<Ipc>);
 
@@ -469,6 +472,35 @@ impl LearnerEndpoint for IoxLearner {
     }
 
     fn wait(&mut self, timeout: Duration) -> Result<bool, TransportError> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if self.has_data()? {
+                return Ok(true);
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Ok(false);
+            }
+            // Sliced, with the queues checked between slices: a missed wake-up costs at most
+            // one slice instead of the whole timeout.
+            if self.wait_once(left.min(WAIT_SLICE))? {
+                return Ok(true);
+            }
+        }
+    }
+}
+
+impl IoxLearner {
+    fn has_data(&self) -> Result<bool, TransportError> {
+        let f = || iox_err("has_samples");
+        Ok(self.turns.has_samples().map_err(f())?
+            || self.ends.has_samples().map_err(f())?
+            || self.heartbeats.has_samples().map_err(f())?
+            || self.hellos.has_samples().map_err(f())?)
+    }
+
+    /// One WaitSet wait on the four listeners; true if one fired.
+    fn wait_once(&mut self, timeout: Duration) -> Result<bool, TransportError> {
         let mut fired = false;
         {
             let guards = self
@@ -631,8 +663,11 @@ impl ActorEndpoint for IoxActor {
             if left.is_zero() {
                 return Ok(None);
             }
+            // Sliced: under load a wake-up has been seen to go missing (the task sat in the
+            // queue while the listener slept on), so never trust one notification for long.
+            let slice = left.min(WAIT_SLICE);
             self.task_listener
-                .timed_wait(|_| {}, left)
+                .timed_wait(|_| {}, slice)
                 .map_err(iox_err("task wait"))?;
         }
     }

@@ -42,7 +42,12 @@ fn header(i: u32) -> TurnRecordHeader {
         policy_version: 1,
         turn_index: i,
         actor_id: 0,
-        pose: Pose { x: i as f32, y: 0.0, z: 1.0, yaw: 0.5 },
+        pose: Pose {
+            x: i as f32,
+            y: 0.0,
+            z: 1.0,
+            yaw: 0.5,
+        },
         action_tokens: [1, 2, 3, 4],
         logprobs: [-0.1, -0.2, -0.3, -0.4],
         n_tokens: 4,
@@ -114,7 +119,9 @@ fn throughput(kind: TransportKind, n: u32) -> Res<(f64, f64)> {
     }
     let secs = t0.elapsed().as_secs_f64();
     go_tx.send(()).ok();
-    actor.join().map_err(|_| TransportError::Protocol("actor thread panicked".into()))??;
+    actor
+        .join()
+        .map_err(|_| TransportError::Protocol("actor thread panicked".into()))??;
     std::hint::black_box(checksum);
     let bytes = n as f64 * (FRAME + std::mem::size_of::<TurnRecordHeader>()) as f64;
     Ok((n as f64 / secs, bytes / secs / 1e6))
@@ -146,7 +153,9 @@ fn round_trip(kind: TransportKind, n: u32, spin: bool) -> Res<Vec<f64>> {
             };
             let dt = t0.elapsed().as_secs_f64() * 1e6;
             if task.task_id != i as u64 {
-                return Err(TransportError::Protocol("round trip answered out of order".into()));
+                return Err(TransportError::Protocol(
+                    "round trip answered out of order".into(),
+                ));
             }
             if i >= 100 {
                 lat.push(dt); // the first 100 are warm-up
@@ -172,13 +181,17 @@ fn round_trip(kind: TransportKind, n: u32, spin: bool) -> Res<Vec<f64>> {
             learner.poll_timeout(Duration::from_millis(100), &mut on)?;
         }
         for i in turns {
-            let task = TaskAssignment { task_id: i as u64, ..TaskAssignment::default() };
+            let task = TaskAssignment {
+                task_id: i as u64,
+                ..TaskAssignment::default()
+            };
             learner.send_task(0, &task)?;
             answered += 1;
         }
     }
-    let mut lat =
-        actor.join().map_err(|_| TransportError::Protocol("actor thread panicked".into()))??;
+    let mut lat = actor
+        .join()
+        .map_err(|_| TransportError::Protocol("actor thread panicked".into()))??;
     lat.sort_by(f64::total_cmp);
     Ok(lat)
 }
@@ -233,7 +246,8 @@ fn snapshot(kind: TransportKind, size: usize, n_actors: u32, reps: u64) -> Res<(
         delivered.push(t0.elapsed().as_secs_f64() * 1e3);
     }
     for a in actors {
-        a.join().map_err(|_| TransportError::Protocol("actor thread panicked".into()))??;
+        a.join()
+            .map_err(|_| TransportError::Protocol("actor thread panicked".into()))??;
     }
     publish.sort_by(f64::total_cmp);
     delivered.sort_by(f64::total_cmp);
@@ -285,9 +299,15 @@ fn main() -> Result<(), TransportError> {
 
     println!("\n== turn-record throughput (1 actor thread -> learner, learner reads every byte)");
     let mut tput = Vec::new();
-    for (kind, n) in [(TransportKind::Iceoryx2, n_iox), (TransportKind::Http, n_http)] {
+    for (kind, n) in [
+        (TransportKind::Iceoryx2, n_iox),
+        (TransportKind::Http, n_http),
+    ] {
         let (rps, mbs) = throughput(kind, n)?;
-        println!("{:>9}: {n:>6} records  {rps:>10.0} records/s  {mbs:>8.1} MB/s", name(kind));
+        println!(
+            "{:>9}: {n:>6} records  {rps:>10.0} records/s  {mbs:>8.1} MB/s",
+            name(kind)
+        );
         tput.push(rps);
     }
     println!("iceoryx2 / http throughput: {:.1}x", tput[0] / tput[1]);
@@ -302,7 +322,11 @@ fn main() -> Result<(), TransportError> {
         println!(
             "{:>9} {:<22} n={n:>6}  p50 {:>9.1}  p99 {:>9.1}  max {:>9.1}",
             name(kind),
-            if spin { "(both sides spinning)" } else { "(blocking waits)" },
+            if spin {
+                "(both sides spinning)"
+            } else {
+                "(blocking waits)"
+            },
             pct(&lat, 0.5),
             pct(&lat, 0.99),
             lat[lat.len() - 1]
