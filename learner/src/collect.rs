@@ -122,7 +122,11 @@ impl CollectSummary {
         let ok: Vec<&EpisodeRecord> = records.iter().filter(|r| r.status != "error").collect();
         let n = ok.len().max(1) as f64;
         let mean = |f: &dyn Fn(&EpisodeRecord) -> f64| ok.iter().map(|r| f(r)).sum::<f64>() / n;
-        let finite: Vec<f64> = ok.iter().map(|r| r.distance_to_goal as f64).filter(|d| d.is_finite()).collect();
+        let finite: Vec<f64> = ok
+            .iter()
+            .map(|r| r.distance_to_goal as f64)
+            .filter(|d| d.is_finite())
+            .collect();
         Self {
             episodes: records.len(),
             errors: records.len() - ok.len(),
@@ -138,12 +142,17 @@ impl CollectSummary {
 }
 
 /// Builds the tasks of a collection stage.
-pub fn collect_tasks(cfg: &RunConfig, dataset: &DatasetConfig, c: &CollectSection) -> crate::Result<(Vec<TaskAssignment>, Vec<String>)> {
+pub fn collect_tasks(
+    cfg: &RunConfig,
+    dataset: &DatasetConfig,
+    c: &CollectSection,
+) -> crate::Result<(Vec<TaskAssignment>, Vec<String>)> {
     let (ep_path, gt_path) = split_files(&dataset.out_dir, &c.split);
     let bad = |e: simcore::Error| crate::Error::InvalidConfig(e.to_string());
     let ds = EpisodeDataset::read(&ep_path).map_err(bad)?;
     let gt = simcore::dataset::read_gt(&gt_path).map_err(bad)?;
-    let code = split_code(&c.split).ok_or_else(|| crate::Error::InvalidConfig(format!("unknown split {}", c.split)))?;
+    let code = split_code(&c.split)
+        .ok_or_else(|| crate::Error::InvalidConfig(format!("unknown split {}", c.split)))?;
     let kind = match c.policy {
         CollectPolicy::Expert => PolicyKind::Expert,
         CollectPolicy::Random => PolicyKind::Random,
@@ -151,12 +160,24 @@ pub fn collect_tasks(cfg: &RunConfig, dataset: &DatasetConfig, c: &CollectSectio
     let mut tasks = Vec::new();
     let mut ids = Vec::new();
     for (i, e) in ds.episodes.iter().take(c.episodes).enumerate() {
-        let expert_len = gt.get(&e.episode_id).map_or(cfg.actor.max_episode_steps as usize, |g| g.actions.len());
-        let episode_id = SceneId::new(&e.episode_id).map_err(|err| crate::Error::InvalidConfig(err.to_string()))?;
+        let expert_len = gt
+            .get(&e.episode_id)
+            .map_or(cfg.actor.max_episode_steps as usize, |g| g.actions.len());
+        let episode_id = SceneId::new(&e.episode_id)
+            .map_err(|err| crate::Error::InvalidConfig(err.to_string()))?;
         tasks.push(TaskAssignment {
             task_id: i as u64 + 1,
-            episode: EpisodeRef { split: code, reserved: 0, index: i as u64, episode_id },
-            seed: cfg.run.seed.wrapping_mul(0x9e37_79b9_7f4a_7c15).wrapping_add(i as u64),
+            episode: EpisodeRef {
+                split: code,
+                reserved: 0,
+                index: i as u64,
+                episode_id,
+            },
+            seed: cfg
+                .run
+                .seed
+                .wrapping_mul(0x9e37_79b9_7f4a_7c15)
+                .wrapping_add(i as u64),
             step_budget: cfg.actor.step_budget(expert_len),
             temperature: 1.0,
             policy_kind: kind as u32,
@@ -182,7 +203,11 @@ pub fn run_tasks(
     let timeout = Duration::from_secs_f64(cfg.run.heartbeat_timeout_s);
     let mut sched = Scheduler::new(cfg.run.tasks_per_actor as usize, timeout);
     let total = tasks.len();
-    let id_of: BTreeMap<u64, String> = tasks.iter().zip(episode_ids).map(|(t, id)| (t.task_id, id.clone())).collect();
+    let id_of: BTreeMap<u64, String> = tasks
+        .iter()
+        .zip(episode_ids)
+        .map(|(t, id)| (t.task_id, id.clone()))
+        .collect();
     sched.submit(tasks);
     let log_path = run_dir.join("episodes.jsonl");
     let mut log = std::fs::OpenOptions::new()
@@ -191,14 +216,20 @@ pub fn run_tasks(
         .open(&log_path)
         .with_context(|| format!("opening {}", log_path.display()))?;
     let pb = indicatif::ProgressBar::new(total as u64);
-    pb.set_style(indicatif::ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} episodes ({eta})").expect("static template"));
+    pb.set_style(
+        indicatif::ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} episodes ({eta})")
+            .expect("static template"),
+    );
     pb.set_message("rollouts");
     let mut records = Vec::new();
     let mut turns = 0u64;
     let mut last_progress = Instant::now();
     while !sched.finished() {
         if stop() {
-            anyhow::bail!("interrupted with {} of {total} episodes done", records.len());
+            anyhow::bail!(
+                "interrupted with {} of {total} episodes done",
+                records.len()
+            );
         }
         let now = Instant::now();
         let mut new_records = Vec::new();
@@ -234,14 +265,21 @@ pub fn run_tasks(
             last_progress = Instant::now();
         }
         for dead in sched.check_timeouts(now) {
-            tracing::warn!(actor = dead, "actor silent for {timeout:?}; re-issuing its tasks");
+            tracing::warn!(
+                actor = dead,
+                "actor silent for {timeout:?}; re-issuing its tasks"
+            );
         }
         let sent = sched.dispatch(|actor, task| endpoint.send_task(actor, task));
         if n == 0 && sent == 0 {
             endpoint.wait(Duration::from_millis(20))?;
         }
         if last_progress.elapsed() > timeout * 6 {
-            anyhow::bail!("no episode finished for {:?} ({} live actors); giving up", last_progress.elapsed(), sched.live_actors());
+            anyhow::bail!(
+                "no episode finished for {:?} ({} live actors); giving up",
+                last_progress.elapsed(),
+                sched.live_actors()
+            );
         }
     }
     pb.finish_and_clear();

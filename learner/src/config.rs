@@ -75,7 +75,9 @@ pub struct DatasetSection {
 
 impl Default for DatasetSection {
     fn default() -> Self {
-        Self { config: PathBuf::from("configs/dataset_quickstart.toml") }
+        Self {
+            config: PathBuf::from("configs/dataset_quickstart.toml"),
+        }
     }
 }
 
@@ -99,6 +101,9 @@ pub struct ActorSection {
     pub max_episode_steps: u32,
     /// Merged actions per turn (default 3).
     pub max_chunk: usize,
+    /// Sleep this long after each turn (default 0). For demos and for tests that must catch a
+    /// run in the middle (the crash test); never set in training configs.
+    pub turn_delay_ms: u64,
 }
 
 impl Default for ActorSection {
@@ -112,6 +117,7 @@ impl Default for ActorSection {
             early_stop_cap: 120,
             max_episode_steps: 500,
             max_chunk: 3,
+            turn_delay_ms: 0,
         }
     }
 }
@@ -120,7 +126,8 @@ impl ActorSection {
     /// The step budget of an episode whose expert takes `expert_len` primitive actions.
     pub fn step_budget(&self, expert_len: usize) -> u32 {
         if self.early_stop {
-            ((self.early_stop_alpha * expert_len as f32).ceil() as u32).clamp(1, self.early_stop_cap)
+            ((self.early_stop_alpha * expert_len as f32).ceil() as u32)
+                .clamp(1, self.early_stop_cap)
         } else {
             self.max_episode_steps
         }
@@ -142,7 +149,11 @@ pub struct CollectSection {
 
 impl Default for CollectSection {
     fn default() -> Self {
-        Self { policy: CollectPolicy::Expert, split: "train".into(), episodes: 50 }
+        Self {
+            policy: CollectPolicy::Expert,
+            split: "train".into(),
+            episodes: 50,
+        }
     }
 }
 
@@ -173,8 +184,11 @@ impl RunConfig {
 
     /// Parses and validates TOML text from `origin`.
     pub fn from_toml(text: &str, origin: &str) -> crate::Result<Self> {
-        let cfg: Self = toml::from_str(text).map_err(|e| crate::Error::InvalidConfig(format!("{origin}: {e}")))?;
-        cfg.validate().map_err(|p| crate::Error::InvalidConfig(format!("{origin}:\n  - {}", p.join("\n  - "))))?;
+        let cfg: Self = toml::from_str(text)
+            .map_err(|e| crate::Error::InvalidConfig(format!("{origin}: {e}")))?;
+        cfg.validate().map_err(|p| {
+            crate::Error::InvalidConfig(format!("{origin}:\n  - {}", p.join("\n  - ")))
+        })?;
         Ok(cfg)
     }
 
@@ -182,14 +196,25 @@ impl RunConfig {
     pub fn validate(&self) -> Result<(), Vec<String>> {
         let mut p = Vec::new();
         let r = &self.run;
-        if r.name.is_empty() || !r.name.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_') {
-            p.push(format!("run.name {:?} must be non-empty [A-Za-z0-9_-]", r.name));
+        if r.name.is_empty()
+            || !r
+                .name
+                .bytes()
+                .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
+        {
+            p.push(format!(
+                "run.name {:?} must be non-empty [A-Za-z0-9_-]",
+                r.name
+            ));
         }
         if !(1..=64).contains(&r.actors) {
             p.push(format!("run.actors {} is outside 1..=64", r.actors));
         }
         if r.heartbeat_timeout_s.is_nan() || r.heartbeat_timeout_s <= 0.0 {
-            p.push(format!("run.heartbeat_timeout_s {} must be positive", r.heartbeat_timeout_s));
+            p.push(format!(
+                "run.heartbeat_timeout_s {} must be positive",
+                r.heartbeat_timeout_s
+            ));
         }
         if r.tasks_per_actor == 0 {
             p.push("run.tasks_per_actor must be at least 1".into());
@@ -199,20 +224,30 @@ impl RunConfig {
             p.extend(e.into_iter().map(|m| format!("actor.camera.{m}")));
         }
         if a.early_stop_alpha.is_nan() || a.early_stop_alpha <= 0.0 {
-            p.push(format!("actor.early_stop_alpha {} must be positive", a.early_stop_alpha));
+            p.push(format!(
+                "actor.early_stop_alpha {} must be positive",
+                a.early_stop_alpha
+            ));
         }
         if a.early_stop_cap == 0 || a.max_episode_steps == 0 {
             p.push("actor.early_stop_cap and actor.max_episode_steps must be at least 1".into());
         }
         if !(1..=learner_max_chunk()).contains(&a.max_chunk) {
-            p.push(format!("actor.max_chunk {} is outside 1..={}", a.max_chunk, learner_max_chunk()));
+            p.push(format!(
+                "actor.max_chunk {} is outside 1..={}",
+                a.max_chunk,
+                learner_max_chunk()
+            ));
         }
         if a.scene_cache_mb == 0 {
             p.push("actor.scene_cache_mb must be at least 1".into());
         }
         if let Some(c) = &self.collect {
             if !SPLITS.contains(&c.split.as_str()) {
-                p.push(format!("collect.split {:?} is not one of {SPLITS:?}", c.split));
+                p.push(format!(
+                    "collect.split {:?} is not one of {SPLITS:?}",
+                    c.split
+                ));
             }
             if c.episodes == 0 {
                 p.push("collect.episodes must be at least 1".into());
@@ -239,11 +274,23 @@ mod tests {
     #[test]
     fn every_problem_is_listed_with_its_field() {
         let text = "[run]\nactors = 0\nname = \"bad name\"\n[actor]\nmax_chunk = 9\n[actor.camera]\nwidth = 0\n[collect]\nsplit = \"nope\"\nepisodes = 0\n";
-        let e = RunConfig::from_toml(text, "x.toml").unwrap_err().to_string();
-        for needle in ["x.toml", "run.actors", "run.name", "actor.max_chunk", "actor.camera.width", "collect.split", "collect.episodes"] {
+        let e = RunConfig::from_toml(text, "x.toml")
+            .unwrap_err()
+            .to_string();
+        for needle in [
+            "x.toml",
+            "run.actors",
+            "run.name",
+            "actor.max_chunk",
+            "actor.camera.width",
+            "collect.split",
+            "collect.episodes",
+        ] {
             assert!(e.contains(needle), "{needle} missing in {e}");
         }
-        let e = RunConfig::from_toml("[run]\nactorz = 2\n", "y.toml").unwrap_err().to_string();
+        let e = RunConfig::from_toml("[run]\nactorz = 2\n", "y.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("actorz") && e.contains("y.toml"), "{e}");
     }
 
@@ -252,13 +299,22 @@ mod tests {
         let a = ActorSection::default();
         assert_eq!(a.step_budget(45), 90);
         assert_eq!(a.step_budget(70), 120);
-        let off = ActorSection { early_stop: false, ..ActorSection::default() };
+        let off = ActorSection {
+            early_stop: false,
+            ..ActorSection::default()
+        };
         assert_eq!(off.step_budget(45), 500);
     }
 
     #[test]
     fn resolved_config_round_trips() {
-        let cfg = RunConfig { collect: Some(CollectSection::default()), ..Default::default() };
-        assert_eq!(RunConfig::from_toml(&cfg.to_toml(), "resolved").unwrap(), cfg);
+        let cfg = RunConfig {
+            collect: Some(CollectSection::default()),
+            ..Default::default()
+        };
+        assert_eq!(
+            RunConfig::from_toml(&cfg.to_toml(), "resolved").unwrap(),
+            cfg
+        );
     }
 }

@@ -16,9 +16,9 @@
 //! (`Device::flex()`) while the learner trains the same type on `Device::flex().autodiff()`.
 
 pub mod actions;
-pub mod config;
 pub mod checkpoint;
 pub mod collect;
+pub mod config;
 pub mod error;
 pub mod grpo;
 pub mod kv_cache;

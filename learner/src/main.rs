@@ -7,6 +7,7 @@
 //! learner checkpoint verify <ckpt-dir>
 //! learner checkpoint export <ckpt-dir> --out model.safetensors
 //! learner checkpoint diff <ckpt-a> <ckpt-b>
+//! learner run --config <run>/config.toml --run-dir <run> --run-id <id>   # started by launch
 //! ```
 
 use std::process::ExitCode;
@@ -18,6 +19,7 @@ use clap::{Parser, Subcommand};
 mod cli {
     //! Subcommand implementations of the `learner` binary.
     pub mod checkpoint;
+    pub mod run;
 }
 
 /// Training-side tools for activevln-rs
@@ -34,6 +36,19 @@ enum Command {
     /// List, inspect, verify, export and compare checkpoints
     #[command(subcommand)]
     Checkpoint(cli::checkpoint::CheckpointCommand),
+    /// Run the learner process of a run (started by `launch`)
+    Run(cli::run::RunArgs),
+}
+
+/// Logs to stderr, `RUST_LOG` overriding the default `info`.
+fn init_tracing() {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .init();
 }
 
 fn main() -> ExitCode {
@@ -42,6 +57,10 @@ fn main() -> ExitCode {
     let mut out = std::io::BufWriter::new(stdout.lock());
     let result = match cli.command {
         Command::Checkpoint(cmd) => cli::checkpoint::run(cmd, &mut out),
+        Command::Run(args) => {
+            init_tracing();
+            cli::run::run(args)
+        }
     }
     .and_then(|code| {
         out.flush()?;

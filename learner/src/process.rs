@@ -86,5 +86,8 @@ pub const SPLIT_CODES: [&str; 4] = ["train", "val_seen", "val_unseen", "test"];
 
 /// The code of a split name.
 pub fn split_code(name: &str) -> Option<u32> {
-    SPLIT_CODES.iter().position(|s| *s == name).map(|i| i as u32)
+    SPLIT_CODES
+        .iter()
+        .position(|s| *s == name)
+        .map(|i| i as u32)
 }

@@ -46,6 +46,8 @@ pub struct Scheduler {
     heartbeat_timeout: Duration,
     queue: VecDeque<TaskAssignment>,
     in_flight: BTreeMap<u64, (u32, TaskAssignment)>,
+    sent_at: BTreeMap<u64, Instant>,
+    lease: Duration,
     done: BTreeMap<u64, EpisodeEnd>,
     actors: BTreeMap<u32, ActorSlot>,
     total: usize,
@@ -61,6 +63,8 @@ impl Scheduler {
             heartbeat_timeout,
             queue: VecDeque::new(),
             in_flight: BTreeMap::new(),
+            sent_at: BTreeMap::new(),
+            lease: heartbeat_timeout * 6,
             done: BTreeMap::new(),
             actors: BTreeMap::new(),
             total: 0,
@@ -81,7 +85,14 @@ impl Scheduler {
     pub fn on_hello(&mut self, actor: u32, pid: u32, now: Instant) {
         let restarted = self.actors.get(&actor).is_some_and(|a| a.pid != pid);
         let revived = self.actors.get(&actor).is_some_and(|a| !a.alive);
-        self.actors.insert(actor, ActorSlot { pid, last_seen: now, alive: true });
+        self.actors.insert(
+            actor,
+            ActorSlot {
+                pid,
+                last_seen: now,
+                alive: true,
+            },
+        );
         if restarted {
             self.stats.restarts += 1;
         }
@@ -97,9 +108,31 @@ impl Scheduler {
         }
     }
 
-    /// Marks actors silent for longer than the timeout as dead and re-queues their tasks;
-    /// returns the actors declared dead now.
+    /// How long a task may stay in flight before it is re-issued even though its actor is
+    /// alive (a message lost in transport must not stall the run). Default: six heartbeat
+    /// timeouts.
+    pub fn set_lease(&mut self, lease: Duration) {
+        self.lease = lease;
+    }
+
+    /// Marks actors silent for longer than the timeout as dead and re-queues their tasks, and
+    /// re-queues tasks whose lease ran out; returns the actors declared dead now.
     pub fn check_timeouts(&mut self, now: Instant) -> Vec<u32> {
+        let expired: Vec<u64> = self
+            .sent_at
+            .iter()
+            .filter(|(id, t)| {
+                self.in_flight.contains_key(id) && now.duration_since(**t) > self.lease
+            })
+            .map(|(&id, _)| id)
+            .collect();
+        for id in expired {
+            if let Some((_, task)) = self.in_flight.remove(&id) {
+                self.sent_at.remove(&id);
+                self.queue.push_front(task);
+                self.stats.reissued += 1;
+            }
+        }
         let dead: Vec<u32> = self
             .actors
             .iter()
@@ -116,7 +149,12 @@ impl Scheduler {
     }
 
     fn requeue_actor(&mut self, actor: u32) {
-        let ids: Vec<u64> = self.in_flight.iter().filter(|(_, (a, _))| *a == actor).map(|(&id, _)| id).collect();
+        let ids: Vec<u64> = self
+            .in_flight
+            .iter()
+            .filter(|(_, (a, _))| *a == actor)
+            .map(|(&id, _)| id)
+            .collect();
         // Re-issue in the original order, ahead of untouched work.
         for id in ids.into_iter().rev() {
             if let Some((_, task)) = self.in_flight.remove(&id) {
@@ -128,9 +166,17 @@ impl Scheduler {
 
     /// Hands queued tasks to live actors with room, through `send(actor, task)`; a task whose
     /// send fails stays queued. Returns how many were sent.
-    pub fn dispatch<E>(&mut self, mut send: impl FnMut(u32, &TaskAssignment) -> Result<(), E>) -> usize {
+    pub fn dispatch<E>(
+        &mut self,
+        mut send: impl FnMut(u32, &TaskAssignment) -> Result<(), E>,
+    ) -> usize {
         let mut sent = 0;
-        let live: Vec<u32> = self.actors.iter().filter(|(_, a)| a.alive).map(|(&id, _)| id).collect();
+        let live: Vec<u32> = self
+            .actors
+            .iter()
+            .filter(|(_, a)| a.alive)
+            .map(|(&id, _)| id)
+            .collect();
         'outer: loop {
             let mut progressed = false;
             for &actor in &live {
@@ -138,12 +184,15 @@ impl Scheduler {
                 if load >= self.per_actor {
                     continue;
                 }
-                let Some(task) = self.queue.pop_front() else { break 'outer };
+                let Some(task) = self.queue.pop_front() else {
+                    break 'outer;
+                };
                 if send(actor, &task).is_err() {
                     self.queue.push_front(task);
                     continue;
                 }
                 self.in_flight.insert(task.task_id, (actor, task));
+                self.sent_at.insert(task.task_id, Instant::now());
                 self.stats.sent += 1;
                 sent += 1;
                 progressed = true;
@@ -161,7 +210,9 @@ impl Scheduler {
             self.stats.ignored += 1;
             return Err(Ignored::Duplicate);
         }
-        let known = self.in_flight.remove(&end.task_id).is_some() || self.queue.iter().any(|t| t.task_id == end.task_id);
+        self.sent_at.remove(&end.task_id);
+        let known = self.in_flight.remove(&end.task_id).is_some()
+            || self.queue.iter().any(|t| t.task_id == end.task_id);
         if !known {
             self.stats.ignored += 1;
             return Err(Ignored::Unknown);
@@ -203,11 +254,17 @@ mod tests {
     use super::*;
 
     fn task(id: u64) -> TaskAssignment {
-        TaskAssignment { task_id: id, ..Default::default() }
+        TaskAssignment {
+            task_id: id,
+            ..Default::default()
+        }
     }
 
     fn end(id: u64) -> EpisodeEnd {
-        EpisodeEnd { task_id: id, ..Default::default() }
+        EpisodeEnd {
+            task_id: id,
+            ..Default::default()
+        }
     }
 
     #[test]
@@ -218,14 +275,23 @@ mod tests {
         s.on_hello(0, 100, t0);
         s.on_hello(1, 200, t0);
         let mut sent = Vec::new();
-        assert_eq!(s.dispatch(|a, t| -> Result<(), ()> { sent.push((a, t.task_id)); Ok(()) }), 4);
+        assert_eq!(
+            s.dispatch(|a, t| -> Result<(), ()> {
+                sent.push((a, t.task_id));
+                Ok(())
+            }),
+            4
+        );
         assert_eq!(sent, vec![(0, 1), (1, 2), (0, 3), (1, 4)]);
         s.on_episode_end(&end(1)).unwrap();
         // Actor 1 crashes and comes back with a new pid: tasks 2 and 4 are re-issued first.
         s.on_hello(1, 201, t0);
         assert_eq!(s.stats().restarts, 1);
         let mut again = Vec::new();
-        s.dispatch(|a, t| -> Result<(), ()> { again.push((a, t.task_id)); Ok(()) });
+        s.dispatch(|a, t| -> Result<(), ()> {
+            again.push((a, t.task_id));
+            Ok(())
+        });
         assert_eq!(again, vec![(0, 2), (1, 4), (1, 5)]);
         // A late report of task 2 from before the crash counts; the re-run's report does not.
         s.on_episode_end(&end(2)).unwrap();
@@ -253,7 +319,32 @@ mod tests {
         assert_eq!(s.check_timeouts(t0 + Duration::from_millis(200)), vec![0]);
         assert_eq!(s.live_actors(), 1);
         let mut got = Vec::new();
-        s.dispatch(|a, t| -> Result<(), ()> { got.push((a, t.task_id)); Ok(()) });
+        s.dispatch(|a, t| -> Result<(), ()> {
+            got.push((a, t.task_id));
+            Ok(())
+        });
         assert_eq!(got, vec![(1, 1)], "task 1 moved to the live actor");
+    }
+
+    #[test]
+    fn an_expired_lease_reissues_a_task_of_a_live_actor() {
+        let t0 = Instant::now();
+        let mut s = Scheduler::new(1, Duration::from_secs(60));
+        s.set_lease(Duration::from_millis(1));
+        s.submit([task(7)]);
+        s.on_hello(0, 1, t0);
+        s.dispatch(|_, _| -> Result<(), ()> { Ok(()) });
+        std::thread::sleep(Duration::from_millis(5));
+        assert!(
+            s.check_timeouts(Instant::now()).is_empty(),
+            "the actor is alive"
+        );
+        assert_eq!(s.stats().reissued, 1);
+        let mut again = Vec::new();
+        s.dispatch(|a, t| -> Result<(), ()> {
+            again.push((a, t.task_id));
+            Ok(())
+        });
+        assert_eq!(again, vec![(0, 7)]);
     }
 }

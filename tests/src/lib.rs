@@ -1,3 +1,163 @@
-//! End-to-end tests that spawn the real binaries (launch, learner, actor) live under this
-//! package's `tests/`; this library will hold their shared harness (unique shared-memory
-//! prefixes, temporary run directories, clean-up).
+//! The harness of the end-to-end tests: locating (or building) the real binaries, a private
+//! run directory and iceoryx2 prefix/root per test so parallel test binaries never meet, a
+//! CI-sized dataset written into the test's directory, and checks that nothing is left in
+//! shared memory.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::Once;
+
+/// The workspace root.
+pub fn workspace() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("tests/ sits in the workspace")
+        .to_path_buf()
+}
+
+/// The directory holding `launch`, `learner` and `actor`, built first if missing.
+pub fn bin_dir() -> PathBuf {
+    static BUILD: Once = Once::new();
+    // Test binaries live in target/<profile>/deps; the binaries one level up.
+    let exe = std::env::current_exe().expect("test executable path");
+    let dir = exe
+        .parent()
+        .and_then(|d| d.parent())
+        .expect("target/<profile>")
+        .to_path_buf();
+    BUILD.call_once(|| {
+        if ["launch", "learner", "actor"]
+            .iter()
+            .all(|b| dir.join(b).exists())
+        {
+            return;
+        }
+        let profile = dir
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let mut cmd = Command::new(env!("CARGO"));
+        cmd.current_dir(workspace())
+            .args(["build", "-p", "learner", "-p", "actor", "--bins"]);
+        if profile == "release" {
+            cmd.arg("--release");
+        }
+        let st = cmd.status().expect("running cargo build");
+        assert!(st.success(), "building the binaries failed");
+    });
+    dir
+}
+
+/// One test's private world: a temporary directory with a dataset and configs, and a unique
+/// iceoryx2 prefix and root.
+pub struct Sandbox {
+    /// The temporary directory (removed on drop).
+    pub dir: tempfile::TempDir,
+    /// iceoryx2 file prefix unique to this sandbox.
+    pub iox_prefix: String,
+}
+
+impl Sandbox {
+    /// A sandbox with the CI dataset config copied in (its output under the sandbox).
+    pub fn new(name: &str) -> Self {
+        let dir = tempfile::Builder::new()
+            .prefix(&format!("avln-{name}-"))
+            .tempdir()
+            .expect("temp dir");
+        let suffix: String = dir
+            .path()
+            .file_name()
+            .unwrap()
+            .to_string_lossy()
+            .chars()
+            .rev()
+            .take(6)
+            .collect();
+        let iox_prefix = format!(
+            "t{}_{}_",
+            name.chars()
+                .filter(|c| c.is_ascii_alphanumeric())
+                .take(8)
+                .collect::<String>(),
+            suffix.replace(|c: char| !c.is_ascii_alphanumeric(), "x")
+        );
+        let sb = Self { dir, iox_prefix };
+        let text = std::fs::read_to_string(workspace().join("configs/dataset_ci.toml"))
+            .expect("configs/dataset_ci.toml");
+        let mut value: toml::Table = toml::from_str(&text).expect("valid TOML");
+        value.insert(
+            "out_dir".into(),
+            toml::Value::String(sb.path("data").display().to_string()),
+        );
+        std::fs::write(sb.path("dataset.toml"), toml::to_string(&value).unwrap()).unwrap();
+        std::fs::create_dir_all(sb.iox_root()).unwrap();
+        sb
+    }
+
+    /// A path inside the sandbox.
+    pub fn path(&self, rel: &str) -> PathBuf {
+        self.dir.path().join(rel)
+    }
+
+    /// The sandbox's iceoryx2 root.
+    pub fn iox_root(&self) -> PathBuf {
+        self.path("iox/")
+    }
+
+    /// Writes a run config: `body` with a `[dataset]` section pointing at the sandbox dataset.
+    pub fn run_config(&self, body: &str) -> PathBuf {
+        let text = format!(
+            "{body}\n[dataset]\nconfig = {:?}\n",
+            self.path("dataset.toml").display().to_string()
+        );
+        let p = self.path("run.toml");
+        std::fs::write(&p, text).unwrap();
+        p
+    }
+
+    /// The `launch` command for `config` with the sandbox's run directory and iceoryx2
+    /// isolation.
+    pub fn launch(&self, config: &Path) -> Command {
+        let mut c = Command::new(bin_dir().join("launch"));
+        c.current_dir(self.dir.path())
+            .arg("--config")
+            .arg(config)
+            .arg("--run-dir")
+            .arg(self.path("run"))
+            .arg("--iox-prefix")
+            .arg(&self.iox_prefix)
+            .arg("--iox-root")
+            .arg(format!("{}/", self.iox_root().display()));
+        c
+    }
+
+    /// The run's `episodes.jsonl`, parsed.
+    pub fn episodes(&self) -> Vec<serde_json::Value> {
+        let text = std::fs::read_to_string(self.path("run/episodes.jsonl")).unwrap_or_default();
+        text.lines()
+            .map(|l| serde_json::from_str(l).expect("valid JSON line"))
+            .collect()
+    }
+
+    /// Shared-memory files left with this sandbox's prefix.
+    pub fn stale_shm(&self) -> Vec<String> {
+        std::fs::read_dir("/dev/shm")
+            .map(|rd| {
+                rd.flatten()
+                    .map(|e| e.file_name().to_string_lossy().into_owned())
+                    .filter(|n| n.starts_with(&self.iox_prefix))
+                    .collect()
+            })
+            .unwrap_or_default()
+    }
+}
+
+/// stdout and stderr of a finished command, for assertion messages.
+pub fn text(out: &Output) -> String {
+    format!(
+        "status {}\n--- stdout\n{}\n--- stderr\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    )
+}

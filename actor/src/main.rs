@@ -1,0 +1,378 @@
+//! The `actor` binary: one rollout worker of a run (started by `launch`). It connects to the
+//! learner, keeps a scene cache that a preloader fills with the scenes of queued tasks, runs
+//! each task's episode with the policy it names, streams every turn and reports the episode end.
+//! A task that cannot run (missing scene or episode) ends with an error the learner logs; the
+//! actor keeps serving.
+
+use std::collections::{BTreeMap, HashMap, VecDeque};
+
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use actor::drivers::{ExpertDriver, RandomDriver, TurnPolicy};
+use actor::runner::{EndReason, run_episode};
+use anyhow::Result;
+use clap::Parser;
+use learner::config::RunConfig;
+use learner::process::{EXIT_BAD_SETUP, EXIT_SCHEMA_MISMATCH, ProcessArgs, SPLIT_CODES};
+use shm_schema::{
+    ControlCommand, EpisodeEnd, EpisodeMetrics, EpisodeStatus, Heartbeat, PolicyKind,
+    Pose as WirePose, Reason, TaskAssignment, TurnRecordHeader,
+};
+use simcore::cache::{Preloader, SceneCache};
+use simcore::datagen::{DatasetConfig, split_files};
+use simcore::dataset::{EpisodeDataset, GtEpisode};
+use simcore::metrics::MetricsConfig;
+use simcore::motion::Action;
+use simcore::source::SceneSource;
+use simcore::world::World;
+use transport::{ActorEndpoint, TransportError};
+
+#[derive(Parser)]
+#[command(
+    name = "actor",
+    about = "An activevln-rs rollout worker (started by launch)"
+)]
+struct Args {
+    #[command(flatten)]
+    process: ProcessArgs,
+    /// This actor's id (0-based).
+    #[arg(long)]
+    actor_id: u32,
+}
+
+/// A dataset split loaded on first use.
+struct SplitData {
+    dataset: EpisodeDataset,
+    gt: BTreeMap<String, GtEpisode>,
+    by_id: HashMap<String, usize>,
+}
+
+struct Actor {
+    id: u32,
+    cfg: RunConfig,
+    dataset_cfg: DatasetConfig,
+    splits: HashMap<u32, Arc<SplitData>>,
+    cache: Arc<SceneCache>,
+    preloader: Option<Preloader>,
+    done: u64,
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .init();
+    let _ = nix::sys::prctl::set_pdeathsig(nix::sys::signal::Signal::SIGTERM);
+    match run(args) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            if let Some(TransportError::Schema(_)) = e.downcast_ref::<TransportError>() {
+                return ExitCode::from(EXIT_SCHEMA_MISMATCH as u8);
+            }
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(args: Args) -> Result<ExitCode> {
+    let p = &args.process;
+    let (cfg, dataset_cfg) = match RunConfig::load(&p.config)
+        .map_err(anyhow::Error::from)
+        .and_then(|c| Ok((DatasetConfig::load(&c.dataset.config)?, c)))
+    {
+        Ok((d, c)) => (c, d),
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            return Ok(ExitCode::from(EXIT_BAD_SETUP as u8));
+        }
+    };
+    let tcfg = p.transport(&cfg);
+    let mut endpoint = connect(&tcfg, args.actor_id)?;
+    let source = SceneSource {
+        scenes_dir: None,
+        procgen: dataset_cfg.procgen.clone(),
+    };
+    let nav = dataset_cfg.navmesh.clone();
+    let loader: simcore::cache::Loader =
+        Arc::new(move |id: &str| World::build(source.load(id)?, &nav));
+    let cache = Arc::new(SceneCache::new(cfg.actor.scene_cache_mb << 20, loader));
+    let preloader = cfg.actor.preload.then(|| Preloader::spawn(cache.clone()));
+    let mut actor = Actor {
+        id: args.actor_id,
+        cfg,
+        dataset_cfg,
+        splits: HashMap::new(),
+        cache,
+        preloader,
+        done: 0,
+    };
+    tracing::info!(actor = actor.id, pid = std::process::id(), "actor up");
+    actor.serve(
+        endpoint.as_mut(),
+        &tcfg.hello(shm_schema::Role::Actor, args.actor_id),
+    )?;
+    let st = actor.cache.stats();
+    tracing::info!(
+        actor = actor.id,
+        episodes = actor.done,
+        hits = st.hits,
+        misses = st.misses,
+        preloads = st.preloads,
+        "actor done"
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Connects, retrying while the learner is not up yet; a schema mismatch is final.
+fn connect(cfg: &transport::TransportConfig, id: u32) -> Result<Box<dyn ActorEndpoint>> {
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        match transport::connect_actor(cfg, id) {
+            Ok(e) => return Ok(e),
+            Err(e @ TransportError::Schema(_)) => return Err(e.into()),
+            Err(e) if Instant::now() > deadline => {
+                return Err(anyhow::Error::from(e).context("connecting to the learner"));
+            }
+            Err(_) => std::thread::sleep(Duration::from_millis(100)),
+        }
+    }
+}
+
+impl Actor {
+    fn serve(&mut self, ep: &mut dyn ActorEndpoint, hello: &shm_schema::Hello) -> Result<()> {
+        let mut queue: VecDeque<TaskAssignment> = VecDeque::new();
+        let mut paused = false;
+        let mut last_beat = Instant::now() - Duration::from_secs(1);
+        // The hello sent on connecting is lost if the learner was not listening yet; repeat it
+        // until the first task shows the learner knows us.
+        let (mut known, mut last_hello) = (false, Instant::now());
+        loop {
+            if !known && last_hello.elapsed() >= Duration::from_millis(300) {
+                ep.send_hello(hello)?;
+                last_hello = Instant::now();
+            }
+            while let Some(c) = ep.try_recv_control()? {
+                match c.command() {
+                    Ok(ControlCommand::Shutdown) => return Ok(()),
+                    Ok(ControlCommand::Pause) => paused = true,
+                    Ok(ControlCommand::Resume) => paused = false,
+                    Err(e) => tracing::warn!("ignoring control message: {e}"),
+                }
+            }
+            while let Some(t) = ep.try_recv_task()? {
+                known = true;
+                self.enqueue(&mut queue, t);
+            }
+            if last_beat.elapsed() >= Duration::from_millis(250) {
+                let hb = Heartbeat {
+                    actor_id: self.id,
+                    pid: std::process::id(),
+                    tasks_done: self.done,
+                    timestamp_us: transport::now_us(),
+                };
+                ep.send_heartbeat(&hb)?;
+                last_beat = Instant::now();
+            }
+            match (paused, queue.pop_front()) {
+                (false, Some(task)) => {
+                    let end = self.run_task(ep, &task);
+                    ep.send_episode_end(&end)?;
+                    self.done += 1;
+                }
+                (paused, front) => {
+                    if let Some(t) = front {
+                        queue.push_front(t);
+                    }
+                    let wait = if paused {
+                        Duration::from_millis(50)
+                    } else {
+                        Duration::from_millis(100)
+                    };
+                    if let Some(t) = ep.recv_task(wait)? {
+                        known = true;
+                        self.enqueue(&mut queue, t);
+                    }
+                }
+            }
+        }
+    }
+
+    fn enqueue(&mut self, queue: &mut VecDeque<TaskAssignment>, task: TaskAssignment) {
+        if self.preloader.is_some()
+            && let Ok((split, idx)) = self.locate(&task)
+            && let Some(pre) = &self.preloader
+        {
+            pre.request(&split.dataset.episodes[idx].scene_id);
+        }
+        queue.push_back(task);
+    }
+
+    fn split(&mut self, code: u32) -> Result<Arc<SplitData>, String> {
+        if let Some(s) = self.splits.get(&code) {
+            return Ok(s.clone());
+        }
+        let name = SPLIT_CODES
+            .get(code as usize)
+            .ok_or_else(|| format!("unknown split code {code}"))?;
+        let (ep, gt) = split_files(&self.dataset_cfg.out_dir, name);
+        let dataset = EpisodeDataset::read(&ep).map_err(|e| e.to_string())?;
+        let gt = simcore::dataset::read_gt(&gt).map_err(|e| e.to_string())?;
+        let by_id = dataset
+            .episodes
+            .iter()
+            .enumerate()
+            .map(|(i, e)| (e.episode_id.clone(), i))
+            .collect();
+        let s = Arc::new(SplitData { dataset, gt, by_id });
+        self.splits.insert(code, s.clone());
+        Ok(s)
+    }
+
+    fn locate(&mut self, task: &TaskAssignment) -> Result<(Arc<SplitData>, usize), String> {
+        let split = self.split(task.episode.split)?;
+        let id = task
+            .episode
+            .episode_id
+            .as_str()
+            .map_err(|e| e.to_string())?;
+        let idx = *split.by_id.get(id).ok_or_else(|| {
+            format!(
+                "episode {id:?} is not in split {}",
+                SPLIT_CODES[task.episode.split as usize]
+            )
+        })?;
+        Ok((split, idx))
+    }
+
+    /// Runs one task; any failure becomes an error episode end naming the reason.
+    fn run_task(&mut self, ep: &mut dyn ActorEndpoint, task: &TaskAssignment) -> EpisodeEnd {
+        let mut end = EpisodeEnd {
+            task_id: task.task_id,
+            policy_version: task.policy_version,
+            actor_id: self.id,
+            ..Default::default()
+        };
+        match self.try_run(ep, task, &mut end) {
+            Ok(()) => {}
+            Err(reason) => {
+                tracing::warn!(task = task.task_id, "task failed: {reason}");
+                end.status = EpisodeStatus::Error as u32;
+                end.error_code = 1;
+                end.reason = Reason::truncated(&reason);
+            }
+        }
+        end
+    }
+
+    fn try_run(
+        &mut self,
+        ep: &mut dyn ActorEndpoint,
+        task: &TaskAssignment,
+        end: &mut EpisodeEnd,
+    ) -> Result<(), String> {
+        let (split, idx) = self.locate(task)?;
+        let episode = &split.dataset.episodes[idx];
+        let gt = split
+            .gt
+            .get(&episode.episode_id)
+            .ok_or_else(|| format!("episode {} has no ground truth", episode.episode_id))?;
+        let world = self
+            .cache
+            .get(&episode.scene_id)
+            .map_err(|e| format!("scene {}: {e}", episode.scene_id))?;
+        let max_chunk = self.cfg.actor.max_chunk;
+        let mut driver: Box<dyn TurnPolicy> = match task.policy_kind().map_err(|e| e.to_string())? {
+            PolicyKind::Expert => {
+                let prims: Vec<Action> = gt
+                    .actions
+                    .iter()
+                    .filter_map(|&a| Action::from_id(a as u8))
+                    .collect();
+                Box::new(ExpertDriver::new(&prims, max_chunk))
+            }
+            PolicyKind::Random => Box::new(RandomDriver::new(task.seed, max_chunk)),
+            PolicyKind::LearnerSnapshot => {
+                return Err("this run has no learner policy to sample from".into());
+            }
+        };
+        let cam = self.cfg.actor.camera.clone();
+        let delay = self.cfg.actor.turn_delay_ms;
+        let mut send_error = None;
+        let run = run_episode(
+            &world,
+            episode,
+            gt,
+            driver.as_mut(),
+            task.step_budget,
+            &cam,
+            &self.dataset_cfg.motion,
+            MetricsConfig::default(),
+            |turn| {
+                let mut h = TurnRecordHeader {
+                    task_id: task.task_id,
+                    policy_version: task.policy_version,
+                    turn_index: turn.index,
+                    actor_id: self.id,
+                    pose: WirePose {
+                        x: turn.pose.position.x,
+                        y: turn.pose.position.y,
+                        z: turn.pose.position.z,
+                        yaw: turn.pose.yaw,
+                    },
+                    n_tokens: turn.decision.tokens.len().min(shm_schema::MAX_TURN_TOKENS) as u32,
+                    frame_width: turn.frame.width,
+                    frame_height: turn.frame.height,
+                    frame_channels: 3,
+                    ..Default::default()
+                };
+                for (k, (&t, &lp)) in turn
+                    .decision
+                    .tokens
+                    .iter()
+                    .zip(&turn.decision.log_probs)
+                    .take(shm_schema::MAX_TURN_TOKENS)
+                    .enumerate()
+                {
+                    h.action_tokens[k] = t as u16;
+                    h.logprobs[k] = lp;
+                }
+                if let Err(e) = ep.send_turn(&h, &turn.frame.rgb) {
+                    send_error.get_or_insert(e.to_string());
+                }
+                if delay > 0 {
+                    std::thread::sleep(Duration::from_millis(delay));
+                }
+            },
+        )?;
+        if let Some(e) = send_error {
+            return Err(format!("streaming turns failed: {e}"));
+        }
+        let m = &run.metrics;
+        end.status = match run.end {
+            EndReason::EarlyStopped => EpisodeStatus::EarlyStopped,
+            EndReason::Stopped if m.success > 0.5 => EpisodeStatus::Success,
+            EndReason::Stopped => EpisodeStatus::Failed,
+        } as u32;
+        end.early_stopped = (run.end == EndReason::EarlyStopped) as u32;
+        end.n_turns = run.turns;
+        end.collisions = run.collisions;
+        end.metrics = EpisodeMetrics {
+            distance_to_goal: m.distance_to_goal as f32,
+            path_length: m.path_length as f32,
+            spl: m.spl as f32,
+            ndtw: m.ndtw as f32,
+            sdtw: m.sdtw as f32,
+            steps: m.steps_taken,
+            oracle_success: (m.oracle_success > 0.5) as u32,
+            reserved: 0,
+        };
+        Ok(())
+    }
+}

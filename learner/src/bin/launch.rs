@@ -1,0 +1,383 @@
+//! `launch`: starts a run. It loads and validates the config (every problem listed), makes
+//! sure the dataset exists (generating it once), creates the run directory with the resolved
+//! config, starts the learner and N actors, shows their progress, forwards Ctrl-C, restarts a
+//! crashed actor (the learner re-issues its in-flight tasks), refuses to restart one that
+//! failed its schema check, reaps every child, and removes the run's shared memory at the end.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitCode, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use clap::Parser;
+use learner::config::{RunConfig, TransportChoice};
+use learner::process::{EXIT_BAD_SETUP, EXIT_SCHEMA_MISMATCH, ProcessArgs};
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
+use simcore::datagen::DatasetConfig;
+
+#[derive(Parser)]
+#[command(
+    name = "launch",
+    version,
+    about = "Start an activevln-rs run: the learner and N actors"
+)]
+struct Args {
+    /// Run config (TOML).
+    #[arg(long, default_value = "configs/quickstart.toml")]
+    config: PathBuf,
+    /// Run directory (default `<runs_dir>/<name>-<timestamp>`).
+    #[arg(long)]
+    run_dir: Option<PathBuf>,
+    /// Override `run.actors`.
+    #[arg(long)]
+    actors: Option<u32>,
+    /// Override `run.transport` (iceoryx2 or http).
+    #[arg(long)]
+    transport: Option<String>,
+    /// iceoryx2 file prefix (default: unique per run, so runs and test suites never meet).
+    #[arg(long)]
+    iox_prefix: Option<String>,
+    /// iceoryx2 root directory (absolute).
+    #[arg(long, default_value = "/tmp/iceoryx2/activevln/")]
+    iox_root: PathBuf,
+    /// Testing hook: start the learner announcing this schema layout version.
+    #[arg(long, hide = true)]
+    learner_layout_version: Option<u32>,
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .init();
+    match run(Args::parse()) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(args: Args) -> Result<ExitCode> {
+    let mut cfg = match RunConfig::load(&args.config) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return Ok(ExitCode::from(EXIT_BAD_SETUP as u8));
+        }
+    };
+    if let Some(n) = args.actors {
+        cfg.run.actors = n;
+    }
+    if let Some(t) = &args.transport {
+        cfg.run.transport = match t.as_str() {
+            "iceoryx2" => TransportChoice::Iceoryx2,
+            "http" => TransportChoice::Http,
+            other => bail!("--transport {other:?}: expected iceoryx2 or http"),
+        };
+    }
+    if let Err(p) = cfg.validate() {
+        eprintln!(
+            "error: {} with the command-line overrides:\n  - {}",
+            args.config.display(),
+            p.join("\n  - ")
+        );
+        return Ok(ExitCode::from(EXIT_BAD_SETUP as u8));
+    }
+    // The dataset: generated once, then reused while its config is unchanged.
+    cfg.dataset.config = std::fs::canonicalize(&cfg.dataset.config)
+        .with_context(|| format!("dataset config {}", cfg.dataset.config.display()))?;
+    let dataset = DatasetConfig::load(&cfg.dataset.config)?;
+    let total: u64 = dataset.splits.iter().map(|s| s.scenes as u64).sum();
+    let pb = indicatif::ProgressBar::new(total);
+    pb.set_message("dataset scenes");
+    let report = simcore::datagen::generate(&dataset, false, &|done, _| pb.set_position(done))?;
+    pb.finish_and_clear();
+    let episodes: usize = report.splits.iter().map(|s| s.3).sum();
+    println!(
+        "dataset {} {} ({episodes} episodes) at {}",
+        dataset.name,
+        if report.cached { "cached" } else { "generated" },
+        dataset.out_dir.display()
+    );
+
+    let run_dir = match &args.run_dir {
+        Some(d) => d.clone(),
+        None => cfg
+            .run
+            .runs_dir
+            .join(format!("{}-{}", cfg.run.name, timestamp())),
+    };
+    std::fs::create_dir_all(run_dir.join("logs"))
+        .with_context(|| format!("creating {}", run_dir.display()))?;
+    let run_dir = std::fs::canonicalize(&run_dir)?;
+    let config_path = run_dir.join("config.toml");
+    std::fs::write(&config_path, cfg.to_toml())
+        .with_context(|| format!("writing {}", config_path.display()))?;
+    let run_id = run_id_of(&run_dir);
+    let http_addr = match cfg.run.transport {
+        TransportChoice::Http => {
+            let l = std::net::TcpListener::bind("127.0.0.1:0").context("finding a free port")?;
+            l.local_addr()?.to_string()
+        }
+        TransportChoice::Iceoryx2 => "127.0.0.1:0".into(),
+    };
+    let process = ProcessArgs {
+        config: config_path,
+        run_dir: run_dir.clone(),
+        run_id: run_id.clone(),
+        iox_prefix: args
+            .iox_prefix
+            .clone()
+            .unwrap_or_else(|| format!("avln{:08x}_", fnv(&run_id) as u32)),
+        iox_root: args.iox_root.clone(),
+        http_addr,
+        layout_version: None,
+    };
+    let tcfg = process.transport(&cfg);
+    transport::cleanup_stale(&tcfg).context("cleaning stale shared memory")?;
+    println!(
+        "run {run_id}: {} actors over {:?}, logs in {}",
+        cfg.run.actors,
+        cfg.run.transport,
+        run_dir.join("logs").display()
+    );
+
+    let bin = std::env::current_exe()?
+        .parent()
+        .context("locating the binaries")?
+        .to_path_buf();
+    let interrupted = Arc::new(AtomicBool::new(false));
+    {
+        let flag = interrupted.clone();
+        ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst))
+            .context("installing the Ctrl-C handler")?;
+    }
+    let mut sup = Supervisor {
+        bin,
+        process,
+        run_dir: run_dir.clone(),
+        children: Vec::new(),
+        restarts: vec![0; cfg.run.actors as usize],
+    };
+    let mut learner_args = vec!["run".to_string()];
+    learner_args.extend(sup.process.to_args());
+    if let Some(v) = args.learner_layout_version {
+        learner_args.extend(["--layout-version".into(), v.to_string()]);
+    }
+    let mut learner = sup.spawn("learner", &learner_args, "learner", true)?;
+    for i in 0..cfg.run.actors {
+        let child = sup.spawn_actor(i)?;
+        sup.children.push(child);
+    }
+    let outcome = sup.supervise(&mut learner, &cfg, &interrupted, &tcfg);
+    sup.stop_all();
+    transport::cleanup_stale(&tcfg).ok();
+    remove_shm_files(&sup.process.iox_prefix);
+    match outcome {
+        Ok(code) => {
+            let restarts: u32 = sup.restarts.iter().sum();
+            println!(
+                "run {run_id} finished (learner exit {code}, {restarts} actor restarts); results in {}",
+                run_dir.display()
+            );
+            Ok(ExitCode::from(code.clamp(0, 255) as u8))
+        }
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            Ok(ExitCode::FAILURE)
+        }
+    }
+}
+
+struct Supervisor {
+    bin: PathBuf,
+    process: ProcessArgs,
+    run_dir: PathBuf,
+    children: Vec<Child>,
+    restarts: Vec<u32>,
+}
+
+impl Supervisor {
+    fn spawn(&self, exe: &str, args: &[String], log: &str, inherit_stdout: bool) -> Result<Child> {
+        let path = self.bin.join(exe);
+        let log_path = self.run_dir.join("logs").join(format!("{log}.log"));
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&log_path)?;
+        let stdout = if inherit_stdout {
+            Stdio::inherit()
+        } else {
+            Stdio::from(file.try_clone()?)
+        };
+        Command::new(&path)
+            .args(args)
+            .stdout(stdout)
+            .stderr(Stdio::from(file))
+            .stdin(Stdio::null())
+            .spawn()
+            .with_context(|| format!("starting {}", path.display()))
+    }
+
+    fn spawn_actor(&self, i: u32) -> Result<Child> {
+        let mut args = self.process.to_args();
+        args.extend(["--actor-id".into(), i.to_string()]);
+        self.spawn("actor", &args, &format!("actor-{i}"), false)
+    }
+
+    /// Watches the children until the learner exits; returns its exit code.
+    fn supervise(
+        &mut self,
+        learner: &mut Child,
+        cfg: &RunConfig,
+        interrupted: &AtomicBool,
+        tcfg: &transport::TransportConfig,
+    ) -> Result<i32> {
+        let mut forwarded: Option<Instant> = None;
+        let code = loop {
+            if interrupted.load(Ordering::SeqCst) && forwarded.is_none() {
+                eprintln!("interrupted: asking the learner to stop");
+                let _ = kill(Pid::from_raw(learner.id() as i32), Signal::SIGINT);
+                forwarded = Some(Instant::now());
+            }
+            if let Some(t) = forwarded
+                && t.elapsed() > Duration::from_secs(15)
+            {
+                let _ = learner.kill();
+            }
+            if let Some(st) = learner.try_wait()? {
+                break st.code().unwrap_or(128 + 9);
+            }
+            for i in 0..self.children.len() {
+                let Some(st) = self.children[i].try_wait()? else {
+                    continue;
+                };
+                if forwarded.is_some() {
+                    continue;
+                }
+                let log = self.run_dir.join("logs").join(format!("actor-{i}.log"));
+                match st.code() {
+                    Some(c) if c == EXIT_SCHEMA_MISMATCH || c == EXIT_BAD_SETUP => {
+                        let _ = learner.kill();
+                        let _ = learner.wait();
+                        bail!("actor {i} refused to run (exit {c}):\n{}", tail(&log, 5));
+                    }
+                    Some(0) => continue,
+                    _ => {
+                        self.restarts[i] += 1;
+                        if self.restarts[i] > cfg.run.max_restarts {
+                            let _ = learner.kill();
+                            let _ = learner.wait();
+                            bail!(
+                                "actor {i} died {} times (last: {st}); giving up:\n{}",
+                                self.restarts[i],
+                                tail(&log, 5)
+                            );
+                        }
+                        eprintln!(
+                            "actor {i} exited ({st}); restarting ({}/{})",
+                            self.restarts[i], cfg.run.max_restarts
+                        );
+                        transport::cleanup_stale(tcfg).ok();
+                        self.children[i] = self.spawn_actor(i as u32)?;
+                    }
+                }
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        };
+        Ok(code)
+    }
+
+    /// Gives actors time to take the learner's shutdown, then terminates and reaps them.
+    fn stop_all(&mut self) {
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while Instant::now() < deadline
+            && self
+                .children
+                .iter_mut()
+                .any(|c| matches!(c.try_wait(), Ok(None)))
+        {
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        for c in &mut self.children {
+            if matches!(c.try_wait(), Ok(None)) {
+                let _ = kill(Pid::from_raw(c.id() as i32), Signal::SIGTERM);
+            }
+        }
+        let deadline = Instant::now() + Duration::from_secs(3);
+        while Instant::now() < deadline
+            && self
+                .children
+                .iter_mut()
+                .any(|c| matches!(c.try_wait(), Ok(None)))
+        {
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        for c in &mut self.children {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// The last `n` lines of a log file.
+fn tail(path: &Path, n: usize) -> String {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let lines: Vec<&str> = text.lines().collect();
+    lines[lines.len().saturating_sub(n)..].join("\n")
+}
+
+/// A run id from the run directory's name: `[A-Za-z0-9_-]`, at most 48 bytes, plus a hash of
+/// the full path so two directories of the same name never share services.
+fn run_id_of(dir: &Path) -> String {
+    let name = dir
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let clean: String = name
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .take(48)
+        .collect();
+    let clean = clean.trim_start_matches(['-', '_']).to_string();
+    format!(
+        "{}-{:08x}",
+        if clean.is_empty() { "run" } else { &clean },
+        fnv(&dir.display().to_string()) as u32
+    )
+}
+
+fn fnv(s: &str) -> u64 {
+    s.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| {
+        (h ^ b as u64).wrapping_mul(0x100_0000_01b3)
+    })
+}
+
+fn timestamp() -> String {
+    chrono::Utc::now().format("%Y%m%d-%H%M%S").to_string()
+}
+
+/// Removes the run's own files from /dev/shm (its prefix is unique to the run).
+fn remove_shm_files(prefix: &str) {
+    if let Ok(rd) = std::fs::read_dir("/dev/shm") {
+        for e in rd.flatten() {
+            if e.file_name().to_string_lossy().starts_with(prefix) {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
+    }
+}

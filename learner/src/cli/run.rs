@@ -1,0 +1,89 @@
+//! `learner run`: the learner process of a run (started by `launch`). It connects the transport,
+//! runs the configured stages and tells the actors to shut down.
+
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use learner::collect::{collect_tasks, run_tasks};
+use learner::config::RunConfig;
+use learner::process::{EXIT_BAD_SETUP, ProcessArgs};
+use shm_schema::ControlCommand;
+use simcore::datagen::DatasetConfig;
+
+/// Arguments of `learner run`.
+#[derive(Debug, clap::Args)]
+pub struct RunArgs {
+    #[command(flatten)]
+    process: ProcessArgs,
+}
+
+/// Runs the learner process.
+pub fn run(args: RunArgs) -> Result<ExitCode> {
+    // Die with the launcher rather than linger.
+    let _ = nix::sys::prctl::set_pdeathsig(nix::sys::signal::Signal::SIGTERM);
+    let p = &args.process;
+    let cfg = match RunConfig::load(&p.config) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return Ok(ExitCode::from(EXIT_BAD_SETUP as u8));
+        }
+    };
+    let dataset = DatasetConfig::load(&cfg.dataset.config)
+        .with_context(|| format!("loading {}", cfg.dataset.config.display()))?;
+    let interrupted = Arc::new(AtomicBool::new(false));
+    {
+        let flag = interrupted.clone();
+        ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst))
+            .context("installing the Ctrl-C handler")?;
+    }
+    let tcfg = p.transport(&cfg);
+    let mut endpoint =
+        transport::connect_learner(&tcfg).context("opening the learner's transport endpoint")?;
+    tracing::info!(run = %p.run_id, transport = ?tcfg.kind, "learner up");
+    let stop = || interrupted.load(Ordering::SeqCst);
+    let mut result = Ok(());
+    if let Some(c) = &cfg.collect {
+        result = (|| -> Result<()> {
+            let (tasks, ids) = collect_tasks(&cfg, &dataset, c)?;
+            tracing::info!(episodes = tasks.len(), split = %c.split, policy = ?c.policy, "collecting");
+            let (_, summary) = run_tasks(endpoint.as_mut(), &cfg, tasks, &ids, &p.run_dir, &stop)?;
+            println!(
+                "collect ({:?} on {}): {} episodes in {:.1} s, SR {:.3} OSR {:.3} SPL {:.3} nDTW {:.3} NE {:.2}, errors {}, restarts {}, re-issued {}",
+                c.policy,
+                c.split,
+                summary.episodes,
+                summary.seconds,
+                summary.sr,
+                summary.osr,
+                summary.spl,
+                summary.ndtw,
+                summary.ne,
+                summary.errors,
+                summary.restarts,
+                summary.reissued
+            );
+            let path = p.run_dir.join("collect_summary.json");
+            std::fs::write(&path, serde_json::to_string_pretty(&summary)?)
+                .with_context(|| format!("writing {}", path.display()))?;
+            Ok(())
+        })();
+    }
+    // Tell the actors to stop and give the message a moment to reach them.
+    endpoint
+        .publish_control(ControlCommand::Shutdown)
+        .context("publishing shutdown")?;
+    let until = Instant::now() + Duration::from_millis(500);
+    while Instant::now() < until {
+        endpoint.poll_timeout(Duration::from_millis(50), &mut |_| {})?;
+    }
+    result?;
+    Ok(if stop() {
+        ExitCode::from(130)
+    } else {
+        ExitCode::SUCCESS
+    })
+}

@@ -1,0 +1,233 @@
+//! End-to-end tests of the rollout plane: `launch` with 2 real actor processes and the real
+//! learner, over iceoryx2 (and HTTP), on a CI-sized dataset.
+
+use std::collections::BTreeSet;
+use std::time::{Duration, Instant};
+
+use e2e_tests::{Sandbox, text};
+use simcore::datagen::{DatasetConfig, split_files};
+use simcore::dataset::EpisodeDataset;
+use simcore::metrics::MetricsConfig;
+use simcore::source::SceneSource;
+
+const COLLECT_50: &str = "[run]\nname = \"e2e\"\nactors = 2\n[collect]\npolicy = \"expert\"\nsplit = \"train\"\nepisodes = 50\n";
+
+/// Every one of the 50 episodes arrives exactly once and its metrics equal running the same
+/// episode in-process.
+fn check_fifty(sb: &Sandbox) {
+    let eps = sb.episodes();
+    let tasks: BTreeSet<u64> = eps.iter().map(|e| e["task_id"].as_u64().unwrap()).collect();
+    assert_eq!(eps.len(), 50, "one line per episode");
+    assert_eq!(tasks, (1..=50).collect(), "each task exactly once");
+    let dcfg = DatasetConfig::load(&sb.path("dataset.toml")).unwrap();
+    let (ep_path, gt_path) = split_files(&dcfg.out_dir, "train");
+    let ds = EpisodeDataset::read(&ep_path).unwrap();
+    let gt = simcore::dataset::read_gt(&gt_path).unwrap();
+    let first: Vec<_> = ds.episodes.iter().take(50).cloned().collect();
+    let worlds =
+        simcore::evaluate::load_worlds(&first, &SceneSource::default(), &dcfg.navmesh).unwrap();
+    let sub = EpisodeDataset {
+        episodes: first.clone(),
+        instruction_vocab: ds.instruction_vocab.clone(),
+    };
+    let preds = simcore::evaluate::expert_predictions(&sub, &worlds, &dcfg.motion, &dcfg.expert);
+    for e in &eps {
+        let id = e["episode_id"].as_str().unwrap();
+        let episode = first.iter().find(|x| x.episode_id == id).unwrap();
+        let m = simcore::evaluate::score_episode(
+            &worlds[&episode.scene_id],
+            episode,
+            &gt[id],
+            &preds[id],
+            MetricsConfig::default(),
+        );
+        let close = |field: &str, want: f64| {
+            let got = e[field].as_f64().unwrap();
+            assert!(
+                (got - want).abs() < 1e-4,
+                "episode {id} {field}: actor {got}, in-process {want}"
+            );
+        };
+        close("distance_to_goal", m.distance_to_goal);
+        close("spl", m.spl);
+        close("ndtw", m.ndtw);
+        close("path_length", m.path_length);
+        assert_eq!(
+            e["success"].as_bool().unwrap(),
+            m.success > 0.5,
+            "episode {id} success"
+        );
+        assert_eq!(
+            e["steps"].as_u64().unwrap(),
+            m.steps_taken as u64,
+            "episode {id} steps"
+        );
+    }
+}
+
+#[test]
+fn two_actors_run_fifty_expert_episodes_exactly_once() {
+    let sb = Sandbox::new("fifty");
+    let out = sb.launch(&sb.run_config(COLLECT_50)).output().unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    check_fifty(&sb);
+    assert!(
+        sb.stale_shm().is_empty(),
+        "stale shared memory: {:?}",
+        sb.stale_shm()
+    );
+    let resolved = std::fs::read_to_string(sb.path("run/config.toml")).unwrap();
+    assert!(
+        resolved.contains("[collect]"),
+        "the resolved config is in the run directory"
+    );
+}
+
+#[test]
+fn the_http_baseline_carries_the_same_run() {
+    let sb = Sandbox::new("http");
+    let out = sb
+        .launch(&sb.run_config(COLLECT_50))
+        .args(["--transport", "http"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    check_fifty(&sb);
+}
+
+#[test]
+fn a_killed_actor_is_restarted_and_every_episode_still_counts_once() {
+    let sb = Sandbox::new("kill");
+    // Slow turns so the run is still going when one actor dies.
+    let cfg = sb.run_config(&format!("{COLLECT_50}[actor]\nturn_delay_ms = 15\n"));
+    let child = sb
+        .launch(&cfg)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while sb.episodes().len() < 8 {
+        assert!(Instant::now() < deadline, "the run did not start");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let victim = actor_pid(&sb, 0).expect("actor 0's pid in its log");
+    std::process::Command::new("kill")
+        .args(["-9", &victim.to_string()])
+        .status()
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("actor 0 exited") && err.contains("restarting"),
+        "{}",
+        text(&out)
+    );
+    check_fifty(&sb);
+    assert!(
+        sb.stale_shm().is_empty(),
+        "stale shared memory: {:?}",
+        sb.stale_shm()
+    );
+}
+
+/// The pid actor `i` logged when it came up (the newest one).
+fn actor_pid(sb: &Sandbox, i: u32) -> Option<u32> {
+    let log = std::fs::read_to_string(sb.path(&format!("run/logs/actor-{i}.log"))).ok()?;
+    let line = log.lines().rev().find(|l| l.contains("actor up"))?;
+    let digits: String = line
+        .rsplit("pid")
+        .next()?
+        .chars()
+        .filter(|c| c.is_ascii_digit())
+        .collect();
+    digits.parse().ok()
+}
+
+#[test]
+fn a_learner_with_another_schema_version_is_refused_naming_both() {
+    let sb = Sandbox::new("schema");
+    let out = sb
+        .launch(&sb.run_config(COLLECT_50))
+        .args(["--learner-layout-version", "999"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success(), "{}", text(&out));
+    let all = text(&out);
+    let v = shm_version();
+    assert!(
+        all.contains("v999") && all.contains(&format!("v{v}")),
+        "the message names both versions: {all}"
+    );
+    assert!(
+        sb.stale_shm().is_empty(),
+        "stale shared memory: {:?}",
+        sb.stale_shm()
+    );
+}
+
+fn shm_version() -> u32 {
+    // The actor's layout version as it reports it (the real one): read it from a normal hello
+    // would need the crate; the schema's version is 1 until it changes.
+    let src =
+        std::fs::read_to_string(e2e_tests::workspace().join("shm-schema/src/layout.rs")).unwrap();
+    let line = src
+        .lines()
+        .find(|l| l.starts_with("pub const LAYOUT_VERSION"))
+        .unwrap();
+    line.split('=')
+        .nth(1)
+        .unwrap()
+        .trim()
+        .trim_end_matches(';')
+        .parse()
+        .unwrap()
+}
+
+#[test]
+fn a_task_with_a_missing_scene_or_episode_fails_alone_with_its_reason_logged() {
+    let sb = Sandbox::new("badtask");
+    // Generate the dataset, then break two episodes: one names a missing scene, one loses its
+    // ground truth. The launcher reuses the files (same config).
+    let dcfg = DatasetConfig::load(&sb.path("dataset.toml")).unwrap();
+    simcore::datagen::generate(&dcfg, false, &|_, _| {}).unwrap();
+    let (ep_path, gt_path) = split_files(&dcfg.out_dir, "train");
+    let mut ds = EpisodeDataset::read(&ep_path).unwrap();
+    ds.episodes[2].scene_id = "missing/nowhere.glb".into();
+    ds.write(&ep_path).unwrap();
+    let mut gt = simcore::dataset::read_gt(&gt_path).unwrap();
+    gt.remove(&ds.episodes[5].episode_id);
+    simcore::dataset::write_gt(&gt_path, &gt).unwrap();
+    let body = "[run]\nname = \"bad\"\nactors = 2\n[collect]\npolicy = \"expert\"\nsplit = \"train\"\nepisodes = 12\n";
+    let out = sb.launch(&sb.run_config(body)).output().unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    let eps = sb.episodes();
+    assert_eq!(eps.len(), 12);
+    let errors: Vec<_> = eps.iter().filter(|e| e["status"] == "error").collect();
+    assert_eq!(errors.len(), 2, "{errors:?}");
+    let log = std::fs::read_to_string(sb.path("run/logs/learner.log")).unwrap();
+    assert!(
+        log.contains("missing/nowhere.glb"),
+        "the reason reaches the learner's log:\n{log}"
+    );
+    assert!(log.contains("has no ground truth"), "{log}");
+    assert_eq!(
+        eps.iter().filter(|e| e["status"] == "success").count(),
+        10,
+        "the actors kept serving"
+    );
+}
+
+#[test]
+fn a_malformed_config_is_refused_with_every_problem() {
+    let sb = Sandbox::new("badcfg");
+    let cfg = sb.run_config("[run]\nactors = 0\nname = \"no spaces\"\n[actor]\nmax_chunk = 7\n[collect]\nsplit = \"nope\"\n");
+    let out = sb.launch(&cfg).output().unwrap();
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out));
+    let err = String::from_utf8_lossy(&out.stderr);
+    for field in ["run.actors", "run.name", "actor.max_chunk", "collect.split"] {
+        assert!(err.contains(field), "{field} missing from: {err}");
+    }
+    assert!(!sb.path("run").exists(), "nothing was started");
+}
