@@ -10,7 +10,7 @@ use std::process::ExitCode;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use actor::drivers::{ExpertDriver, RandomDriver, TurnPolicy};
+use actor::drivers::{ExpertDriver, PolicyDriver, RandomDriver, TurnPolicy};
 use actor::runner::{EndReason, run_episode};
 use anyhow::Result;
 use clap::Parser;
@@ -57,6 +57,8 @@ struct Actor {
     cache: Arc<SceneCache>,
     preloader: Option<Preloader>,
     done: u64,
+    /// The newest policy snapshot loaded, with its version.
+    policy: Option<(u64, learner::Policy)>,
 }
 
 fn main() -> ExitCode {
@@ -112,6 +114,7 @@ fn run(args: Args) -> Result<ExitCode> {
         cache,
         preloader,
         done: 0,
+        policy: None,
     };
     tracing::info!(actor = actor.id, pid = std::process::id(), "actor up");
     actor.serve(
@@ -214,6 +217,37 @@ impl Actor {
         queue.push_back(task);
     }
 
+    /// The newest snapshot, waiting (up to 30 s) until its version is at least `wanted`.
+    fn policy_at_least(
+        &mut self,
+        ep: &mut dyn ActorEndpoint,
+        wanted: u64,
+        vocab: usize,
+    ) -> Result<&learner::Policy, String> {
+        let deadline = Instant::now() + Duration::from_secs(30);
+        loop {
+            if let Some(snap) = ep
+                .latest_policy()
+                .map_err(|e| format!("policy snapshot: {e}"))?
+            {
+                let cfg = self.cfg.policy_for_vocab(vocab);
+                let p =
+                    learner::Policy::from_bytes(&cfg, &snap.bytes, &burn::prelude::Device::flex())
+                        .map_err(|e| format!("policy snapshot v{}: {e}", snap.header.version))?;
+                self.policy = Some((snap.header.version, p));
+            }
+            if self.policy.as_ref().is_some_and(|(v, _)| *v >= wanted) {
+                return Ok(&self.policy.as_ref().expect("just checked").1);
+            }
+            if Instant::now() > deadline {
+                return Err(format!(
+                    "no policy snapshot of version {wanted} arrived within 30 s"
+                ));
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
     fn split(&mut self, code: u32) -> Result<Arc<SplitData>, String> {
         if let Some(s) = self.splits.get(&code) {
             return Ok(s.clone());
@@ -299,7 +333,24 @@ impl Actor {
             }
             PolicyKind::Random => Box::new(RandomDriver::new(task.seed, max_chunk)),
             PolicyKind::LearnerSnapshot => {
-                return Err("this run has no learner policy to sample from".into());
+                let vocab = split.dataset.instruction_vocab.len();
+                let policy = self.policy_at_least(ep, task.policy_version, vocab)?;
+                let instruction: Vec<u32> = episode
+                    .instruction
+                    .instruction_tokens
+                    .iter()
+                    .copied()
+                    .take_while(|&t| t != 0)
+                    .collect();
+                let decoder = policy
+                    .start_episode(&instruction)
+                    .map_err(|e| e.to_string())?;
+                let sampling = if task.flags & TaskAssignment::FLAG_GREEDY != 0 {
+                    learner::Sampling::Greedy
+                } else {
+                    learner::Sampling::Temperature(task.temperature)
+                };
+                Box::new(PolicyDriver::new(decoder, sampling, task.seed))
             }
         };
         let cam = self.cfg.actor.camera.clone();

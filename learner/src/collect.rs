@@ -147,26 +147,44 @@ pub fn collect_tasks(
     dataset: &DatasetConfig,
     c: &CollectSection,
 ) -> crate::Result<(Vec<TaskAssignment>, Vec<String>)> {
-    let (ep_path, gt_path) = split_files(&dataset.out_dir, &c.split);
-    let bad = |e: simcore::Error| crate::Error::InvalidConfig(e.to_string());
-    let ds = EpisodeDataset::read(&ep_path).map_err(bad)?;
-    let gt = simcore::dataset::read_gt(&gt_path).map_err(bad)?;
-    let code = split_code(&c.split)
-        .ok_or_else(|| crate::Error::InvalidConfig(format!("unknown split {}", c.split)))?;
     let kind = match c.policy {
         CollectPolicy::Expert => PolicyKind::Expert,
         CollectPolicy::Random => PolicyKind::Random,
     };
+    episode_tasks(cfg, dataset, &c.split, c.episodes, kind, 0, 0, 1)
+}
+
+/// Tasks for the first `n` episodes of `split` (all when `n` is 0) with the given policy,
+/// numbered from `first_id`: step budgets from the expert's length, seeds from the run seed.
+#[allow(clippy::too_many_arguments)]
+pub fn episode_tasks(
+    cfg: &RunConfig,
+    dataset: &DatasetConfig,
+    split: &str,
+    n: usize,
+    kind: PolicyKind,
+    policy_version: u64,
+    flags: u32,
+    first_id: u64,
+) -> crate::Result<(Vec<TaskAssignment>, Vec<String>)> {
+    let (ep_path, gt_path) = split_files(&dataset.out_dir, split);
+    let bad = |e: simcore::Error| crate::Error::InvalidConfig(e.to_string());
+    let ds = EpisodeDataset::read(&ep_path).map_err(bad)?;
+    let gt = simcore::dataset::read_gt(&gt_path).map_err(bad)?;
+    let code = split_code(split)
+        .ok_or_else(|| crate::Error::InvalidConfig(format!("unknown split {split}")))?;
+    let n = if n == 0 { ds.episodes.len() } else { n };
     let mut tasks = Vec::new();
     let mut ids = Vec::new();
-    for (i, e) in ds.episodes.iter().take(c.episodes).enumerate() {
+    for (i, e) in ds.episodes.iter().take(n).enumerate() {
         let expert_len = gt
             .get(&e.episode_id)
             .map_or(cfg.actor.max_episode_steps as usize, |g| g.actions.len());
         let episode_id = SceneId::new(&e.episode_id)
             .map_err(|err| crate::Error::InvalidConfig(err.to_string()))?;
+        let task_id = first_id + i as u64;
         tasks.push(TaskAssignment {
-            task_id: i as u64 + 1,
+            task_id,
             episode: EpisodeRef {
                 split: code,
                 reserved: 0,
@@ -177,10 +195,12 @@ pub fn collect_tasks(
                 .run
                 .seed
                 .wrapping_mul(0x9e37_79b9_7f4a_7c15)
-                .wrapping_add(i as u64),
+                .wrapping_add(task_id),
             step_budget: cfg.actor.step_budget(expert_len),
             temperature: 1.0,
             policy_kind: kind as u32,
+            policy_version,
+            flags,
             ..Default::default()
         });
         ids.push(e.episode_id.clone());
@@ -188,28 +208,41 @@ pub fn collect_tasks(
     Ok((tasks, ids))
 }
 
+/// A scheduler for a whole run (it remembers the actors across stages).
+pub fn run_scheduler(cfg: &RunConfig) -> Scheduler {
+    Scheduler::new(
+        cfg.run.tasks_per_actor as usize,
+        Duration::from_secs_f64(cfg.run.heartbeat_timeout_s),
+    )
+}
+
 /// Runs `tasks` through the actors until every one has ended exactly once; appends a line per
-/// episode to `<run_dir>/episodes.jsonl`. `stop` is polled to abort early (Ctrl-C).
+/// episode to `<run_dir>/<log_name>`. `on_turn` sees every turn record as it arrives (the
+/// frame borrowed from the transport). `stop` is polled to abort early (Ctrl-C).
+#[allow(clippy::too_many_arguments)]
 pub fn run_tasks(
     endpoint: &mut dyn LearnerEndpoint,
+    sched: &mut Scheduler,
     cfg: &RunConfig,
     tasks: Vec<TaskAssignment>,
     episode_ids: &[String],
     run_dir: &Path,
+    log_name: &str,
+    on_turn: &mut dyn FnMut(&shm_schema::TurnRecordHeader, &[u8]),
     stop: &dyn Fn() -> bool,
 ) -> anyhow::Result<(Vec<EpisodeRecord>, CollectSummary)> {
     use anyhow::Context;
     let t0 = Instant::now();
     let timeout = Duration::from_secs_f64(cfg.run.heartbeat_timeout_s);
-    let mut sched = Scheduler::new(cfg.run.tasks_per_actor as usize, timeout);
     let total = tasks.len();
+    let before = sched.stats();
     let id_of: BTreeMap<u64, String> = tasks
         .iter()
         .zip(episode_ids)
         .map(|(t, id)| (t.task_id, id.clone()))
         .collect();
     sched.submit(tasks);
-    let log_path = run_dir.join("episodes.jsonl");
+    let log_path = run_dir.join(log_name);
     let mut log = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
@@ -220,7 +253,7 @@ pub fn run_tasks(
         indicatif::ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} episodes ({eta})")
             .expect("static template"),
     );
-    pb.set_message("rollouts");
+    pb.set_message(log_name.trim_end_matches(".jsonl").to_string());
     let mut records = Vec::new();
     let mut turns = 0u64;
     let mut last_progress = Instant::now();
@@ -242,7 +275,10 @@ pub fn run_tasks(
                 tracing::error!(actor = hello.actor_id, pid = hello.pid, "refused actor: {error}");
             }
             LearnerEvent::Heartbeat(h) => sched.on_heartbeat(h.actor_id, now),
-            LearnerEvent::Turn(_) => turns += 1,
+            LearnerEvent::Turn(t) => {
+                turns += 1;
+                on_turn(t.header, t.frame);
+            }
             LearnerEvent::EpisodeEnd(end) => {
                 sched.on_heartbeat(end.actor_id, now);
                 match sched.on_episode_end(&end) {
@@ -286,8 +322,8 @@ pub fn run_tasks(
     log.flush().context("writing episodes.jsonl")?;
     let mut summary = CollectSummary::from_records(&records);
     let st = sched.stats();
-    summary.reissued = st.reissued;
-    summary.restarts = st.restarts;
+    summary.reissued = st.reissued - before.reissued;
+    summary.restarts = st.restarts - before.restarts;
     summary.turn_records = turns;
     summary.seconds = t0.elapsed().as_secs_f64();
     Ok((records, summary))

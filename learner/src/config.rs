@@ -157,6 +157,68 @@ impl Default for CollectSection {
     }
 }
 
+/// Imitation learning from the expert's turns, streamed by the actors.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct IlSection {
+    /// Optimiser steps (default 2000).
+    pub steps: u64,
+    /// Episodes per batch (default 8).
+    pub batch_episodes: usize,
+    /// Peak learning rate (default 5e-4; the policy is small and trained from scratch).
+    pub lr: f64,
+    /// Linear warm-up steps before the cosine decay (default 100).
+    pub warmup_steps: u64,
+    /// The cosine decays to this fraction of the peak (default 0.1).
+    pub min_lr_ratio: f64,
+    /// AdamW weight decay (default 0.01).
+    pub weight_decay: f32,
+    /// Global gradient-norm clip (default 1.0).
+    pub max_grad_norm: f32,
+    /// Training episodes to imitate, from the start of the train split (default 0: all).
+    pub train_episodes: usize,
+    /// Validate every this many steps (default 500; the last step always validates).
+    pub val_every: u64,
+    /// Validation split (default val_unseen).
+    pub val_split: String,
+    /// Validation episodes, from the start of the split (default 100).
+    pub val_episodes: usize,
+    /// Also run the uniform-random policy on the validation episodes first (default true).
+    pub random_baseline: bool,
+}
+
+impl Default for IlSection {
+    fn default() -> Self {
+        Self {
+            steps: 2000,
+            batch_episodes: 8,
+            lr: 5e-4,
+            warmup_steps: 100,
+            min_lr_ratio: 0.1,
+            weight_decay: 0.01,
+            max_grad_norm: 1.0,
+            train_episodes: 0,
+            val_every: 500,
+            val_split: "val_unseen".into(),
+            val_episodes: 100,
+            random_baseline: true,
+        }
+    }
+}
+
+impl IlSection {
+    /// Learning rate at `step`: linear warm-up, then cosine to `min_lr_ratio · lr`.
+    pub fn lr_at(&self, step: u64) -> f64 {
+        if step < self.warmup_steps {
+            return self.lr * (step + 1) as f64 / self.warmup_steps as f64;
+        }
+        let span = (self.steps.saturating_sub(self.warmup_steps)).max(1) as f64;
+        let t = ((step - self.warmup_steps) as f64 / span).min(1.0);
+        let min = self.lr * self.min_lr_ratio;
+        min + (self.lr - min) * 0.5 * (1.0 + (std::f64::consts::PI * t).cos())
+    }
+}
+
 /// The whole run configuration.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -169,6 +231,10 @@ pub struct RunConfig {
     pub actor: ActorSection,
     /// A fixed-policy collection stage, if any.
     pub collect: Option<CollectSection>,
+    /// The policy (its `vocab_size` is replaced by the dataset's vocabulary size).
+    pub policy: crate::policy::PolicyConfig,
+    /// Imitation learning, if any.
+    pub il: Option<IlSection>,
 }
 
 /// Splits the datasets know.
@@ -253,7 +319,60 @@ impl RunConfig {
                 p.push("collect.episodes must be at least 1".into());
             }
         }
+        if let Some(il) = &self.il {
+            if il.steps == 0 || il.batch_episodes == 0 || il.val_every == 0 || il.val_episodes == 0
+            {
+                p.push("il.steps, il.batch_episodes, il.val_every and il.val_episodes must be at least 1".into());
+            }
+            if !(il.lr > 0.0 && il.lr < 1.0) {
+                p.push(format!("il.lr {} is outside (0, 1)", il.lr));
+            }
+            if !(0.0..=1.0).contains(&il.min_lr_ratio) {
+                p.push(format!(
+                    "il.min_lr_ratio {} is outside [0, 1]",
+                    il.min_lr_ratio
+                ));
+            }
+            if il.max_grad_norm.is_nan() || il.max_grad_norm <= 0.0 {
+                p.push(format!(
+                    "il.max_grad_norm {} must be positive",
+                    il.max_grad_norm
+                ));
+            }
+            if !SPLITS.contains(&il.val_split.as_str()) {
+                p.push(format!(
+                    "il.val_split {:?} is not one of {SPLITS:?}",
+                    il.val_split
+                ));
+            }
+        }
+        if let Err(e) = self.policy.validate() {
+            p.push(format!("policy: {e}"));
+        }
+        if self.policy.max_chunk != self.actor.max_chunk {
+            p.push(format!(
+                "policy.max_chunk {} differs from actor.max_chunk {}",
+                self.policy.max_chunk, self.actor.max_chunk
+            ));
+        }
+        if self.policy.image_size as u32 != self.actor.camera.width
+            || self.actor.camera.width != self.actor.camera.height
+        {
+            p.push(format!(
+                "policy.image_size {} must equal the square camera's width and height ({}x{})",
+                self.policy.image_size, self.actor.camera.width, self.actor.camera.height
+            ));
+        }
         if p.is_empty() { Ok(()) } else { Err(p) }
+    }
+
+    /// The policy configuration for a dataset whose vocabulary has `vocab_len` words (the
+    /// learner and every actor derive it the same way).
+    pub fn policy_for_vocab(&self, vocab_len: usize) -> crate::policy::PolicyConfig {
+        crate::policy::PolicyConfig {
+            vocab_size: vocab_len.max(2),
+            ..self.policy.clone()
+        }
     }
 
     /// The resolved config as TOML.

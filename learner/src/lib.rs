@@ -21,6 +21,7 @@ pub mod collect;
 pub mod config;
 pub mod error;
 pub mod grpo;
+pub mod il;
 pub mod kv_cache;
 pub mod policy;
 pub mod process;

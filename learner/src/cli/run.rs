@@ -45,12 +45,23 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
         transport::connect_learner(&tcfg).context("opening the learner's transport endpoint")?;
     tracing::info!(run = %p.run_id, transport = ?tcfg.kind, "learner up");
     let stop = || interrupted.load(Ordering::SeqCst);
+    let mut sched = learner::collect::run_scheduler(&cfg);
     let mut result = Ok(());
     if let Some(c) = &cfg.collect {
         result = (|| -> Result<()> {
             let (tasks, ids) = collect_tasks(&cfg, &dataset, c)?;
             tracing::info!(episodes = tasks.len(), split = %c.split, policy = ?c.policy, "collecting");
-            let (_, summary) = run_tasks(endpoint.as_mut(), &cfg, tasks, &ids, &p.run_dir, &stop)?;
+            let (_, summary) = run_tasks(
+                endpoint.as_mut(),
+                &mut sched,
+                &cfg,
+                tasks,
+                &ids,
+                &p.run_dir,
+                "episodes.jsonl",
+                &mut |_, _| {},
+                &stop,
+            )?;
             println!(
                 "collect ({:?} on {}): {} episodes in {:.1} s, SR {:.3} OSR {:.3} SPL {:.3} nDTW {:.3} NE {:.2}, errors {}, restarts {}, re-issued {}",
                 c.policy,
@@ -67,6 +78,43 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
                 summary.reissued
             );
             let path = p.run_dir.join("collect_summary.json");
+            std::fs::write(&path, serde_json::to_string_pretty(&summary)?)
+                .with_context(|| format!("writing {}", path.display()))?;
+            Ok(())
+        })();
+    }
+    if result.is_ok()
+        && let Some(il) = &cfg.il
+    {
+        result = (|| -> Result<()> {
+            let out = learner::il::run_il(
+                endpoint.as_mut(),
+                &mut sched,
+                &cfg,
+                il,
+                &dataset,
+                &p.run_dir,
+                &stop,
+            )?;
+            let v = &out.last_val;
+            println!("\n{} after IL ({} episodes):", il.val_split, v.episodes);
+            println!(
+                "  {:<8} {:>6} {:>6} {:>6} {:>6} {:>6}",
+                "policy", "NE", "OSR", "SR", "SPL", "nDTW"
+            );
+            if let Some(r) = &out.random {
+                println!(
+                    "  {:<8} {:>6.2} {:>6.3} {:>6.3} {:>6.3} {:>6.3}",
+                    "random", r.ne, r.osr, r.sr, r.spl, r.ndtw
+                );
+            }
+            println!(
+                "  {:<8} {:>6.2} {:>6.3} {:>6.3} {:>6.3} {:>6.3}",
+                "IL", v.ne, v.osr, v.sr, v.spl, v.ndtw
+            );
+            let summary =
+                serde_json::json!({ "il": v, "random": out.random, "policy_version": out.version });
+            let path = p.run_dir.join("il_summary.json");
             std::fs::write(&path, serde_json::to_string_pretty(&summary)?)
                 .with_context(|| format!("writing {}", path.display()))?;
             Ok(())

@@ -1,0 +1,422 @@
+//! Imitation learning (the paper's stage 1): the actors run the expert on training episodes and
+//! stream every turn (frame + action tokens); the learner trains the policy with cross-entropy
+//! on the action tokens only (instruction and observation positions carry no loss), AdamW with
+//! warm-up + cosine learning rate and global-norm gradient clipping, and validates every K steps
+//! by publishing a snapshot that the actors run greedily on the validation split.
+
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::Path;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use burn::optim::{AdamWConfig, GradientsParams};
+use burn::prelude::*;
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+use serde::Serialize;
+use shm_schema::{PolicyKind, TaskAssignment, TurnRecordHeader};
+use simcore::datagen::{DatasetConfig, split_files};
+use simcore::dataset::EpisodeDataset;
+use transport::LearnerEndpoint;
+
+use crate::checkpoint::{Checkpoint, RunState, Stage};
+use crate::collect::{CollectSummary, episode_tasks, run_tasks};
+use crate::config::{IlSection, RunConfig};
+use crate::policy::{Policy, Sequence, episode_sequences};
+use crate::scheduler::Scheduler;
+
+/// One expert episode as the learner received it.
+#[derive(Clone, Debug)]
+pub struct Demo {
+    /// Instruction token ids (padding removed).
+    pub instruction: Vec<u32>,
+    /// Action tokens per turn.
+    pub turns: Vec<Vec<u32>>,
+    /// The frame each turn observed.
+    pub frames: Vec<Vec<u8>>,
+}
+
+/// Collects turn records into per-task demonstrations (a re-issued task's turns overwrite the
+/// same slots: the expert is deterministic).
+#[derive(Default)]
+pub struct DemoBuffer {
+    turns: BTreeMap<u64, BTreeMap<u32, (Vec<u32>, Vec<u8>)>>,
+}
+
+impl DemoBuffer {
+    /// Stores one turn record.
+    pub fn push(&mut self, h: &TurnRecordHeader, frame: &[u8]) {
+        let n = (h.n_tokens as usize).min(h.action_tokens.len());
+        let tokens = h.action_tokens[..n].iter().map(|&t| u32::from(t)).collect();
+        self.turns
+            .entry(h.task_id)
+            .or_default()
+            .insert(h.turn_index, (tokens, frame.to_vec()));
+    }
+
+    /// The demonstrations whose turns are complete (`0..n_turns` all present).
+    pub fn finish(mut self, expected: &BTreeMap<u64, (Vec<u32>, u32)>) -> (Vec<Demo>, usize) {
+        let mut out = Vec::new();
+        let mut incomplete = 0;
+        for (task, (instruction, n_turns)) in expected {
+            let Some(turns) = self.turns.remove(task) else {
+                incomplete += 1;
+                continue;
+            };
+            if turns.len() != *n_turns as usize
+                || !turns.keys().copied().eq(0..*n_turns)
+                || *n_turns == 0
+            {
+                incomplete += 1;
+                continue;
+            }
+            let (tokens, frames) = turns.into_values().unzip();
+            out.push(Demo {
+                instruction: instruction.clone(),
+                turns: tokens,
+                frames,
+            });
+        }
+        (out, incomplete)
+    }
+}
+
+/// A line of `il_log.jsonl`.
+#[derive(Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+enum LogLine<'a> {
+    Train {
+        step: u64,
+        loss: f64,
+        accuracy: f64,
+        lr: f64,
+        grad_norm: f32,
+        tokens_per_s: f64,
+    },
+    Val {
+        step: u64,
+        policy_version: u64,
+        summary: &'a CollectSummary,
+    },
+    RandomBaseline {
+        summary: &'a CollectSummary,
+    },
+}
+
+/// What IL produced.
+pub struct IlOutcome {
+    /// The trained policy (on the training device).
+    pub policy: Policy,
+    /// The last validation.
+    pub last_val: CollectSummary,
+    /// The random policy on the same validation episodes, if run.
+    pub random: Option<CollectSummary>,
+    /// Policy version of the last published snapshot.
+    pub version: u64,
+}
+
+fn instruction_tokens(text_tokens: &[u32]) -> Vec<u32> {
+    text_tokens
+        .iter()
+        .copied()
+        .take_while(|&t| t != 0)
+        .collect()
+}
+
+/// Publishes `policy` as `version` and runs the validation episodes greedily through the actors.
+#[allow(clippy::too_many_arguments)]
+pub fn validate(
+    endpoint: &mut dyn LearnerEndpoint,
+    sched: &mut Scheduler,
+    cfg: &RunConfig,
+    dataset: &DatasetConfig,
+    split: &str,
+    episodes: usize,
+    policy: &Policy,
+    version: u64,
+    first_task_id: u64,
+    run_dir: &Path,
+    stop: &dyn Fn() -> bool,
+) -> Result<CollectSummary> {
+    let bytes = policy.to_bytes()?;
+    endpoint
+        .publish_policy(version, shape_hash(policy), &bytes)
+        .context("publishing the policy snapshot")?;
+    let (tasks, ids) = episode_tasks(
+        cfg,
+        dataset,
+        split,
+        episodes,
+        PolicyKind::LearnerSnapshot,
+        version,
+        TaskAssignment::FLAG_EVAL | TaskAssignment::FLAG_GREEDY,
+        first_task_id,
+    )?;
+    let (_, summary) = run_tasks(
+        endpoint,
+        sched,
+        cfg,
+        tasks,
+        &ids,
+        run_dir,
+        &format!("val_{version:04}.jsonl"),
+        &mut |_, _| {},
+        stop,
+    )?;
+    Ok(summary)
+}
+
+/// A 64-bit digest of the model's parameter shapes (snapshots carry it, so an actor can tell a
+/// snapshot of another architecture from its own).
+pub fn shape_hash(policy: &Policy) -> u64 {
+    let hex = crate::checkpoint::shape_hash(&crate::checkpoint::model_shape(policy));
+    u64::from_str_radix(&hex[..16.min(hex.len())], 16).unwrap_or(0)
+}
+
+/// Runs the IL stage.
+#[allow(clippy::too_many_arguments)]
+pub fn run_il(
+    endpoint: &mut dyn LearnerEndpoint,
+    sched: &mut Scheduler,
+    cfg: &RunConfig,
+    il: &IlSection,
+    dataset: &DatasetConfig,
+    run_dir: &Path,
+    stop: &dyn Fn() -> bool,
+) -> Result<IlOutcome> {
+    let (ep_path, _) = split_files(&dataset.out_dir, "train");
+    let train = EpisodeDataset::read(&ep_path)?;
+    let pcfg = cfg.policy_for_vocab(train.instruction_vocab.len());
+    let mut log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(run_dir.join("il_log.jsonl"))
+        .context("opening il_log.jsonl")?;
+    let mut write = |line: &LogLine| -> Result<()> {
+        serde_json::to_writer(&mut log, line)?;
+        log.write_all(b"\n")?;
+        Ok(())
+    };
+    let mut next_task = 1_000_000u64;
+
+    let random = if il.random_baseline {
+        let (tasks, ids) = episode_tasks(
+            cfg,
+            dataset,
+            &il.val_split,
+            il.val_episodes,
+            PolicyKind::Random,
+            0,
+            TaskAssignment::FLAG_EVAL,
+            next_task,
+        )?;
+        next_task += tasks.len() as u64;
+        let (_, s) = run_tasks(
+            endpoint,
+            sched,
+            cfg,
+            tasks,
+            &ids,
+            run_dir,
+            "random_baseline.jsonl",
+            &mut |_, _| {},
+            stop,
+        )?;
+        println!(
+            "random policy on {} ({} episodes): SR {:.3} OSR {:.3} SPL {:.3} nDTW {:.3} NE {:.2}",
+            il.val_split, s.episodes, s.sr, s.osr, s.spl, s.ndtw, s.ne
+        );
+        write(&LogLine::RandomBaseline { summary: &s })?;
+        Some(s)
+    } else {
+        None
+    };
+
+    // Demonstrations: the expert on the training episodes, streamed turn by turn.
+    let (tasks, ids) = episode_tasks(
+        cfg,
+        dataset,
+        "train",
+        il.train_episodes,
+        PolicyKind::Expert,
+        0,
+        0,
+        next_task,
+    )?;
+    next_task += tasks.len() as u64;
+    let by_id: BTreeMap<&str, &simcore::dataset::Episode> = train
+        .episodes
+        .iter()
+        .map(|e| (e.episode_id.as_str(), e))
+        .collect();
+    let instr: BTreeMap<u64, Vec<u32>> = tasks
+        .iter()
+        .zip(&ids)
+        .map(|(t, id)| {
+            (
+                t.task_id,
+                instruction_tokens(&by_id[id.as_str()].instruction.instruction_tokens),
+            )
+        })
+        .collect();
+    let mut buffer = DemoBuffer::default();
+    let (records, s) = run_tasks(
+        endpoint,
+        sched,
+        cfg,
+        tasks,
+        &ids,
+        run_dir,
+        "demonstrations.jsonl",
+        &mut |h, f| buffer.push(h, f),
+        stop,
+    )?;
+    let expected: BTreeMap<u64, (Vec<u32>, u32)> = records
+        .iter()
+        .filter(|r| r.status == "success")
+        .map(|r| (r.task_id, (instr[&r.task_id].clone(), r.turns)))
+        .collect();
+    let (demos, incomplete) = buffer.finish(&expected);
+    let turns: usize = demos.iter().map(|d| d.turns.len()).sum();
+    println!(
+        "demonstrations: {} expert episodes, {turns} turns in {:.1} s ({incomplete} incomplete dropped, {} turn records)",
+        demos.len(),
+        s.seconds,
+        s.turn_records
+    );
+    anyhow::ensure!(!demos.is_empty(), "no complete demonstration arrived");
+
+    let device = Device::flex().autodiff();
+    let mut policy = Policy::new(&pcfg, &device)?;
+    let mut optim = AdamWConfig::new().with_weight_decay(il.weight_decay).init();
+    let mut rng = Pcg64Mcg::seed_from_u64(cfg.run.seed ^ 0x11);
+    let pb = indicatif::ProgressBar::new(il.steps);
+    pb.set_style(
+        indicatif::ProgressStyle::with_template("IL [{bar:30}] {pos}/{len} steps ({eta}) {msg}")
+            .expect("static template"),
+    );
+    let mut version = 0u64;
+    let mut last_val = CollectSummary::default();
+    let t_train = Instant::now();
+    let (mut tok_window, mut t_window) = (0usize, Instant::now());
+    for step in 0..il.steps {
+        if stop() {
+            anyhow::bail!("interrupted at IL step {step}");
+        }
+        let batch: Vec<&Demo> = (0..il.batch_episodes)
+            .map(|_| &demos[rng.random_range(0..demos.len())])
+            .collect();
+        let (loss, acc, n_tok, grads) = {
+            let mut frames: Vec<&[u8]> = Vec::new();
+            let mut seqs: Vec<Sequence> = Vec::new();
+            for d in &batch {
+                let base = frames.len();
+                frames.extend(d.frames.iter().map(|f| f.as_slice()));
+                for mut s in episode_sequences(&pcfg, &d.instruction, &d.turns) {
+                    offset_frames(&mut s, base);
+                    seqs.push(s);
+                }
+            }
+            let out = policy.forward_sequence(&seqs, &frames)?;
+            let n = out.mask.clone().sum().into_scalar::<f32>().max(1.0);
+            let loss = out.target_log_probs(1.0).sum().neg().div_scalar(n);
+            let acc = token_accuracy(&out);
+            let value = loss.clone().into_scalar::<f32>() as f64;
+            let mut grads = GradientsParams::from_grads(loss.backward(), &policy);
+            let norm = crate::grpo::clip_global_norm(&policy, &mut grads, il.max_grad_norm);
+            ((value, norm), acc, n as usize, grads)
+        };
+        let lr = il.lr_at(step);
+        policy = optim.step(lr, policy, grads);
+        tok_window += n_tok;
+        if step % 10 == 0 || step + 1 == il.steps {
+            let tps = tok_window as f64 / t_window.elapsed().as_secs_f64().max(1e-9);
+            write(&LogLine::Train {
+                step,
+                loss: loss.0,
+                accuracy: acc,
+                lr,
+                grad_norm: loss.1,
+                tokens_per_s: tps,
+            })?;
+            pb.set_message(format!("loss {:.3} acc {:.2}", loss.0, acc));
+            (tok_window, t_window) = (0, Instant::now());
+        }
+        pb.inc(1);
+        let last = step + 1 == il.steps;
+        if (step + 1) % il.val_every == 0 || last {
+            version += 1;
+            pb.suspend(|| -> Result<()> {
+                last_val = validate(endpoint, sched, cfg, dataset, &il.val_split, il.val_episodes, &policy, version, next_task, run_dir, stop)?;
+                next_task += il.val_episodes as u64 + 1;
+                println!(
+                    "IL step {}: val ({}, greedy) SR {:.3} OSR {:.3} SPL {:.3} nDTW {:.3} NE {:.2} ({} episodes, {:.1} s)",
+                    step + 1,
+                    il.val_split,
+                    last_val.sr,
+                    last_val.osr,
+                    last_val.spl,
+                    last_val.ndtw,
+                    last_val.ne,
+                    last_val.episodes,
+                    last_val.seconds
+                );
+                Ok(())
+            })?;
+            write(&LogLine::Val {
+                step: step + 1,
+                policy_version: version,
+                summary: &last_val,
+            })?;
+            let state = RunState {
+                step: step + 1,
+                epoch: 0,
+                iteration: 0,
+                stage: Stage::Il,
+                rng_state: vec![rng.random()],
+                schema_version: shm_schema::LAYOUT_VERSION,
+                metrics: [
+                    ("val_sr", last_val.sr),
+                    ("val_spl", last_val.spl),
+                    ("val_ndtw", last_val.ndtw),
+                    ("val_ne", last_val.ne),
+                ]
+                .into_iter()
+                .map(|(k, v)| (k.to_string(), v))
+                .collect(),
+            };
+            Checkpoint::save_step(run_dir, &policy, Some(&optim), &state)
+                .context("saving a checkpoint")?;
+        }
+    }
+    pb.finish_and_clear();
+    println!(
+        "IL: {} steps in {:.1} s",
+        il.steps,
+        t_train.elapsed().as_secs_f64()
+    );
+    Ok(IlOutcome {
+        policy,
+        last_val,
+        random,
+        version,
+    })
+}
+
+/// Shifts a sequence's frame indices by `base` (its episode's frames start there in the batch).
+fn offset_frames(s: &mut Sequence, base: usize) {
+    for item in &mut s.items {
+        if let crate::policy::SeqItem::Frame(f) = item {
+            *f += base;
+        }
+    }
+}
+
+/// Fraction of target positions whose argmax is the target.
+fn token_accuracy(out: &crate::policy::SequenceOutput) -> f64 {
+    let pred = out.logits.clone().argmax(2).squeeze_dim::<2>(2);
+    let hit = pred.equal(out.targets.clone()).float() * out.mask.clone();
+    let n = out.mask.clone().sum().into_scalar::<f32>().max(1.0);
+    (hit.sum().into_scalar::<f32>() / n) as f64
+}
