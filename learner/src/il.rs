@@ -288,6 +288,8 @@ pub fn run_il(
     anyhow::ensure!(!demos.is_empty(), "no complete demonstration arrived");
 
     let device = Device::flex().autodiff();
+    // Seed the backend so initial weights (and so the run) follow the run seed.
+    device.seed(cfg.run.seed);
     let mut policy = Policy::new(&pcfg, &device)?;
     let mut optim = AdamWConfig::new().with_weight_decay(il.weight_decay).init();
     let mut rng = Pcg64Mcg::seed_from_u64(cfg.run.seed ^ 0x11);
