@@ -235,6 +235,8 @@ pub struct RunConfig {
     pub policy: crate::policy::PolicyConfig,
     /// Imitation learning, if any.
     pub il: Option<IlSection>,
+    /// GRPO post-training from the IL policy, if any (needs `[il]`).
+    pub rl: Option<crate::rl::RlSection>,
 }
 
 /// Splits the datasets know.
@@ -343,6 +345,20 @@ impl RunConfig {
                 p.push(format!(
                     "il.val_split {:?} is not one of {SPLITS:?}",
                     il.val_split
+                ));
+            }
+        }
+        if let Some(rl) = &self.rl {
+            p.extend(rl.problems());
+            if self.il.is_none() {
+                p.push(
+                    "rl needs an [il] section: RL starts from the imitation-learned policy".into(),
+                );
+            }
+            if !SPLITS.contains(&rl.val_split.as_str()) {
+                p.push(format!(
+                    "rl.val_split {:?} is not one of {SPLITS:?}",
+                    rl.val_split
                 ));
             }
         }

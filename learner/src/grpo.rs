@@ -487,7 +487,7 @@ pub fn per_token_tensor(out: &SequenceOutput, values: &[Vec<f32>]) -> Result<Ten
 }
 
 /// Diagnostics of one [`policy_loss`] call, over valid tokens.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Default, Clone, Copy, Debug, PartialEq)]
 pub struct LossStats {
     /// The clipped-surrogate part of the loss.
     pub pg_loss: f32,

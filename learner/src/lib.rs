@@ -23,9 +23,11 @@ pub mod error;
 pub mod grpo;
 pub mod il;
 pub mod kv_cache;
+pub mod plots;
 pub mod policy;
 pub mod process;
 pub mod reward;
+pub mod rl;
 pub mod scheduler;
 
 pub use checkpoint::{Checkpoint, Meta, OptimizerState, RunState, Stage};

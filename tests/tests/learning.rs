@@ -13,10 +13,19 @@ fn ci_sized_imitation_learning_beats_the_random_policy() {
     let body: String = full.replace("[dataset]\nconfig = \"configs/dataset_ci.toml\"\n", "");
     let out = sb.launch(&sb.run_config(&body)).output().unwrap();
     assert!(out.status.success(), "{}", text(&out));
-    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(sb.path("run/il_summary.json")).unwrap()).unwrap();
-    let (il, random) = (summary["il"]["sr"].as_f64().unwrap(), summary["random"]["sr"].as_f64().unwrap());
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(sb.path("run/il_summary.json")).unwrap())
+            .unwrap();
+    let (il, random) = (
+        summary["il"]["sr"].as_f64().unwrap(),
+        summary["random"]["sr"].as_f64().unwrap(),
+    );
     println!("val_unseen SR: IL {il:.3}, random {random:.3}");
-    assert!(il >= random + 0.05, "IL SR {il} is not clearly above random {random}\n{}", text(&out));
+    assert!(
+        il >= random + 0.05,
+        "IL SR {il} is not clearly above random {random}\n{}",
+        text(&out)
+    );
     let log = std::fs::read_to_string(sb.path("run/il_log.jsonl")).unwrap();
     let losses: Vec<f64> = log
         .lines()
@@ -24,7 +33,10 @@ fn ci_sized_imitation_learning_beats_the_random_policy() {
         .filter(|v| v["kind"] == "train")
         .map(|v| v["loss"].as_f64().unwrap())
         .collect();
-    assert!(losses.len() >= 10 && losses.last().unwrap() < &(losses[0] * 0.7), "the loss falls: {losses:?}");
+    assert!(
+        losses.len() >= 10 && losses.last().unwrap() < &(losses[0] * 0.7),
+        "the loss falls: {losses:?}"
+    );
     let ckpt = std::fs::read_to_string(sb.path("run/checkpoints/latest")).unwrap();
     let verify = std::process::Command::new(bin_dir().join("learner"))
         .args(["checkpoint", "verify"])

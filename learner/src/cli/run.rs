@@ -117,6 +117,49 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
             let path = p.run_dir.join("il_summary.json");
             std::fs::write(&path, serde_json::to_string_pretty(&summary)?)
                 .with_context(|| format!("writing {}", path.display()))?;
+            if let Some(rl) = &cfg.rl {
+                let t0 = std::time::Instant::now();
+                let r = learner::rl::run_rl(
+                    endpoint.as_mut(),
+                    &mut sched,
+                    &cfg,
+                    rl,
+                    &dataset,
+                    out.policy,
+                    out.version,
+                    &p.run_dir,
+                    &stop,
+                )?;
+                let (a, b) = (&r.first_val, &r.last_val);
+                println!(
+                    "\n{} IL -> IL+RL ({} episodes, RL {:.0} s):",
+                    rl.val_split,
+                    b.episodes,
+                    t0.elapsed().as_secs_f64()
+                );
+                println!(
+                    "  {:<8} {:>6} {:>6} {:>6} {:>6} {:>6}",
+                    "policy", "NE", "OSR", "SR", "SPL", "nDTW"
+                );
+                if let Some(rnd) = &out.random {
+                    println!(
+                        "  {:<8} {:>6.2} {:>6.3} {:>6.3} {:>6.3} {:>6.3}",
+                        "random", rnd.ne, rnd.osr, rnd.sr, rnd.spl, rnd.ndtw
+                    );
+                }
+                println!(
+                    "  {:<8} {:>6.2} {:>6.3} {:>6.3} {:>6.3} {:>6.3}",
+                    "IL", a.ne, a.osr, a.sr, a.spl, a.ndtw
+                );
+                println!(
+                    "  {:<8} {:>6.2} {:>6.3} {:>6.3} {:>6.3} {:>6.3}",
+                    "IL+RL", b.ne, b.osr, b.sr, b.spl, b.ndtw
+                );
+                let summary = serde_json::json!({ "il": a, "il_rl": b, "random": out.random });
+                let path = p.run_dir.join("final_metrics.json");
+                std::fs::write(&path, serde_json::to_string_pretty(&summary)?)
+                    .with_context(|| format!("writing {}", path.display()))?;
+            }
             Ok(())
         })();
     }

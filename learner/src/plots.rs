@@ -1,0 +1,95 @@
+//! Training curves as PNG (plotters, bitmap backend, DejaVu Sans from the system fonts): the
+//! paper's training-dynamics figure — training reward, validation SR, episode length and
+//! early-stop rate per RL iteration.
+
+use std::path::Path;
+
+use plotters::prelude::*;
+
+/// One curve: name and `(x, y)` points.
+pub struct Curve<'a> {
+    /// Panel title.
+    pub title: &'a str,
+    /// Points.
+    pub points: Vec<(f64, f64)>,
+}
+
+const FONT_PATHS: [&str; 2] = [
+    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
+];
+
+fn register_font() -> bool {
+    static DONE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *DONE.get_or_init(|| {
+        for p in FONT_PATHS {
+            if let Ok(bytes) = std::fs::read(p) {
+                let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+                if plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).is_ok() {
+                    return true;
+                }
+            }
+        }
+        false
+    })
+}
+
+/// Draws `curves` as a grid of panels (two columns) into `path`. Returns false (and draws
+/// nothing) when no font is available for the labels.
+pub fn save_panels(path: &Path, x_label: &str, curves: &[Curve<'_>]) -> anyhow::Result<bool> {
+    if !register_font() {
+        tracing::warn!("no DejaVu Sans font found; skipping {}", path.display());
+        return Ok(false);
+    }
+    let rows = curves.len().div_ceil(2) as u32;
+    let root = BitMapBackend::new(path, (1000, 320 * rows.max(1))).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let panels = root.split_evenly((rows as usize, 2));
+    for (panel, c) in panels.iter().zip(curves) {
+        let (x0, x1) = c
+            .points
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
+                (a.min(p.0), b.max(p.0))
+            });
+        let (y0, y1) = c
+            .points
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
+                (a.min(p.1), b.max(p.1))
+            });
+        let (x0, x1) = if x0.is_finite() {
+            (x0, x1.max(x0 + 1.0))
+        } else {
+            (0.0, 1.0)
+        };
+        let (y0, y1) = if y0.is_finite() {
+            (y0.min(0.0), (y1 + (y1 - y0).abs() * 0.1).max(y0 + 1e-3))
+        } else {
+            (0.0, 1.0)
+        };
+        let mut chart = ChartBuilder::on(panel)
+            .caption(c.title, ("sans-serif", 20))
+            .margin(12)
+            .x_label_area_size(30)
+            .y_label_area_size(50)
+            .build_cartesian_2d(x0..x1, y0..y1)
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        chart
+            .configure_mesh()
+            .x_desc(x_label)
+            .draw()
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        chart
+            .draw_series(LineSeries::new(
+                c.points.iter().copied(),
+                BLUE.stroke_width(2),
+            ))
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        chart
+            .draw_series(c.points.iter().map(|&p| Circle::new(p, 3, BLUE.filled())))
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+    }
+    root.present().map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok(true)
+}
