@@ -114,6 +114,10 @@ pub struct CollectSummary {
     pub turn_records: u64,
     /// Wall time of the stage in seconds.
     pub seconds: f64,
+    /// Primitive environment steps taken by all episodes.
+    pub env_steps: u64,
+    /// Environment steps per wall-clock second (rendering, motion, policy, transport).
+    pub env_steps_per_s: f64,
 }
 
 impl CollectSummary {
@@ -326,5 +330,7 @@ pub fn run_tasks(
     summary.restarts = st.restarts - before.restarts;
     summary.turn_records = turns;
     summary.seconds = t0.elapsed().as_secs_f64();
+    summary.env_steps = records.iter().map(|r| r.steps as u64).sum();
+    summary.env_steps_per_s = summary.env_steps as f64 / summary.seconds.max(1e-9);
     Ok((records, summary))
 }

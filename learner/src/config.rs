@@ -350,9 +350,10 @@ impl RunConfig {
         }
         if let Some(rl) = &self.rl {
             p.extend(rl.problems());
-            if self.il.is_none() {
+            if self.il.is_none() && rl.init_checkpoint.is_none() {
                 p.push(
-                    "rl needs an [il] section: RL starts from the imitation-learned policy".into(),
+                    "rl needs an [il] section or rl.init_checkpoint: RL starts from an imitation-learned policy"
+                        .into(),
                 );
             }
             if !SPLITS.contains(&rl.val_split.as_str()) {

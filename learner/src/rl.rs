@@ -45,6 +45,9 @@ pub struct RlSection {
     pub val_split: String,
     /// Validation episodes (default 100).
     pub val_episodes: usize,
+    /// Start from this checkpoint directory instead of this run's IL stage (e.g. a previous
+    /// run's `checkpoints/step_002000`); the run may then have no `[il]` section.
+    pub init_checkpoint: Option<std::path::PathBuf>,
     /// GRPO numerics (group size, clip, loss aggregation, dynamic sampling, reward, lr).
     pub grpo: GrpoConfig,
 }
@@ -57,6 +60,7 @@ impl Default for RlSection {
             val_every: 10,
             val_split: "val_unseen".into(),
             val_episodes: 100,
+            init_checkpoint: None,
             grpo: GrpoConfig::default(),
         }
     }

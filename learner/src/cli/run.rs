@@ -63,7 +63,7 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
                 &stop,
             )?;
             println!(
-                "collect ({:?} on {}): {} episodes in {:.1} s, SR {:.3} OSR {:.3} SPL {:.3} nDTW {:.3} NE {:.2}, errors {}, restarts {}, re-issued {}",
+                "collect ({:?} on {}): {} episodes in {:.1} s, SR {:.3} OSR {:.3} SPL {:.3} nDTW {:.3} NE {:.2}, errors {}, restarts {}, re-issued {}, {:.0} env steps/s",
                 c.policy,
                 c.split,
                 summary.episodes,
@@ -75,7 +75,8 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
                 summary.ne,
                 summary.errors,
                 summary.restarts,
-                summary.reissued
+                summary.reissued,
+                summary.env_steps_per_s
             );
             let path = p.run_dir.join("collect_summary.json");
             std::fs::write(&path, serde_json::to_string_pretty(&summary)?)
@@ -160,6 +161,59 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
                 std::fs::write(&path, serde_json::to_string_pretty(&summary)?)
                     .with_context(|| format!("writing {}", path.display()))?;
             }
+            Ok(())
+        })();
+    }
+    if result.is_ok()
+        && cfg.il.is_none()
+        && let Some(rl) = &cfg.rl
+        && let Some(ckpt) = &rl.init_checkpoint
+    {
+        result = (|| -> Result<()> {
+            let device = burn::prelude::Device::flex().autodiff();
+            let (policy, _, meta) = learner::Checkpoint::load(ckpt, &device)
+                .with_context(|| format!("loading rl.init_checkpoint {}", ckpt.display()))?;
+            println!(
+                "RL from {} (step {}, stage {:?})",
+                ckpt.display(),
+                meta.run.step,
+                meta.run.stage
+            );
+            let t0 = std::time::Instant::now();
+            let r = learner::rl::run_rl(
+                endpoint.as_mut(),
+                &mut sched,
+                &cfg,
+                rl,
+                &dataset,
+                policy,
+                0,
+                &p.run_dir,
+                &stop,
+            )?;
+            let (a, b) = (&r.first_val, &r.last_val);
+            println!(
+                "\n{} start -> RL ({} episodes, RL {:.0} s):",
+                rl.val_split,
+                b.episodes,
+                t0.elapsed().as_secs_f64()
+            );
+            println!(
+                "  {:<8} {:>6} {:>6} {:>6} {:>6} {:>6}",
+                "policy", "NE", "OSR", "SR", "SPL", "nDTW"
+            );
+            println!(
+                "  {:<8} {:>6.2} {:>6.3} {:>6.3} {:>6.3} {:>6.3}",
+                "start", a.ne, a.osr, a.sr, a.spl, a.ndtw
+            );
+            println!(
+                "  {:<8} {:>6.2} {:>6.3} {:>6.3} {:>6.3} {:>6.3}",
+                "+RL", b.ne, b.osr, b.sr, b.spl, b.ndtw
+            );
+            let summary = serde_json::json!({ "start": a, "rl": b });
+            let path = p.run_dir.join("final_metrics.json");
+            std::fs::write(&path, serde_json::to_string_pretty(&summary)?)
+                .with_context(|| format!("writing {}", path.display()))?;
             Ok(())
         })();
     }
