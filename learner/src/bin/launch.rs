@@ -154,6 +154,14 @@ fn run(args: Args) -> Result<ExitCode> {
         .parent()
         .context("locating the binaries")?
         .to_path_buf();
+    for exe in ["learner", "actor"] {
+        if !bin.join(exe).exists() {
+            bail!(
+                "{} is missing next to launch: build every binary with `cargo build --release`",
+                bin.join(exe).display()
+            );
+        }
+    }
     let interrupted = Arc::new(AtomicBool::new(false));
     {
         let flag = interrupted.clone();
