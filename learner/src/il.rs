@@ -37,11 +37,14 @@ pub struct Demo {
     pub frames: Vec<Vec<u8>>,
 }
 
+/// One received turn: action tokens and the frame.
+type TurnData = (Vec<u32>, Vec<u8>);
+
 /// Collects turn records into per-task demonstrations (a re-issued task's turns overwrite the
 /// same slots: the expert is deterministic).
 #[derive(Default)]
 pub struct DemoBuffer {
-    turns: BTreeMap<u64, BTreeMap<u32, (Vec<u32>, Vec<u8>)>>,
+    turns: BTreeMap<u64, BTreeMap<u32, TurnData>>,
 }
 
 impl DemoBuffer {

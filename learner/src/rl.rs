@@ -95,10 +95,13 @@ impl RlSection {
     }
 }
 
+/// One received turn: action tokens, their behaviour log-probs, the frame.
+type RolloutTurn = (Vec<u32>, Vec<f32>, Vec<u8>);
+
 /// One rollout as the learner received it.
 #[derive(Clone, Debug, Default)]
 struct Rollout {
-    turns: BTreeMap<u32, (Vec<u32>, Vec<f32>, Vec<u8>)>,
+    turns: BTreeMap<u32, RolloutTurn>,
 }
 
 /// A line of `rl_log.jsonl`.
