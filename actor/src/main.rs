@@ -55,6 +55,8 @@ struct Actor {
     dataset_cfg: DatasetConfig,
     splits: HashMap<u32, Arc<SplitData>>,
     cache: Arc<SceneCache>,
+    /// Builds a world from a scene id (what the cache calls; used directly without a cache).
+    loader: simcore::cache::Loader,
     preloader: Option<Preloader>,
     done: u64,
     /// The newest policy snapshot loaded, with its version.
@@ -104,14 +106,19 @@ fn run(args: Args) -> Result<ExitCode> {
     let nav = dataset_cfg.navmesh.clone();
     let loader: simcore::cache::Loader =
         Arc::new(move |id: &str| World::build(source.load(id)?, &nav));
-    let cache = Arc::new(SceneCache::new(cfg.actor.scene_cache_mb << 20, loader));
-    let preloader = cfg.actor.preload.then(|| Preloader::spawn(cache.clone()));
+    let cache = Arc::new(SceneCache::new(
+        cfg.actor.scene_cache_mb << 20,
+        loader.clone(),
+    ));
+    let preloader =
+        (cfg.actor.preload && cfg.actor.scene_cache).then(|| Preloader::spawn(cache.clone()));
     let mut actor = Actor {
         id: args.actor_id,
         cfg,
         dataset_cfg,
         splits: HashMap::new(),
         cache,
+        loader,
         preloader,
         done: 0,
         policy: None,
@@ -317,10 +324,13 @@ impl Actor {
             .gt
             .get(&episode.episode_id)
             .ok_or_else(|| format!("episode {} has no ground truth", episode.episode_id))?;
-        let world = self
-            .cache
-            .get(&episode.scene_id)
-            .map_err(|e| format!("scene {}: {e}", episode.scene_id))?;
+        // Without the cache (the efficiency ablation) every episode builds its world anew.
+        let world = if self.cfg.actor.scene_cache {
+            self.cache.get(&episode.scene_id)
+        } else {
+            (self.loader)(&episode.scene_id).map(Arc::new)
+        }
+        .map_err(|e| format!("scene {}: {e}", episode.scene_id))?;
         let max_chunk = self.cfg.actor.max_chunk;
         let mut driver: Box<dyn TurnPolicy> = match task.policy_kind().map_err(|e| e.to_string())? {
             PolicyKind::Expert => {

@@ -89,6 +89,9 @@ pub struct ActorSection {
     pub scene_cache_mb: usize,
     /// Preload the scenes of queued tasks on a background thread (default true).
     pub preload: bool,
+    /// Keep loaded scenes in the cache (default true); off, every episode builds its world
+    /// anew (the efficiency ablation).
+    pub scene_cache: bool,
     /// The agent's camera (default 64×64, HFOV 90, 1.25 m).
     pub camera: CameraConfig,
     /// Dynamic early stopping: budget = min(alpha · |τ*|, cap) primitive steps (default on).
@@ -111,6 +114,7 @@ impl Default for ActorSection {
         Self {
             scene_cache_mb: 256,
             preload: true,
+            scene_cache: true,
             camera: CameraConfig::default(),
             early_stop: true,
             early_stop_alpha: 2.0,
