@@ -95,8 +95,9 @@ impl RlSection {
     }
 }
 
-/// One received turn: action tokens, their behaviour log-probs, the frame.
-type RolloutTurn = (Vec<u32>, Vec<f32>, Vec<u8>);
+/// One received turn: action tokens, their behaviour log-probs, the frame, the pose it was
+/// taken from.
+type RolloutTurn = (Vec<u32>, Vec<f32>, Vec<u8>, glam::Vec3);
 
 /// One rollout as the learner received it.
 #[derive(Clone, Debug, Default)]
@@ -274,10 +275,15 @@ pub fn run_rl(
                 let n = (h.n_tokens as usize).min(h.action_tokens.len());
                 let toks = h.action_tokens[..n].iter().map(|&t| u32::from(t)).collect();
                 let lps = h.logprobs[..n].to_vec();
-                buf.entry(h.task_id)
-                    .or_default()
-                    .turns
-                    .insert(h.turn_index, (toks, lps, frame.to_vec()));
+                buf.entry(h.task_id).or_default().turns.insert(
+                    h.turn_index,
+                    (
+                        toks,
+                        lps,
+                        frame.to_vec(),
+                        glam::Vec3::new(h.pose.x, h.pose.y, h.pose.z),
+                    ),
+                );
             };
             let (records, _) = run_tasks(
                 endpoint,
@@ -455,6 +461,19 @@ pub fn run_rl(
             seconds_rollout,
             seconds_update
         );
+        if (it % rl.val_every == 0 || it == rl.iterations)
+            && let Some((gi, members)) = accepted.iter().next()
+        {
+            let ep = &train.episodes[prompts[*gi]];
+            let paths: Vec<Vec<glam::Vec3>> = members
+                .iter()
+                .map(|(_, roll, _)| roll.turns.values().map(|t| t.3).collect())
+                .collect();
+            let path = run_dir.join(format!("rl_group_{it:04}.png"));
+            if let Err(e) = draw_group(dataset, ep, &paths, &path) {
+                tracing::warn!("drawing {}: {e:#}", path.display());
+            }
+        }
         if it % rl.val_every == 0 || it == rl.iterations {
             version += 1;
             last_val = validate(
@@ -525,4 +544,41 @@ pub fn run_rl(
         last_val,
         first_val,
     })
+}
+
+/// A top-down map of one group's rollouts (turn start positions, colours 2–5) against the
+/// episode's reference path (green, thick), with the 3 m success circle around the goal.
+fn draw_group(
+    dataset: &DatasetConfig,
+    ep: &simcore::dataset::Episode,
+    paths: &[Vec<glam::Vec3>],
+    out: &Path,
+) -> Result<()> {
+    use simcore::topdown::{MapMarker, MapPath, PATH_COLORS, render_topdown, save_png};
+    let source = simcore::source::SceneSource {
+        scenes_dir: None,
+        procgen: dataset.procgen.clone(),
+    };
+    let world = simcore::World::build(source.load(&ep.scene_id)?, &dataset.navmesh)?;
+    let mut lines = vec![MapPath {
+        points: ep.reference_path.clone(),
+        color: PATH_COLORS[0],
+        width_px: 5.0,
+    }];
+    for (i, p) in paths.iter().enumerate() {
+        lines.push(MapPath {
+            points: p.clone(),
+            color: PATH_COLORS[1 + i % (PATH_COLORS.len() - 1)],
+            width_px: 2.0,
+        });
+    }
+    let goal = ep.goals[0].position;
+    let markers = [MapMarker {
+        position: goal,
+        color: PATH_COLORS[0],
+        radius_m: 3.0,
+        filled: false,
+    }];
+    save_png(&render_topdown(&world, &lines, &markers, 40.0), out)?;
+    Ok(())
 }
