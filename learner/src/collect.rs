@@ -121,6 +121,19 @@ pub struct CollectSummary {
 }
 
 impl CollectSummary {
+    /// The validation metrics a checkpoint records (`val_sr`, `val_spl`, `val_ndtw`, `val_ne`).
+    pub fn as_metrics(&self) -> BTreeMap<String, f64> {
+        [
+            ("val_sr", self.sr),
+            ("val_spl", self.spl),
+            ("val_ndtw", self.ndtw),
+            ("val_ne", self.ne),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect()
+    }
+
     /// Aggregates records.
     pub fn from_records(records: &[EpisodeRecord]) -> Self {
         let ok: Vec<&EpisodeRecord> = records.iter().filter(|r| r.status != "error").collect();

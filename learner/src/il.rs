@@ -381,15 +381,7 @@ pub fn run_il(
                 stage: Stage::Il,
                 rng_state: vec![rng.random()],
                 schema_version: shm_schema::LAYOUT_VERSION,
-                metrics: [
-                    ("val_sr", last_val.sr),
-                    ("val_spl", last_val.spl),
-                    ("val_ndtw", last_val.ndtw),
-                    ("val_ne", last_val.ne),
-                ]
-                .into_iter()
-                .map(|(k, v)| (k.to_string(), v))
-                .collect(),
+                metrics: last_val.as_metrics(),
             };
             Checkpoint::save_step(run_dir, &policy, Some(&optim), &state)
                 .context("saving a checkpoint")?;

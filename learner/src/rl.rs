@@ -502,14 +502,7 @@ pub fn run_rl(
                 stage: Stage::Rl,
                 rng_state: vec![rng.random()],
                 schema_version: shm_schema::LAYOUT_VERSION,
-                metrics: [
-                    ("val_sr", last_val.sr),
-                    ("val_spl", last_val.spl),
-                    ("val_ndtw", last_val.ndtw),
-                ]
-                .into_iter()
-                .map(|(k, v)| (k.into(), v))
-                .collect(),
+                metrics: last_val.as_metrics(),
             };
             Checkpoint::save(
                 &run_dir.join("checkpoints").join(format!("rl_iter_{it:05}")),

@@ -98,20 +98,10 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
                 &stop,
             )?;
             let v = &out.last_val;
-            println!("\n{} after IL ({} episodes):", il.val_split, v.episodes);
-            println!(
-                "  {:<8} {:>6} {:>6} {:>6} {:>6} {:>6}",
-                "policy", "NE", "OSR", "SR", "SPL", "nDTW"
-            );
-            if let Some(r) = &out.random {
-                println!(
-                    "  {:<8} {:>6.2} {:>6.3} {:>6.3} {:>6.3} {:>6.3}",
-                    "random", r.ne, r.osr, r.sr, r.spl, r.ndtw
-                );
-            }
-            println!(
-                "  {:<8} {:>6.2} {:>6.3} {:>6.3} {:>6.3} {:>6.3}",
-                "IL", v.ne, v.osr, v.sr, v.spl, v.ndtw
+            let random = out.random.as_ref().map(|r| ("random", r));
+            print_table(
+                &format!("{} after IL ({} episodes)", il.val_split, v.episodes),
+                random.into_iter().chain([("IL", v)]),
             );
             let summary =
                 serde_json::json!({ "il": v, "random": out.random, "policy_version": out.version });
@@ -132,30 +122,13 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
                     &stop,
                 )?;
                 let (a, b) = (&r.first_val, &r.last_val);
-                println!(
-                    "\n{} IL -> IL+RL ({} episodes, RL {:.0} s):",
+                let title = format!(
+                    "{} IL -> IL+RL ({} episodes, RL {:.0} s)",
                     rl.val_split,
                     b.episodes,
                     t0.elapsed().as_secs_f64()
                 );
-                println!(
-                    "  {:<8} {:>6} {:>6} {:>6} {:>6} {:>6}",
-                    "policy", "NE", "OSR", "SR", "SPL", "nDTW"
-                );
-                if let Some(rnd) = &out.random {
-                    println!(
-                        "  {:<8} {:>6.2} {:>6.3} {:>6.3} {:>6.3} {:>6.3}",
-                        "random", rnd.ne, rnd.osr, rnd.sr, rnd.spl, rnd.ndtw
-                    );
-                }
-                println!(
-                    "  {:<8} {:>6.2} {:>6.3} {:>6.3} {:>6.3} {:>6.3}",
-                    "IL", a.ne, a.osr, a.sr, a.spl, a.ndtw
-                );
-                println!(
-                    "  {:<8} {:>6.2} {:>6.3} {:>6.3} {:>6.3} {:>6.3}",
-                    "IL+RL", b.ne, b.osr, b.sr, b.spl, b.ndtw
-                );
+                print_table(&title, random.into_iter().chain([("IL", a), ("IL+RL", b)]));
                 let summary = serde_json::json!({ "il": a, "il_rl": b, "random": out.random });
                 let path = p.run_dir.join("final_metrics.json");
                 std::fs::write(&path, serde_json::to_string_pretty(&summary)?)
@@ -192,24 +165,13 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
                 &stop,
             )?;
             let (a, b) = (&r.first_val, &r.last_val);
-            println!(
-                "\n{} start -> RL ({} episodes, RL {:.0} s):",
+            let title = format!(
+                "{} start -> RL ({} episodes, RL {:.0} s)",
                 rl.val_split,
                 b.episodes,
                 t0.elapsed().as_secs_f64()
             );
-            println!(
-                "  {:<8} {:>6} {:>6} {:>6} {:>6} {:>6}",
-                "policy", "NE", "OSR", "SR", "SPL", "nDTW"
-            );
-            println!(
-                "  {:<8} {:>6.2} {:>6.3} {:>6.3} {:>6.3} {:>6.3}",
-                "start", a.ne, a.osr, a.sr, a.spl, a.ndtw
-            );
-            println!(
-                "  {:<8} {:>6.2} {:>6.3} {:>6.3} {:>6.3} {:>6.3}",
-                "+RL", b.ne, b.osr, b.sr, b.spl, b.ndtw
-            );
+            print_table(&title, [("start", a), ("+RL", b)]);
             let summary = serde_json::json!({ "start": a, "rl": b });
             let path = p.run_dir.join("final_metrics.json");
             std::fs::write(&path, serde_json::to_string_pretty(&summary)?)
@@ -231,4 +193,22 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
     } else {
         ExitCode::SUCCESS
     })
+}
+
+/// Prints a metrics table: one row per `(policy, summary)`.
+fn print_table<'a>(
+    title: &str,
+    rows: impl IntoIterator<Item = (&'a str, &'a learner::collect::CollectSummary)>,
+) {
+    println!("\n{title}:");
+    println!(
+        "  {:<8} {:>6} {:>6} {:>6} {:>6} {:>6}",
+        "policy", "NE", "OSR", "SR", "SPL", "nDTW"
+    );
+    for (name, s) in rows {
+        println!(
+            "  {name:<8} {:>6.2} {:>6.3} {:>6.3} {:>6.3} {:>6.3}",
+            s.ne, s.osr, s.sr, s.spl, s.ndtw
+        );
+    }
 }
