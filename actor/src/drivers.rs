@@ -18,6 +18,8 @@ pub struct TurnDecision {
     pub log_probs: Vec<f32>,
     /// The merged actions of the chunk.
     pub chunk: Vec<MergedAction>,
+    /// Per token: forced rather than sampled (END_OF_TURN after `max_chunk` actions).
+    pub forced: Vec<bool>,
 }
 
 impl TurnDecision {
@@ -25,6 +27,7 @@ impl TurnDecision {
         let tokens = turn_tokens(&chunk);
         let log_probs = log_probs.unwrap_or_else(|| vec![0.0; tokens.len()]);
         Self {
+            forced: vec![false; tokens.len()],
             tokens,
             log_probs,
             chunk,
@@ -97,6 +100,7 @@ impl TurnPolicy for RandomDriver {
         let tokens = turn_tokens(&chunk);
         Ok(TurnDecision {
             log_probs: vec![p; tokens.len()],
+            forced: vec![false; tokens.len()],
             tokens,
             chunk,
         })
@@ -130,6 +134,7 @@ impl TurnPolicy for PolicyDriver {
             .map_err(|e| e.to_string())?;
         let chunk = tokens_to_turn(&turn.tokens).map_err(|e| e.to_string())?;
         Ok(TurnDecision {
+            forced: turn.sampled.iter().map(|s| !s).collect(),
             tokens: turn.tokens,
             log_probs: turn.log_probs,
             chunk,

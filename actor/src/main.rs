@@ -403,6 +403,9 @@ impl Actor {
                 {
                     h.action_tokens[k] = t as u16;
                     h.logprobs[k] = lp;
+                    if turn.decision.forced.get(k).copied().unwrap_or(false) {
+                        h.flags |= 1 << k;
+                    }
                 }
                 if let Err(e) = ep.send_turn(&h, &turn.frame.rgb) {
                     send_error.get_or_insert(e.to_string());

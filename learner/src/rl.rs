@@ -96,8 +96,8 @@ impl RlSection {
 }
 
 /// One received turn: action tokens, their behaviour log-probs, the frame, the pose it was
-/// taken from.
-type RolloutTurn = (Vec<u32>, Vec<f32>, Vec<u8>, glam::Vec3);
+/// taken from, and per token whether it was forced (no loss) rather than sampled.
+type RolloutTurn = (Vec<u32>, Vec<f32>, Vec<u8>, glam::Vec3, Vec<bool>);
 
 /// One rollout as the learner received it.
 #[derive(Clone, Debug, Default)]
@@ -282,6 +282,7 @@ pub fn run_rl(
                         lps,
                         frame.to_vec(),
                         glam::Vec3::new(h.pose.x, h.pose.y, h.pose.z),
+                        (0..n).map(|k| h.flags & (1 << k) != 0).collect(),
                     ),
                 );
             };
@@ -333,7 +334,7 @@ pub fn run_rl(
         let advantages = batch_advantages(&rewards, g.group_size, g.advantage_norm)?;
         let mut seqs: Vec<Sequence> = Vec::new();
         let mut frames: Vec<Vec<u8>> = Vec::new();
-        let (mut old, mut adv) = (Vec::new(), Vec::new());
+        let (mut old, mut adv, mut keep) = (Vec::new(), Vec::new(), Vec::new());
         let mut dropped = 0;
         let mut k = 0;
         for (gi, members) in accepted.iter() {
@@ -385,6 +386,12 @@ pub fn run_rl(
                     }
                     seqs.push(s);
                 }
+                keep.push(
+                    roll.turns
+                        .values()
+                        .flat_map(|t| t.4.iter().map(|&forced| if forced { 0.0 } else { 1.0 }))
+                        .collect::<Vec<f32>>(),
+                );
                 old.push(
                     roll.turns
                         .values()
@@ -399,7 +406,9 @@ pub fn run_rl(
         if !seqs.is_empty() && useful {
             let frame_refs: Vec<&[u8]> = frames.iter().map(|f| f.as_slice()).collect();
             let out = policy.forward_sequence(&seqs, &frame_refs)?;
-            let batch = LossBatch::from_output(&out, rl.temperature, &old, adv.clone(), None)?;
+            let mut batch = LossBatch::from_output(&out, rl.temperature, &old, adv.clone(), None)?;
+            // Forced END_OF_TURN tokens were not the policy's choice: no loss on them.
+            batch.mask = batch.mask * crate::grpo::per_token_tensor(&out, &keep)?;
             let pl = policy_loss(&lcfg, batch)?;
             loss_v = pl.loss.clone().into_scalar::<f32>();
             let mut grads = GradientsParams::from_grads(pl.loss.backward(), &policy);

@@ -175,7 +175,8 @@ pub struct TurnRecordHeader {
     pub frame_channels: u32,
     /// Primitive steps taken in the episode before this turn.
     pub steps_before: u32,
-    /// Reserved bit set, zero for now.
+    /// Bit `k` set: action token `k` was forced (END_OF_TURN after `max_chunk` actions), not
+    /// sampled, so it carries no policy-gradient loss. Zero from peers that never force.
     pub flags: u32,
 }
 assert_eq_size!(TurnRecordHeader, [u8; 88]);
