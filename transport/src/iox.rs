@@ -268,6 +268,31 @@ fn send_err(service: &'static str) -> impl FnOnce(iceoryx2::port::SendError) -> 
     }
 }
 
+/// Sends with `send` (returning how many subscribers took the sample) until at least one did.
+/// iceoryx2 silently drops a sample published before the receiving subscriber has connected to
+/// this publisher (#305) — e.g. the first records of an actor that started just now — so retry,
+/// reconnecting, for up to `timeout` before failing.
+fn send_until_delivered(
+    what: &'static str,
+    timeout: Duration,
+    mut reconnect: impl FnMut(),
+    mut send: impl FnMut() -> Result<usize, TransportError>,
+) -> Result<(), TransportError> {
+    let start = Instant::now();
+    loop {
+        if send()? > 0 {
+            return Ok(());
+        }
+        if start.elapsed() >= timeout {
+            return Err(TransportError::Protocol(format!(
+                "{what}: no learner subscriber took it within {timeout:?}"
+            )));
+        }
+        std::thread::sleep(Duration::from_millis(1));
+        reconnect();
+    }
+}
+
 fn notify(n: &Notifier<Ipc>) -> Result<(), TransportError> {
     n.notify().map(|_| ()).map_err(iox_err("notify"))
 }
@@ -533,6 +558,7 @@ impl IoxLearner {
 pub(crate) struct IoxActor {
     actor_id: u32,
     max_frame_bytes: usize,
+    send_timeout: Duration,
     hello: Hello,
     learner_hello_checked: bool,
     last_policy: Option<u64>,
@@ -592,6 +618,7 @@ impl IoxActor {
         let mut me = Self {
             actor_id,
             max_frame_bytes: cfg.max_frame_bytes,
+            send_timeout: cfg.send_timeout,
             hello: cfg.hello(Role::Actor, actor_id),
             learner_hello_checked: false,
             last_policy: None,
@@ -711,21 +738,34 @@ impl ActorEndpoint for IoxActor {
                 max: self.max_frame_bytes,
             });
         }
-        let mut s = self
-            .turns
-            .loan_slice_uninit(frame.len())
-            .map_err(iox_err("turn loan"))?;
-        *s.user_header_mut() = *header;
-        s.write_from_slice(frame)
-            .send()
-            .map_err(send_err("turns"))?;
+        let turns = &self.turns;
+        send_until_delivered(
+            "turn record",
+            self.send_timeout,
+            || {
+                let _ = turns.update_connections();
+            },
+            || {
+                let mut s = turns
+                    .loan_slice_uninit(frame.len())
+                    .map_err(iox_err("turn loan"))?;
+                *s.user_header_mut() = *header;
+                s.write_from_slice(frame).send().map_err(send_err("turns"))
+            },
+        )?;
         notify(&self.turns_n)
     }
 
     fn send_episode_end(&mut self, end: &EpisodeEnd) -> Result<(), TransportError> {
-        self.ends
-            .send_copy(*end)
-            .map_err(send_err("episode-ends"))?;
+        let ends = &self.ends;
+        send_until_delivered(
+            "episode end",
+            self.send_timeout,
+            || {
+                let _ = ends.update_connections();
+            },
+            || ends.send_copy(*end).map_err(send_err("episode-ends")),
+        )?;
         notify(&self.ends_n)
     }
 

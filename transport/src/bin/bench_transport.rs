@@ -132,8 +132,12 @@ fn round_trip(kind: TransportKind, n: u32, spin: bool) -> Res<Vec<f64>> {
     let cfg = base_config(kind, if spin { "rts" } else { "rtb" });
     let mut learner = connect_learner(&cfg)?;
     let acfg = learner.actor_config();
+    // Start only once the learner has seen the hello: turns arriving while it waits for hellos
+    // would be dropped by that wait, and the round trip would stall.
+    let (go_tx, go_rx) = std::sync::mpsc::channel::<()>();
     let actor = thread::spawn(move || -> Res<Vec<f64>> {
         let mut a = connect_actor(&acfg, 0)?;
+        go_rx.recv().ok();
         let frame = test_frame();
         let mut lat = Vec::with_capacity(n as usize);
         for i in 0..n + 100 {
@@ -164,6 +168,7 @@ fn round_trip(kind: TransportKind, n: u32, spin: bool) -> Res<Vec<f64>> {
         Ok(lat)
     });
     wait_hellos(learner.as_mut(), 1)?;
+    go_tx.send(()).ok();
     let mut answered = 0u32;
     while answered < n + 100 {
         if actor.is_finished() {
