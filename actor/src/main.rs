@@ -345,13 +345,7 @@ impl Actor {
             PolicyKind::LearnerSnapshot => {
                 let vocab = split.dataset.instruction_vocab.len();
                 let policy = self.policy_at_least(ep, task.policy_version, vocab)?;
-                let instruction: Vec<u32> = episode
-                    .instruction
-                    .instruction_tokens
-                    .iter()
-                    .copied()
-                    .take_while(|&t| t != 0)
-                    .collect();
+                let instruction = episode.instruction.unpadded_tokens();
                 let decoder = policy
                     .start_episode(&instruction)
                     .map_err(|e| e.to_string())?;

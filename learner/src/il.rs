@@ -119,14 +119,6 @@ pub struct IlOutcome {
     pub version: u64,
 }
 
-fn instruction_tokens(text_tokens: &[u32]) -> Vec<u32> {
-    text_tokens
-        .iter()
-        .copied()
-        .take_while(|&t| t != 0)
-        .collect()
-}
-
 /// Publishes `policy` as `version` and runs the validation episodes greedily through the actors.
 #[allow(clippy::too_many_arguments)]
 pub fn validate(
@@ -256,12 +248,7 @@ pub fn run_il(
     let instr: BTreeMap<u64, Vec<u32>> = tasks
         .iter()
         .zip(&ids)
-        .map(|(t, id)| {
-            (
-                t.task_id,
-                instruction_tokens(&by_id[id.as_str()].instruction.instruction_tokens),
-            )
-        })
+        .map(|(t, id)| (t.task_id, by_id[id.as_str()].instruction.unpadded_tokens()))
         .collect();
     let mut buffer = DemoBuffer::default();
     let (records, s) = run_tasks(

@@ -362,19 +362,8 @@ pub fn run_rl(
                     dropped += 1;
                     continue;
                 }
-                let instruction: Vec<u32> = train
-                    .episodes
-                    .iter()
-                    .find(|e| e.episode_id == rec.episode_id)
-                    .map(|e| {
-                        e.instruction
-                            .instruction_tokens
-                            .iter()
-                            .copied()
-                            .take_while(|&t| t != 0)
-                            .collect()
-                    })
-                    .unwrap_or_default();
+                // The group's prompt is known: no search over the split.
+                let instruction = train.episodes[prompts[*gi]].instruction.unpadded_tokens();
                 let turns: Vec<Vec<u32>> = roll.turns.values().map(|t| t.0.clone()).collect();
                 let base = frames.len();
                 frames.extend(roll.turns.values().map(|t| t.2.clone()));

@@ -90,6 +90,17 @@ pub struct Instruction {
     pub instruction_tokens: Vec<u32>,
 }
 
+impl Instruction {
+    /// The token ids without the zero padding (what a policy reads).
+    pub fn unpadded_tokens(&self) -> Vec<u32> {
+        self.instruction_tokens
+            .iter()
+            .copied()
+            .take_while(|&t| t != Vocab::PAD)
+            .collect()
+    }
+}
+
 /// An episode file: `{"episodes": [...], "instruction_vocab": {"word_list": [...]}}`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct EpisodeDataset {

@@ -91,6 +91,19 @@ fn run(args: Args) -> Result<ExitCode> {
         );
         return Ok(ExitCode::from(EXIT_BAD_SETUP as u8));
     }
+    // The sibling binaries first: nothing is generated or started without them.
+    let bin = std::env::current_exe()?
+        .parent()
+        .context("locating the binaries")?
+        .to_path_buf();
+    for exe in ["learner", "actor"] {
+        if !bin.join(exe).exists() {
+            bail!(
+                "{} is missing next to launch: build every binary with `cargo build --release`",
+                bin.join(exe).display()
+            );
+        }
+    }
     // The dataset: generated once, then reused while its config is unchanged.
     cfg.dataset.config = std::fs::canonicalize(&cfg.dataset.config)
         .with_context(|| format!("dataset config {}", cfg.dataset.config.display()))?;
@@ -150,18 +163,6 @@ fn run(args: Args) -> Result<ExitCode> {
         run_dir.join("logs").display()
     );
 
-    let bin = std::env::current_exe()?
-        .parent()
-        .context("locating the binaries")?
-        .to_path_buf();
-    for exe in ["learner", "actor"] {
-        if !bin.join(exe).exists() {
-            bail!(
-                "{} is missing next to launch: build every binary with `cargo build --release`",
-                bin.join(exe).display()
-            );
-        }
-    }
     let interrupted = Arc::new(AtomicBool::new(false));
     {
         let flag = interrupted.clone();

@@ -46,139 +46,7 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
     tracing::info!(run = %p.run_id, transport = ?tcfg.kind, "learner up");
     let stop = || interrupted.load(Ordering::SeqCst);
     let mut sched = learner::collect::run_scheduler(&cfg);
-    let mut result = Ok(());
-    if let Some(c) = &cfg.collect {
-        result = (|| -> Result<()> {
-            let (tasks, ids) = collect_tasks(&cfg, &dataset, c)?;
-            tracing::info!(episodes = tasks.len(), split = %c.split, policy = ?c.policy, "collecting");
-            let (_, summary) = run_tasks(
-                endpoint.as_mut(),
-                &mut sched,
-                &cfg,
-                tasks,
-                &ids,
-                &p.run_dir,
-                "episodes.jsonl",
-                &mut |_, _| {},
-                &stop,
-            )?;
-            println!(
-                "collect ({:?} on {}): {} episodes in {:.1} s, SR {:.3} OSR {:.3} SPL {:.3} nDTW {:.3} NE {:.2}, errors {}, restarts {}, re-issued {}, {:.0} env steps/s",
-                c.policy,
-                c.split,
-                summary.episodes,
-                summary.seconds,
-                summary.sr,
-                summary.osr,
-                summary.spl,
-                summary.ndtw,
-                summary.ne,
-                summary.errors,
-                summary.restarts,
-                summary.reissued,
-                summary.env_steps_per_s
-            );
-            let path = p.run_dir.join("collect_summary.json");
-            std::fs::write(&path, serde_json::to_string_pretty(&summary)?)
-                .with_context(|| format!("writing {}", path.display()))?;
-            Ok(())
-        })();
-    }
-    if result.is_ok()
-        && let Some(il) = &cfg.il
-    {
-        result = (|| -> Result<()> {
-            let out = learner::il::run_il(
-                endpoint.as_mut(),
-                &mut sched,
-                &cfg,
-                il,
-                &dataset,
-                &p.run_dir,
-                &stop,
-            )?;
-            let v = &out.last_val;
-            let random = out.random.as_ref().map(|r| ("random", r));
-            print_table(
-                &format!("{} after IL ({} episodes)", il.val_split, v.episodes),
-                random.into_iter().chain([("IL", v)]),
-            );
-            let summary =
-                serde_json::json!({ "il": v, "random": out.random, "policy_version": out.version });
-            let path = p.run_dir.join("il_summary.json");
-            std::fs::write(&path, serde_json::to_string_pretty(&summary)?)
-                .with_context(|| format!("writing {}", path.display()))?;
-            if let Some(rl) = &cfg.rl {
-                let t0 = std::time::Instant::now();
-                let r = learner::rl::run_rl(
-                    endpoint.as_mut(),
-                    &mut sched,
-                    &cfg,
-                    rl,
-                    &dataset,
-                    out.policy,
-                    out.version,
-                    &p.run_dir,
-                    &stop,
-                )?;
-                let (a, b) = (&r.first_val, &r.last_val);
-                let title = format!(
-                    "{} IL -> IL+RL ({} episodes, RL {:.0} s)",
-                    rl.val_split,
-                    b.episodes,
-                    t0.elapsed().as_secs_f64()
-                );
-                print_table(&title, random.into_iter().chain([("IL", a), ("IL+RL", b)]));
-                let summary = serde_json::json!({ "il": a, "il_rl": b, "random": out.random });
-                let path = p.run_dir.join("final_metrics.json");
-                std::fs::write(&path, serde_json::to_string_pretty(&summary)?)
-                    .with_context(|| format!("writing {}", path.display()))?;
-            }
-            Ok(())
-        })();
-    }
-    if result.is_ok()
-        && cfg.il.is_none()
-        && let Some(rl) = &cfg.rl
-        && let Some(ckpt) = &rl.init_checkpoint
-    {
-        result = (|| -> Result<()> {
-            let device = burn::prelude::Device::flex().autodiff();
-            let (policy, _, meta) = learner::Checkpoint::load(ckpt, &device)
-                .with_context(|| format!("loading rl.init_checkpoint {}", ckpt.display()))?;
-            println!(
-                "RL from {} (step {}, stage {:?})",
-                ckpt.display(),
-                meta.run.step,
-                meta.run.stage
-            );
-            let t0 = std::time::Instant::now();
-            let r = learner::rl::run_rl(
-                endpoint.as_mut(),
-                &mut sched,
-                &cfg,
-                rl,
-                &dataset,
-                policy,
-                0,
-                &p.run_dir,
-                &stop,
-            )?;
-            let (a, b) = (&r.first_val, &r.last_val);
-            let title = format!(
-                "{} start -> RL ({} episodes, RL {:.0} s)",
-                rl.val_split,
-                b.episodes,
-                t0.elapsed().as_secs_f64()
-            );
-            print_table(&title, [("start", a), ("+RL", b)]);
-            let summary = serde_json::json!({ "start": a, "rl": b });
-            let path = p.run_dir.join("final_metrics.json");
-            std::fs::write(&path, serde_json::to_string_pretty(&summary)?)
-                .with_context(|| format!("writing {}", path.display()))?;
-            Ok(())
-        })();
-    }
+    let result = run_stages(endpoint.as_mut(), &mut sched, &cfg, &dataset, p, &stop);
     // Tell the actors to stop and give the message a moment to reach them.
     endpoint
         .publish_control(ControlCommand::Shutdown)
@@ -193,6 +61,107 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
     } else {
         ExitCode::SUCCESS
     })
+}
+
+/// The configured stages in order: collect, IL, RL (from the IL policy or a checkpoint).
+fn run_stages(
+    endpoint: &mut dyn transport::LearnerEndpoint,
+    sched: &mut learner::scheduler::Scheduler,
+    cfg: &RunConfig,
+    dataset: &DatasetConfig,
+    p: &ProcessArgs,
+    stop: &dyn Fn() -> bool,
+) -> Result<()> {
+    if let Some(c) = &cfg.collect {
+        let (tasks, ids) = collect_tasks(cfg, dataset, c)?;
+        tracing::info!(episodes = tasks.len(), split = %c.split, policy = ?c.policy, "collecting");
+        let (_, summary) = run_tasks(
+            endpoint,
+            sched,
+            cfg,
+            tasks,
+            &ids,
+            &p.run_dir,
+            "episodes.jsonl",
+            &mut |_, _| {},
+            stop,
+        )?;
+        println!(
+            "collect ({:?} on {}): {} episodes in {:.1} s, SR {:.3} OSR {:.3} SPL {:.3} nDTW {:.3} NE {:.2}, errors {}, restarts {}, re-issued {}, {:.0} env steps/s",
+            c.policy,
+            c.split,
+            summary.episodes,
+            summary.seconds,
+            summary.sr,
+            summary.osr,
+            summary.spl,
+            summary.ndtw,
+            summary.ne,
+            summary.errors,
+            summary.restarts,
+            summary.reissued,
+            summary.env_steps_per_s
+        );
+        write_json(&p.run_dir, "collect_summary.json", &summary)?;
+    }
+    // Where RL starts: this run's IL policy, or a checkpoint (then the table says "start").
+    let mut random = None;
+    let rl_start = if let Some(il) = &cfg.il {
+        let out = learner::il::run_il(endpoint, sched, cfg, il, dataset, &p.run_dir, stop)?;
+        let v = &out.last_val;
+        let rnd = out.random.as_ref().map(|r| ("random", r));
+        print_table(
+            &format!("{} after IL ({} episodes)", il.val_split, v.episodes),
+            rnd.into_iter().chain([("IL", v)]),
+        );
+        let summary =
+            serde_json::json!({ "il": v, "random": out.random, "policy_version": out.version });
+        write_json(&p.run_dir, "il_summary.json", &summary)?;
+        random = out.random;
+        Some((out.policy, out.version, ["IL", "IL+RL"]))
+    } else if let Some(ckpt) = cfg.rl.as_ref().and_then(|rl| rl.init_checkpoint.as_ref()) {
+        let device = burn::prelude::Device::flex().autodiff();
+        let (policy, _, meta) = learner::Checkpoint::load(ckpt, &device)
+            .with_context(|| format!("loading rl.init_checkpoint {}", ckpt.display()))?;
+        println!(
+            "RL from {} (step {}, stage {:?})",
+            ckpt.display(),
+            meta.run.step,
+            meta.run.stage
+        );
+        Some((policy, 0, ["start", "+RL"]))
+    } else {
+        None
+    };
+    if let (Some(rl), Some((policy, version, [from, to]))) = (&cfg.rl, rl_start) {
+        let t0 = Instant::now();
+        let r = learner::rl::run_rl(
+            endpoint, sched, cfg, rl, dataset, policy, version, &p.run_dir, stop,
+        )?;
+        let (a, b) = (&r.first_val, &r.last_val);
+        let title = format!(
+            "{} {from} -> {to} ({} episodes, RL {:.0} s)",
+            rl.val_split,
+            b.episodes,
+            t0.elapsed().as_secs_f64()
+        );
+        let rnd = random.as_ref().map(|r| ("random", r));
+        print_table(&title, rnd.into_iter().chain([(from, a), (to, b)]));
+        let summary = if from == "IL" {
+            serde_json::json!({ "il": a, "il_rl": b, "random": random })
+        } else {
+            serde_json::json!({ "start": a, "rl": b })
+        };
+        write_json(&p.run_dir, "final_metrics.json", &summary)?;
+    }
+    Ok(())
+}
+
+/// Writes `value` as pretty JSON to `<dir>/<name>`.
+fn write_json(dir: &std::path::Path, name: &str, value: &impl serde::Serialize) -> Result<()> {
+    let path = dir.join(name);
+    std::fs::write(&path, serde_json::to_string_pretty(value)?)
+        .with_context(|| format!("writing {}", path.display()))
 }
 
 /// Prints a metrics table: one row per `(policy, summary)`.
