@@ -332,6 +332,9 @@ impl Actor {
         }
         .map_err(|e| format!("scene {}: {e}", episode.scene_id))?;
         let max_chunk = self.cfg.actor.max_chunk;
+        // The version that actually acts: the newest snapshot at least as new as the task's
+        // (RL with staleness > 0 may find a newer one than it asked for).
+        let mut acting_version = task.policy_version;
         let mut driver: Box<dyn TurnPolicy> = match task.policy_kind().map_err(|e| e.to_string())? {
             PolicyKind::Expert => {
                 let prims: Vec<Action> = gt
@@ -344,7 +347,9 @@ impl Actor {
             PolicyKind::Random => Box::new(RandomDriver::new(task.seed, max_chunk)),
             PolicyKind::LearnerSnapshot => {
                 let vocab = split.dataset.instruction_vocab.len();
-                let policy = self.policy_at_least(ep, task.policy_version, vocab)?;
+                self.policy_at_least(ep, task.policy_version, vocab)?;
+                let (v, policy) = self.policy.as_ref().expect("loaded just above");
+                acting_version = *v;
                 let instruction = episode.instruction.unpadded_tokens();
                 let decoder = policy
                     .start_episode(&instruction)
@@ -357,6 +362,7 @@ impl Actor {
                 Box::new(PolicyDriver::new(decoder, sampling, task.seed))
             }
         };
+        end.policy_version = acting_version;
         let cam = self.cfg.actor.camera.clone();
         let delay = self.cfg.actor.turn_delay_ms;
         let mut send_error = None;
@@ -372,7 +378,7 @@ impl Actor {
             |turn| {
                 let mut h = TurnRecordHeader {
                     task_id: task.task_id,
-                    policy_version: task.policy_version,
+                    policy_version: acting_version,
                     turn_index: turn.index,
                     actor_id: self.id,
                     pose: WirePose {

@@ -233,56 +233,79 @@ pub fn run_scheduler(cfg: &RunConfig) -> Scheduler {
     )
 }
 
-/// Runs `tasks` through the actors until every one has ended exactly once; appends a line per
-/// episode to `<run_dir>/<log_name>`. `on_turn` sees every turn record as it arrives (the
-/// frame borrowed from the transport). `stop` is polled to abort early (Ctrl-C).
-#[allow(clippy::too_many_arguments)]
-pub fn run_tasks(
-    endpoint: &mut dyn LearnerEndpoint,
-    sched: &mut Scheduler,
-    cfg: &RunConfig,
-    tasks: Vec<TaskAssignment>,
-    episode_ids: &[String],
-    run_dir: &Path,
-    log_name: &str,
-    on_turn: &mut dyn FnMut(&shm_schema::TurnRecordHeader, &[u8]),
-    stop: &dyn Fn() -> bool,
-) -> anyhow::Result<(Vec<EpisodeRecord>, CollectSummary)> {
-    use anyhow::Context;
-    let t0 = Instant::now();
-    let timeout = Duration::from_secs_f64(cfg.run.heartbeat_timeout_s);
-    let total = tasks.len();
-    let before = sched.stats();
-    let id_of: BTreeMap<u64, String> = tasks
-        .iter()
-        .zip(episode_ids)
-        .map(|(t, id)| (t.task_id, id.clone()))
-        .collect();
-    sched.submit(tasks);
-    let log_path = run_dir.join(log_name);
-    let mut log = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&log_path)
-        .with_context(|| format!("opening {}", log_path.display()))?;
-    let pb = indicatif::ProgressBar::new(total as u64);
-    pb.set_style(
-        indicatif::ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} episodes ({eta})")
-            .expect("static template"),
-    );
-    pb.set_message(log_name.trim_end_matches(".jsonl").to_string());
-    let mut records = Vec::new();
-    let mut turns = 0u64;
-    let mut last_progress = Instant::now();
-    while !sched.finished() {
-        if stop() {
-            anyhow::bail!(
-                "interrupted with {} of {total} episodes done",
-                records.len()
-            );
+/// The learner's side of the rollout plane for one log: tasks go in with [`Collector::submit`]
+/// and come back as episode records from [`Collector::pump`], each counted once; turn records
+/// are handed to a callback as they arrive. Several groups of tasks may be in flight at once
+/// (RL's look-ahead batches); one collector must then see all events, as the transport hands
+/// each event out once.
+pub struct Collector {
+    id_of: BTreeMap<u64, String>,
+    outstanding: std::collections::BTreeSet<u64>,
+    log: std::fs::File,
+    log_path: std::path::PathBuf,
+    timeout: Duration,
+    last_progress: Instant,
+    turns: u64,
+}
+
+impl Collector {
+    /// A collector appending one line per episode to `<run_dir>/<log_name>`.
+    pub fn new(cfg: &RunConfig, run_dir: &Path, log_name: &str) -> anyhow::Result<Self> {
+        use anyhow::Context;
+        let log_path = run_dir.join(log_name);
+        let log = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&log_path)
+            .with_context(|| format!("opening {}", log_path.display()))?;
+        Ok(Self {
+            id_of: BTreeMap::new(),
+            outstanding: Default::default(),
+            log,
+            log_path,
+            timeout: Duration::from_secs_f64(cfg.run.heartbeat_timeout_s),
+            last_progress: Instant::now(),
+            turns: 0,
+        })
+    }
+
+    /// Hands tasks (with their dataset episode ids) to the scheduler.
+    pub fn submit(&mut self, sched: &mut Scheduler, tasks: Vec<TaskAssignment>, ids: &[String]) {
+        for (t, id) in tasks.iter().zip(ids) {
+            self.id_of.insert(t.task_id, id.clone());
+            self.outstanding.insert(t.task_id);
         }
+        if self.outstanding.len() == tasks.len() {
+            self.last_progress = Instant::now();
+        }
+        sched.submit(tasks);
+    }
+
+    /// Tasks submitted whose episode end has not been counted yet.
+    pub fn outstanding(&self) -> usize {
+        self.outstanding.len()
+    }
+
+    /// Turn records seen so far.
+    pub fn turn_records(&self) -> u64 {
+        self.turns
+    }
+
+    /// One round of the event loop: takes every pending event, counts episode ends (each
+    /// once), re-issues the tasks of silent actors, dispatches queued tasks, and waits up to
+    /// 20 ms when nothing happened. Fails when no episode has ended for six heartbeat
+    /// timeouts while tasks are outstanding.
+    pub fn pump(
+        &mut self,
+        endpoint: &mut dyn LearnerEndpoint,
+        sched: &mut Scheduler,
+        on_turn: &mut dyn FnMut(&shm_schema::TurnRecordHeader, &[u8]),
+    ) -> anyhow::Result<Vec<EpisodeRecord>> {
+        use anyhow::Context;
         let now = Instant::now();
         let mut new_records = Vec::new();
+        let id_of = &self.id_of;
+        let turns = &mut self.turns;
         let n = endpoint.poll(&mut |ev| match ev {
             LearnerEvent::Hello(h) => {
                 tracing::info!(actor = h.actor_id, pid = h.pid, "actor connected");
@@ -293,7 +316,7 @@ pub fn run_tasks(
             }
             LearnerEvent::Heartbeat(h) => sched.on_heartbeat(h.actor_id, now),
             LearnerEvent::Turn(t) => {
-                turns += 1;
+                *turns += 1;
                 on_turn(t.header, t.frame);
             }
             LearnerEvent::EpisodeEnd(end) => {
@@ -310,38 +333,91 @@ pub fn run_tasks(
                 }
             }
         })?;
-        for r in new_records {
-            serde_json::to_writer(&mut log, &r).context("writing episodes.jsonl")?;
-            log.write_all(b"\n").context("writing episodes.jsonl")?;
-            records.push(r);
-            pb.inc(1);
-            last_progress = Instant::now();
+        let name = self.log_path.display();
+        for r in &new_records {
+            self.outstanding.remove(&r.task_id);
+            serde_json::to_writer(&mut self.log, r).with_context(|| format!("writing {name}"))?;
+            self.log
+                .write_all(b"\n")
+                .with_context(|| format!("writing {name}"))?;
+            self.last_progress = Instant::now();
         }
         for dead in sched.check_timeouts(now) {
             tracing::warn!(
                 actor = dead,
-                "actor silent for {timeout:?}; re-issuing its tasks"
+                "actor silent for {:?}; re-issuing its tasks",
+                self.timeout
             );
         }
         let sent = sched.dispatch(|actor, task| endpoint.send_task(actor, task));
         if n == 0 && sent == 0 {
             endpoint.wait(Duration::from_millis(20))?;
         }
-        if last_progress.elapsed() > timeout * 6 {
+        if !self.outstanding.is_empty() && self.last_progress.elapsed() > self.timeout * 6 {
             anyhow::bail!(
-                "no episode finished for {:?} ({} live actors); giving up",
-                last_progress.elapsed(),
-                sched.live_actors()
+                "no episode finished for {:?} ({} live actors, {} tasks outstanding); giving up",
+                self.last_progress.elapsed(),
+                sched.live_actors(),
+                self.outstanding.len()
             );
         }
+        Ok(new_records)
+    }
+
+    /// Flushes the episode log.
+    pub fn flush(&mut self) -> anyhow::Result<()> {
+        use anyhow::Context;
+        self.log
+            .flush()
+            .with_context(|| format!("writing {}", self.log_path.display()))
+    }
+}
+
+/// Runs `tasks` through the actors until every one has ended exactly once; appends a line per
+/// episode to `<run_dir>/<log_name>`. `on_turn` sees every turn record as it arrives (the
+/// frame borrowed from the transport). `stop` is polled to abort early (Ctrl-C).
+#[allow(clippy::too_many_arguments)]
+pub fn run_tasks(
+    endpoint: &mut dyn LearnerEndpoint,
+    sched: &mut Scheduler,
+    cfg: &RunConfig,
+    tasks: Vec<TaskAssignment>,
+    episode_ids: &[String],
+    run_dir: &Path,
+    log_name: &str,
+    on_turn: &mut dyn FnMut(&shm_schema::TurnRecordHeader, &[u8]),
+    stop: &dyn Fn() -> bool,
+) -> anyhow::Result<(Vec<EpisodeRecord>, CollectSummary)> {
+    let t0 = Instant::now();
+    let total = tasks.len();
+    let before = sched.stats();
+    let mut collector = Collector::new(cfg, run_dir, log_name)?;
+    collector.submit(sched, tasks, episode_ids);
+    let pb = indicatif::ProgressBar::new(total as u64);
+    pb.set_style(
+        indicatif::ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} episodes ({eta})")
+            .expect("static template"),
+    );
+    pb.set_message(log_name.trim_end_matches(".jsonl").to_string());
+    let mut records = Vec::new();
+    while collector.outstanding() > 0 {
+        if stop() {
+            anyhow::bail!(
+                "interrupted with {} of {total} episodes done",
+                records.len()
+            );
+        }
+        let new = collector.pump(endpoint, sched, on_turn)?;
+        pb.inc(new.len() as u64);
+        records.extend(new);
     }
     pb.finish_and_clear();
-    log.flush().context("writing episodes.jsonl")?;
+    collector.flush()?;
     let mut summary = CollectSummary::from_records(&records);
     let st = sched.stats();
     summary.reissued = st.reissued - before.reissued;
     summary.restarts = st.restarts - before.restarts;
-    summary.turn_records = turns;
+    summary.turn_records = collector.turn_records();
     summary.seconds = t0.elapsed().as_secs_f64();
     summary.env_steps = records.iter().map(|r| r.steps as u64).sum();
     summary.env_steps_per_s = summary.env_steps as f64 / summary.seconds.max(1e-9);

@@ -781,8 +781,14 @@ pub struct GrpoConfig {
     pub dapo_filter: bool,
     /// Generation rounds the DAPO filter may use per batch, 0 = unlimited. Default 10.
     pub dapo_max_rounds: usize,
-    /// Policy versions a trajectory may lag the learner by (0 = on-policy). Default 0.
+    /// Policy versions a trajectory may lag the learner by (0 = on-policy). With k > 0 the
+    /// batches of the next k iterations are generated while one trains. Default 0.
     pub staleness: usize,
+    /// Passes over each batch (verl `ppo_epochs`). Default 1.
+    pub ppo_epochs: usize,
+    /// Optimiser steps per pass: the batch's trajectories are shuffled and split into this
+    /// many mini-batches (verl's train batch / `ppo_mini_batch_size`). Default 1.
+    pub mini_batches: usize,
     /// Reward design. Default soft success.
     pub reward: RewardKind,
 }
@@ -804,6 +810,8 @@ impl Default for GrpoConfig {
             dapo_filter: false,
             dapo_max_rounds: 10,
             staleness: 0,
+            ppo_epochs: 1,
+            mini_batches: 1,
             reward: RewardKind::SoftSuccess,
         }
     }
@@ -848,6 +856,18 @@ impl GrpoConfig {
         }
         if self.max_attempts == 0 {
             problems.push("max_attempts must be at least 1".to_owned());
+        }
+        if self.ppo_epochs == 0 || self.mini_batches == 0 {
+            problems.push(format!(
+                "ppo_epochs and mini_batches must be at least 1, got {} and {}",
+                self.ppo_epochs, self.mini_batches
+            ));
+        }
+        if self.staleness > 16 {
+            problems.push(format!(
+                "staleness must be at most 16 (batches generated ahead), got {}",
+                self.staleness
+            ));
         }
         problems.extend(self.reward.problems());
         if problems.is_empty() {

@@ -105,6 +105,11 @@ enum LogLine<'a> {
     RandomBaseline {
         summary: &'a CollectSummary,
     },
+    /// The run was resumed from `checkpoint` at `step`: later lines continue from there.
+    Resume {
+        step: u64,
+        checkpoint: String,
+    },
 }
 
 /// What IL produced.
@@ -169,6 +174,22 @@ pub fn shape_hash(policy: &Policy) -> u64 {
     u64::from_str_radix(&hex[..16.min(hex.len())], 16).unwrap_or(0)
 }
 
+/// How the IL stage starts.
+#[derive(Clone, Debug, Default)]
+pub struct IlOptions {
+    /// Continue from the run directory's latest IL checkpoint (weights, AdamW state, step).
+    /// Batches are drawn from a per-step RNG, so the resumed run takes exactly the steps the
+    /// uninterrupted one would have.
+    pub resume: bool,
+    /// Testing hook: exit the process (code 137) right after the checkpoint of this step.
+    pub exit_after_checkpoint: Option<u64>,
+}
+
+/// The RNG that draws IL step `step`'s batch: a function of the run seed and the step only.
+fn step_rng(seed: u64, step: u64) -> Pcg64Mcg {
+    Pcg64Mcg::seed_from_u64((seed ^ 0x11).wrapping_add(step.wrapping_mul(0x9e37_79b9_7f4a_7c15)))
+}
+
 /// Runs the IL stage.
 #[allow(clippy::too_many_arguments)]
 pub fn run_il(
@@ -178,6 +199,7 @@ pub fn run_il(
     il: &IlSection,
     dataset: &DatasetConfig,
     run_dir: &Path,
+    opts: &IlOptions,
     stop: &dyn Fn() -> bool,
 ) -> Result<IlOutcome> {
     let (ep_path, _) = split_files(&dataset.out_dir, "train");
@@ -282,20 +304,78 @@ pub fn run_il(
     device.seed(cfg.run.seed);
     let mut policy = Policy::new(&pcfg, &device)?;
     let mut optim = AdamWConfig::new().with_weight_decay(il.weight_decay).init();
-    let mut rng = Pcg64Mcg::seed_from_u64(cfg.run.seed ^ 0x11);
+    let mut first_step = 0;
+    let mut version = 0u64;
+    if opts.resume {
+        match Checkpoint::load_latest(run_dir, &device)
+            .with_context(|| format!("resuming from {}", run_dir.display()))?
+        {
+            Some((dir, p, state, meta)) if meta.run.stage == Stage::Il => {
+                policy = p;
+                optim = state
+                    .with_context(|| format!("{}: no optimiser state to resume", dir.display()))?
+                    .apply(optim);
+                first_step = meta.run.step;
+                version = first_step.div_ceil(il.val_every) + 1;
+                println!(
+                    "IL resumed from {} (step {first_step} of {})",
+                    dir.display(),
+                    il.steps
+                );
+                write(&LogLine::Resume {
+                    step: first_step,
+                    checkpoint: dir.display().to_string(),
+                })?;
+            }
+            Some((dir, _, _, meta)) => anyhow::bail!(
+                "{}: the latest checkpoint is of stage {:?}, not IL; only IL resumes",
+                dir.display(),
+                meta.run.stage
+            ),
+            None => println!(
+                "IL: nothing to resume in {}, starting at step 0",
+                run_dir.display()
+            ),
+        }
+    }
     let pb = indicatif::ProgressBar::new(il.steps);
     pb.set_style(
         indicatif::ProgressStyle::with_template("IL [{bar:30}] {pos}/{len} steps ({eta}) {msg}")
             .expect("static template"),
     );
-    let mut version = 0u64;
+    pb.set_position(first_step);
     let mut last_val = CollectSummary::default();
     let t_train = Instant::now();
     let (mut tok_window, mut t_window) = (0usize, Instant::now());
-    for step in 0..il.steps {
+    // A run resumed after its last step only re-validates the final policy.
+    let steps = if first_step >= il.steps && il.steps > 0 {
+        il.steps - 1..il.steps
+    } else {
+        first_step..il.steps
+    };
+    let revalidate_only = first_step >= il.steps && il.steps > 0;
+    for step in steps {
         if stop() {
             anyhow::bail!("interrupted at IL step {step}");
         }
+        if revalidate_only {
+            version += 1;
+            last_val = validate(
+                endpoint,
+                sched,
+                cfg,
+                dataset,
+                &il.val_split,
+                il.val_episodes,
+                &policy,
+                version,
+                next_task,
+                run_dir,
+                stop,
+            )?;
+            break;
+        }
+        let mut rng = step_rng(cfg.run.seed, step);
         let batch: Vec<&Demo> = (0..il.batch_episodes)
             .map(|_| &demos[rng.random_range(0..demos.len())])
             .collect();
@@ -366,12 +446,20 @@ pub fn run_il(
                 epoch: 0,
                 iteration: 0,
                 stage: Stage::Il,
-                rng_state: vec![rng.random()],
+                // Batches come from `step_rng(seed, step)`: the seed and next step are the state.
+                rng_state: vec![cfg.run.seed, step + 1],
                 schema_version: shm_schema::LAYOUT_VERSION,
                 metrics: last_val.as_metrics(),
             };
             Checkpoint::save_step(run_dir, &policy, Some(&optim), &state)
                 .context("saving a checkpoint")?;
+            if opts.exit_after_checkpoint == Some(step + 1) {
+                tracing::error!(
+                    "testing hook: exiting after the checkpoint of step {}",
+                    step + 1
+                );
+                std::process::exit(137);
+            }
         }
     }
     pb.finish_and_clear();

@@ -1,35 +1,42 @@
 //! Multi-turn GRPO (the paper's stage 2). Each iteration publishes the current policy, hands
-//! P training instructions × G rollouts to the actors (sampled at the rollout temperature from
-//! exactly that version: staleness 0, strictly on-policy), collects every turn's frame, action
-//! tokens and behaviour log-probs, re-rolls groups without a success (dynamic sampling, up to
-//! `max_attempts` attempts in all), computes group-relative advantages from the episode rewards
-//! and takes a clipped-surrogate step. Early-stopped rollouts (budget min(α·|τ*|, cap)) are
-//! failures with reward 0. Greedy validation runs every K iterations; curves go to PNG.
+//! P training instructions × G rollouts to the actors (sampled at the rollout temperature;
+//! staleness 0 asks for exactly that version, k > 0 lets batches be generated up to k versions
+//! ahead of their update), collects every turn's frame, action tokens and behaviour log-probs,
+//! re-rolls groups without a success (dynamic sampling, [`batch`]), optionally filters
+//! zero-variance groups (DAPO), computes group-relative advantages from the episode rewards and
+//! minimises the clipped surrogate ([`update`]). Early-stopped rollouts (budget
+//! min(α·|τ*|, cap)) are failures with reward 0. Greedy validation runs every K iterations;
+//! curves go to PNG.
 
-use std::collections::BTreeMap;
+mod batch;
+mod update;
+
+use std::collections::{BTreeMap, VecDeque};
 use std::io::Write;
 use std::path::Path;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use burn::optim::{AdamWConfig, GradientsParams};
+use burn::optim::AdamWConfig;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use serde::{Deserialize, Serialize};
-use shm_schema::{PolicyKind, TurnRecordHeader};
+use shm_schema::{PolicyKind, TaskAssignment};
 use simcore::datagen::{DatasetConfig, split_files};
 use simcore::dataset::EpisodeDataset;
 use transport::LearnerEndpoint;
 
 use crate::checkpoint::{Checkpoint, RunState, Stage};
-use crate::collect::{CollectSummary, EpisodeRecord, episode_tasks, run_tasks};
+use crate::collect::{CollectSummary, Collector, EpisodeRecord, episode_tasks};
 use crate::config::RunConfig;
-use crate::grpo::{GroupDecision, GrpoConfig, LossBatch, batch_advantages, policy_loss};
+use crate::grpo::{GrpoConfig, batch_advantages};
 use crate::il::{shape_hash, validate};
 use crate::plots::{Curve, save_panels};
-use crate::policy::{Policy, Sequence, episode_sequences};
+use crate::policy::Policy;
 use crate::reward::EpisodeOutcome;
 use crate::scheduler::Scheduler;
+use batch::{BatchGen, TaskSource};
+use update::{TrainItem, update};
 
 /// The RL stage's settings.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -82,22 +89,26 @@ impl RlSection {
         if let Err(e) = self.grpo.validate() {
             p.push(format!("rl.grpo: {e}"));
         }
-        if self.grpo.staleness != 0 {
-            p.push(format!(
-                "rl.grpo.staleness {}: only strictly on-policy rollouts (0) are implemented",
-                self.grpo.staleness
-            ));
-        }
-        if self.grpo.dapo_filter {
-            p.push("rl.grpo.dapo_filter: the DAPO refill loop is not wired into the RL stage yet; use dynamic_sampling".into());
-        }
         p
     }
 }
 
-/// One received turn: action tokens, their behaviour log-probs, the frame, the pose it was
-/// taken from, and per token whether it was forced (no loss) rather than sampled.
-type RolloutTurn = (Vec<u32>, Vec<f32>, Vec<u8>, glam::Vec3, Vec<bool>);
+/// One received turn.
+#[derive(Clone, Debug)]
+struct RolloutTurn {
+    /// Action tokens as decoded (chunk and END_OF_TURN).
+    tokens: Vec<u32>,
+    /// Their behaviour log-probs at the sampling temperature.
+    logprobs: Vec<f32>,
+    /// The frame the turn observed.
+    frame: Vec<u8>,
+    /// The position it was taken from.
+    position: glam::Vec3,
+    /// Per token, whether it was forced (no loss) rather than sampled.
+    forced: Vec<bool>,
+    /// The policy version that acted.
+    policy_version: u64,
+}
 
 /// One rollout as the learner received it.
 #[derive(Clone, Debug, Default)]
@@ -117,9 +128,12 @@ struct IterationLog {
     early_stop_rate: f64,
     groups_rerolled: usize,
     groups_still_failed: usize,
+    generation_rounds: usize,
+    groups_dapo_dropped: usize,
     trajectories: usize,
     trajectories_dropped: usize,
     policy_lag: u64,
+    optimizer_steps: usize,
     loss: f32,
     clip_frac_low: f32,
     clip_frac_high: f32,
@@ -166,6 +180,11 @@ fn outcome_of(r: &EpisodeRecord) -> EpisodeOutcome {
 
 /// Runs GRPO starting from `policy` (on the autodiff device); `version` is the last published
 /// policy version.
+///
+/// With `staleness` k > 0 the batches of up to k later iterations are generated while this
+/// one trains (never across a validation, which needs the actors to itself): their tasks ask
+/// for the policy current when they were made, actors act with the newest snapshot they have,
+/// and the surrogate's ratio is taken against the behaviour log-probs they recorded.
 #[allow(clippy::too_many_arguments)]
 pub fn run_rl(
     endpoint: &mut dyn LearnerEndpoint,
@@ -182,7 +201,6 @@ pub fn run_rl(
     let (ep_path, _) = split_files(&dataset.out_dir, "train");
     let train = EpisodeDataset::read(&ep_path)?;
     let pcfg = policy.config().clone();
-    let lcfg = g.loss_config();
     let mut optim = AdamWConfig::new().init();
     let mut rng = Pcg64Mcg::seed_from_u64(cfg.run.seed ^ 0x2222);
     let mut log = std::fs::OpenOptions::new()
@@ -230,11 +248,15 @@ pub fn run_rl(
         rl.val_split, first_val.sr, first_val.spl
     );
     let mut last_val = first_val.clone();
+    let mut collector = Collector::new(cfg, run_dir, "rl_episodes.jsonl")?;
+    let mut buffers: BTreeMap<u64, Rollout> = BTreeMap::new();
+    let mut inflight: VecDeque<BatchGen> = VecDeque::new();
+    let mut started = 0u64;
     for it in 1..=rl.iterations {
         if stop() {
             anyhow::bail!("interrupted at RL iteration {it}");
         }
-        // Publish the version the rollouts must come from.
+        // Publish the newest policy; batches started from now on ask for it.
         let t_pub = Instant::now();
         version += 1;
         let bytes = policy.to_bytes()?;
@@ -243,181 +265,122 @@ pub fn run_rl(
             .context("publishing the policy")?;
         let seconds_publish = t_pub.elapsed().as_secs_f64();
         let t_roll = Instant::now();
-        let prompts: Vec<usize> = (0..g.prompts_per_iteration)
-            .map(|_| rng.random_range(0..train.episodes.len()))
-            .collect();
-        let mut sampler = g.group_sampler()?;
-        let mut accepted: BTreeMap<usize, Vec<(EpisodeRecord, Rollout, u32)>> = BTreeMap::new();
-        let mut pending: Vec<usize> = (0..prompts.len()).collect();
-        while !pending.is_empty() {
-            let mut tasks = Vec::new();
-            let mut ids = Vec::new();
-            let mut owner = BTreeMap::new();
-            for &gi in &pending {
-                let ep = &train.episodes[prompts[gi]];
-                let (mut t, id) = (templates[prompts[gi]], template_ids[prompts[gi]].clone());
-                t.policy_version = version;
-                t.temperature = rl.temperature;
-                for r in 0..g.group_size {
-                    t.task_id = next_task;
-                    next_task += 1;
-                    t.group_id = (it << 16) | gi as u64;
-                    t.rollout_index = r as u32;
-                    t.seed = rng.random();
-                    owner.insert(t.task_id, (gi, r as u32));
-                    tasks.push(t);
-                    ids.push(id.clone());
-                }
-                debug_assert_eq!(ep.episode_id, id);
-            }
-            let mut buf: BTreeMap<u64, Rollout> = BTreeMap::new();
-            let mut on_turn = |h: &TurnRecordHeader, frame: &[u8]| {
-                let n = (h.n_tokens as usize).min(h.action_tokens.len());
-                let toks = h.action_tokens[..n].iter().map(|&t| u32::from(t)).collect();
-                let lps = h.logprobs[..n].to_vec();
-                buf.entry(h.task_id).or_default().turns.insert(
-                    h.turn_index,
-                    (
-                        toks,
-                        lps,
-                        frame.to_vec(),
-                        glam::Vec3::new(h.pose.x, h.pose.y, h.pose.z),
-                        (0..n).map(|k| h.flags & (1 << k) != 0).collect(),
-                    ),
-                );
+        let next_val = it.div_ceil(rl.val_every) * rl.val_every;
+        let horizon = (it + g.staleness as u64).min(next_val).min(rl.iterations);
+        while started < horizon {
+            started += 1;
+            let mut src = TaskSource {
+                templates: &templates,
+                ids: &template_ids,
+                next_task: &mut next_task,
+                version,
+                temperature: rl.temperature,
             };
-            let (records, _) = run_tasks(
-                endpoint,
-                sched,
-                cfg,
-                tasks,
-                &ids,
-                run_dir,
-                "rl_episodes.jsonl",
-                &mut on_turn,
-                stop,
-            )?;
-            let mut per_group: BTreeMap<usize, Vec<(EpisodeRecord, Rollout, u32)>> =
-                BTreeMap::new();
-            for rec in records {
-                let (gi, r) = owner[&rec.task_id];
-                let roll = buf.remove(&rec.task_id).unwrap_or_default();
-                per_group.entry(gi).or_default().push((rec, roll, r));
-            }
-            let mut still = Vec::new();
-            for gi in pending {
-                let mut members = per_group.remove(&gi).unwrap_or_default();
-                members.sort_by_key(|m| m.2);
-                let success = members.iter().any(|m| outcome_of(&m.0).success());
-                match sampler.report(gi, success)? {
-                    GroupDecision::Accept => {
-                        accepted.insert(gi, members);
-                    }
-                    GroupDecision::Reroll => still.push(gi),
-                }
-            }
-            pending = still;
+            let (b, tasks) =
+                BatchGen::start(started, g, cfg.run.seed, train.episodes.len(), &mut src)?;
+            submit(&mut collector, sched, tasks);
+            inflight.push_back(b);
         }
+        while !inflight.front().is_some_and(|b| b.is_done()) {
+            if stop() {
+                anyhow::bail!("interrupted at RL iteration {it}");
+            }
+            let records = collector.pump(endpoint, sched, &mut |h, frame| {
+                let n = (h.n_tokens as usize).min(h.action_tokens.len());
+                buffers.entry(h.task_id).or_default().turns.insert(
+                    h.turn_index,
+                    RolloutTurn {
+                        tokens: h.action_tokens[..n].iter().map(|&t| u32::from(t)).collect(),
+                        logprobs: h.logprobs[..n].to_vec(),
+                        frame: frame.to_vec(),
+                        position: glam::Vec3::new(h.pose.x, h.pose.y, h.pose.z),
+                        forced: (0..n).map(|k| h.flags & (1 << k) != 0).collect(),
+                        policy_version: h.policy_version,
+                    },
+                );
+            })?;
+            for rec in records {
+                let roll = buffers.remove(&rec.task_id).unwrap_or_default();
+                let Some(b) = inflight.iter_mut().find(|b| b.owns(rec.task_id)) else {
+                    tracing::warn!(task = rec.task_id, "episode end of no RL batch");
+                    continue;
+                };
+                let mut src = TaskSource {
+                    templates: &templates,
+                    ids: &template_ids,
+                    next_task: &mut next_task,
+                    version,
+                    temperature: rl.temperature,
+                };
+                let tasks = b.on_record(rec, roll, g, train.episodes.len(), &mut src)?;
+                submit(&mut collector, sched, tasks);
+            }
+        }
+        let batch = inflight.pop_front().expect("the loop above waited for it");
+        debug_assert_eq!(batch.iteration, it);
+        let (groups, counts) = batch.finish();
         let seconds_rollout = t_roll.elapsed().as_secs_f64();
-        let summary = sampler.summary();
 
         // Rewards and group-relative advantages.
         let t_upd = Instant::now();
-        let groups: Vec<&Vec<(EpisodeRecord, Rollout, u32)>> = accepted.values().collect();
         let rewards: Vec<f64> = groups
             .iter()
-            .flat_map(|m| {
-                m.iter()
-                    .map(|(r, _, _)| g.reward.reward(&outcome_of(r)).total)
+            .flat_map(|grp| {
+                grp.members
+                    .iter()
+                    .map(|m| g.reward.reward(&outcome_of(&m.rec)).total)
             })
             .collect();
         let advantages = batch_advantages(&rewards, g.group_size, g.advantage_norm)?;
-        let mut seqs: Vec<Sequence> = Vec::new();
-        let mut frames: Vec<Vec<u8>> = Vec::new();
-        let (mut old, mut adv, mut keep) = (Vec::new(), Vec::new(), Vec::new());
-        let mut dropped = 0;
+        let mut items = Vec::new();
+        let (mut dropped, mut lag) = (0, 0u64);
         let mut k = 0;
-        for (gi, members) in accepted.iter() {
-            for (rec, roll, ri) in members {
-                let a = advantages[k];
-                let reward = rewards[k];
+        for grp in &groups {
+            for m in &grp.members {
+                let (a, reward) = (advantages[k], rewards[k]);
                 k += 1;
                 let line = TrajectoryLog {
                     iteration: it,
-                    group_id: (it << 16) | *gi as u64,
-                    rollout_index: *ri,
-                    episode_id: &rec.episode_id,
+                    group_id: (it << 16) | grp.slot as u64,
+                    rollout_index: m.index,
+                    episode_id: &m.rec.episode_id,
                     reward,
                     advantage: a,
-                    length: rec.steps,
-                    success: rec.success,
-                    early_stopped: rec.status == "early_stopped",
+                    length: m.rec.steps,
+                    success: m.rec.success,
+                    early_stopped: m.rec.status == "early_stopped",
                 };
                 serde_json::to_writer(&mut tlog, &line)?;
                 tlog.write_all(b"\n")?;
+                let roll = &m.roll;
                 let complete = !roll.turns.is_empty()
                     && roll.turns.keys().copied().eq(0..roll.turns.len() as u32)
-                    && rec.turns as usize == roll.turns.len();
-                if !complete || rec.status == "error" {
+                    && m.rec.turns as usize == roll.turns.len();
+                if !complete || m.rec.status == "error" {
                     dropped += 1;
                     continue;
                 }
-                // The group's prompt is known: no search over the split.
-                let instruction = train.episodes[prompts[*gi]].instruction.unpadded_tokens();
-                let turns: Vec<Vec<u32>> = roll.turns.values().map(|t| t.0.clone()).collect();
-                let base = frames.len();
-                frames.extend(roll.turns.values().map(|t| t.2.clone()));
-                for mut s in episode_sequences(&pcfg, &instruction, &turns) {
-                    for item in &mut s.items {
-                        if let crate::policy::SeqItem::Frame(f) = item {
-                            *f += base;
-                        }
-                    }
-                    seqs.push(s);
+                if let Some(v) = roll.turns.values().map(|t| t.policy_version).min() {
+                    lag = lag.max(version.saturating_sub(v));
                 }
-                keep.push(
-                    roll.turns
-                        .values()
-                        .flat_map(|t| t.4.iter().map(|&forced| if forced { 0.0 } else { 1.0 }))
-                        .collect::<Vec<f32>>(),
-                );
-                old.push(
-                    roll.turns
-                        .values()
-                        .flat_map(|t| t.1.iter().copied())
-                        .collect::<Vec<f32>>(),
-                );
-                adv.push(a as f32);
+                // The group's prompt is known: no search over the split.
+                let instruction = train.episodes[grp.prompt].instruction.unpadded_tokens();
+                let turns: Vec<&RolloutTurn> = roll.turns.values().collect();
+                items.push(TrainItem::new(&pcfg, &instruction, &turns, a as f32));
             }
         }
-        let (mut loss_v, mut stats_v, mut norm) = (0.0, None, 0.0);
-        let useful = adv.iter().any(|a| a.abs() > 1e-6);
-        if !seqs.is_empty() && useful {
-            let frame_refs: Vec<&[u8]> = frames.iter().map(|f| f.as_slice()).collect();
-            let out = policy.forward_sequence(&seqs, &frame_refs)?;
-            let mut batch = LossBatch::from_output(&out, rl.temperature, &old, adv.clone(), None)?;
-            // Forced END_OF_TURN tokens were not the policy's choice: no loss on them.
-            batch.mask = batch.mask * crate::grpo::per_token_tensor(&out, &keep)?;
-            let pl = policy_loss(&lcfg, batch)?;
-            loss_v = pl.loss.clone().into_scalar::<f32>();
-            let mut grads = GradientsParams::from_grads(pl.loss.backward(), &policy);
-            norm = crate::grpo::clip_global_norm(&policy, &mut grads, g.max_grad_norm);
-            if norm.is_finite() {
-                policy = optim.step(g.lr, policy, grads);
-            }
-            stats_v = Some(pl.stats);
-        }
+        let (new_policy, st) = update(policy, &mut optim, &items, g, rl.temperature, &mut rng)?;
+        policy = new_policy;
         let seconds_update = t_upd.elapsed().as_secs_f64();
         let recs: Vec<&EpisodeRecord> = groups
             .iter()
-            .flat_map(|m| m.iter().map(|(r, _, _)| r))
+            .flat_map(|grp| grp.members.iter().map(|m| &m.rec))
             .collect();
         let n = recs.len().max(1) as f64;
         let mean = rewards.iter().sum::<f64>() / rewards.len().max(1) as f64;
         let std = (rewards.iter().map(|r| (r - mean).powi(2)).sum::<f64>()
             / rewards.len().max(1) as f64)
             .sqrt();
-        let st = stats_v.unwrap_or_default();
         let line = IterationLog {
             iteration: it,
             policy_version: version,
@@ -426,16 +389,19 @@ pub fn run_rl(
             success_rate: recs.iter().filter(|r| r.success).count() as f64 / n,
             mean_steps: recs.iter().map(|r| r.steps as f64).sum::<f64>() / n,
             early_stop_rate: recs.iter().filter(|r| r.status == "early_stopped").count() as f64 / n,
-            groups_rerolled: summary.rerolls,
-            groups_still_failed: summary.still_failed,
+            groups_rerolled: counts.rerolls,
+            groups_still_failed: counts.still_failed,
+            generation_rounds: counts.rounds,
+            groups_dapo_dropped: counts.dapo_dropped,
             trajectories: recs.len(),
             trajectories_dropped: dropped,
-            policy_lag: 0,
-            loss: loss_v,
+            policy_lag: lag,
+            optimizer_steps: st.steps,
+            loss: st.loss,
             clip_frac_low: st.clip_frac_low,
             clip_frac_high: st.clip_frac_high,
             approx_kl: st.approx_kl,
-            grad_norm: norm,
+            grad_norm: st.grad_norm,
             seconds_rollout,
             seconds_update,
             seconds_publish,
@@ -449,23 +415,25 @@ pub fn run_rl(
             line.early_stop_rate,
         ));
         println!(
-            "RL it {it:>3}: reward {:.2}±{:.2} SR {:.2} steps {:.1} early-stop {:.2} re-rolled {} | rollout {:.1}s update {:.2}s",
+            "RL it {it:>3}: reward {:.2}±{:.2} SR {:.2} steps {:.1} early-stop {:.2} re-rolled {} lag {} | rollout {:.1}s update {:.2}s",
             line.reward_mean,
             line.reward_std,
             line.success_rate,
             line.mean_steps,
             line.early_stop_rate,
             line.groups_rerolled,
+            line.policy_lag,
             seconds_rollout,
             seconds_update
         );
         if (it % rl.val_every == 0 || it == rl.iterations)
-            && let Some((gi, members)) = accepted.iter().next()
+            && let Some(grp) = groups.first()
         {
-            let ep = &train.episodes[prompts[*gi]];
-            let paths: Vec<Vec<glam::Vec3>> = members
+            let ep = &train.episodes[grp.prompt];
+            let paths: Vec<Vec<glam::Vec3>> = grp
+                .members
                 .iter()
-                .map(|(_, roll, _)| roll.turns.values().map(|t| t.3).collect())
+                .map(|m| m.roll.turns.values().map(|t| t.position).collect())
                 .collect();
             let path = run_dir.join(format!("rl_group_{it:04}.png"));
             if let Err(e) = draw_group(dataset, ep, &paths, &path) {
@@ -473,6 +441,8 @@ pub fn run_rl(
             }
         }
         if it % rl.val_every == 0 || it == rl.iterations {
+            debug_assert!(inflight.is_empty(), "no batch runs across a validation");
+            collector.flush()?;
             version += 1;
             last_val = validate(
                 endpoint,
@@ -530,11 +500,21 @@ pub fn run_rl(
         ];
         save_panels(&run_dir.join("rl_curves.png"), "RL iteration", &panels)?;
     }
+    collector.flush()?;
     Ok(RlOutcome {
         policy,
         last_val,
         first_val,
     })
+}
+
+/// Hands a batch's new tasks to the collector.
+fn submit(collector: &mut Collector, sched: &mut Scheduler, tasks: Vec<(TaskAssignment, String)>) {
+    if tasks.is_empty() {
+        return;
+    }
+    let (tasks, ids): (Vec<_>, Vec<_>) = tasks.into_iter().unzip();
+    collector.submit(sched, tasks, &ids);
 }
 
 /// A top-down map of one group's rollouts (turn start positions, colours 2–5) against the

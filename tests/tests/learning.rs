@@ -45,3 +45,116 @@ fn ci_sized_imitation_learning_beats_the_random_policy() {
         .unwrap();
     assert!(verify.status.success(), "{}", text(&verify));
 }
+
+/// The IL log's training lines from `from` on: (step, loss, accuracy, lr, grad norm).
+fn train_lines(sb: &Sandbox, from: u64) -> Vec<(u64, f64, f64, f64, f64)> {
+    let log = std::fs::read_to_string(sb.path("run/il_log.jsonl")).unwrap();
+    log.lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .filter(|v| v["kind"] == "train" && v["step"].as_u64().unwrap() >= from)
+        .map(|v| {
+            let f = |k: &str| v[k].as_f64().unwrap();
+            (
+                v["step"].as_u64().unwrap(),
+                f("loss"),
+                f("accuracy"),
+                f("lr"),
+                f("grad_norm"),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn an_interrupted_il_run_resumes_to_the_same_weights() {
+    let body = r#"
+[run]
+name = "il-resume"
+actors = 2
+
+[policy]
+max_instruction_len = 96
+d_model = 48
+n_layers = 1
+d_ff = 96
+encoder_channels = [8, 8, 8, 8]
+
+[il]
+steps = 40
+batch_episodes = 4
+train_episodes = 60
+warmup_steps = 5
+val_every = 20
+val_split = "val_unseen"
+val_episodes = 4
+random_baseline = false
+"#;
+    // The uninterrupted run.
+    let whole = Sandbox::new("ilwhole");
+    let out = whole.launch(&whole.run_config(body)).output().unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+
+    // The same run, its learner dying right after the step-20 checkpoint, then resumed.
+    let cut = Sandbox::new("ilcut");
+    let out = cut
+        .launch(&cut.run_config(body))
+        .arg("--learner-exit-after-checkpoint")
+        .arg("20")
+        .output()
+        .unwrap();
+    assert!(
+        !out.status.success(),
+        "the learner was meant to die\n{}",
+        text(&out)
+    );
+    assert!(cut.path("run/checkpoints/step_000020/meta.json").exists());
+    assert!(!cut.path("run/checkpoints/step_000040").exists());
+    let out = std::process::Command::new(bin_dir().join("launch"))
+        .current_dir(cut.dir.path())
+        .arg("--resume")
+        .arg(cut.path("run"))
+        .arg("--iox-prefix")
+        .arg(&cut.iox_prefix)
+        .arg("--iox-root")
+        .arg(format!("{}/", cut.iox_root().display()))
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(
+        String::from_utf8_lossy(&out.stdout).contains("IL resumed from"),
+        "{}",
+        text(&out)
+    );
+    // Same losses and gradient norms after the cut (so the same AdamW state), and the same
+    // final weights, tensor by tensor (the files' bytes differ: safetensors writes its header
+    // map in hash order).
+    let (a, b) = (train_lines(&whole, 20), train_lines(&cut, 20));
+    assert!(a.len() >= 2, "{a:?}");
+    assert_eq!(
+        a, b,
+        "training after the resume must repeat the uninterrupted run"
+    );
+    let diff = std::process::Command::new(bin_dir().join("learner"))
+        .args(["checkpoint", "diff"])
+        .arg(whole.path("run/checkpoints/step_000040"))
+        .arg(cut.path("run/checkpoints/step_000040"))
+        .output()
+        .unwrap();
+    assert!(diff.status.success(), "{}", text(&diff));
+    let report = String::from_utf8_lossy(&diff.stdout).into_owned();
+    let rows: Vec<&str> = report
+        .lines()
+        .skip_while(|l| !l.starts_with("tensors:"))
+        .skip(2)
+        .take_while(|l| l.starts_with("  "))
+        .collect();
+    assert!(rows.len() > 10, "{report}");
+    for row in rows {
+        let max_diff: f64 = row.split_whitespace().nth(2).unwrap().parse().unwrap();
+        assert_eq!(
+            max_diff, 0.0,
+            "weights differ after the resume: {row}\n{report}"
+        );
+    }
+    assert!(cut.stale_shm().is_empty(), "{:?}", cut.stale_shm());
+}

@@ -29,8 +29,12 @@ struct Args {
     #[arg(long, default_value = "configs/quickstart.toml")]
     config: PathBuf,
     /// Run directory (default `<runs_dir>/<name>-<timestamp>`).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "resume")]
     run_dir: Option<PathBuf>,
+    /// Resume an interrupted run: its own resolved config, its directory, and IL from its
+    /// latest checkpoint (the remaining steps are those the uninterrupted run would take).
+    #[arg(long, conflicts_with = "config")]
+    resume: Option<PathBuf>,
     /// Override `run.actors`.
     #[arg(long)]
     actors: Option<u32>,
@@ -46,6 +50,9 @@ struct Args {
     /// Testing hook: start the learner announcing this schema layout version.
     #[arg(long, hide = true)]
     learner_layout_version: Option<u32>,
+    /// Testing hook: the learner dies right after writing the IL checkpoint of this step.
+    #[arg(long, hide = true)]
+    learner_exit_after_checkpoint: Option<u64>,
 }
 
 fn main() -> ExitCode {
@@ -65,7 +72,17 @@ fn main() -> ExitCode {
     }
 }
 
-fn run(args: Args) -> Result<ExitCode> {
+fn run(mut args: Args) -> Result<ExitCode> {
+    if let Some(dir) = &args.resume {
+        args.config = dir.join("config.toml");
+        args.run_dir = Some(dir.clone());
+        if !args.config.exists() {
+            bail!(
+                "--resume {}: no config.toml there (not a run directory)",
+                dir.display()
+            );
+        }
+    }
     let mut cfg = match RunConfig::load(&args.config) {
         Ok(c) => c,
         Err(e) => {
@@ -180,6 +197,12 @@ fn run(args: Args) -> Result<ExitCode> {
     learner_args.extend(sup.process.to_args());
     if let Some(v) = args.learner_layout_version {
         learner_args.extend(["--layout-version".into(), v.to_string()]);
+    }
+    if args.resume.is_some() {
+        learner_args.push("--resume".into());
+    }
+    if let Some(step) = args.learner_exit_after_checkpoint {
+        learner_args.extend(["--exit-after-checkpoint".into(), step.to_string()]);
     }
     let mut learner = sup.spawn("learner", &learner_args, "learner", true)?;
     for i in 0..cfg.run.actors {

@@ -18,6 +18,12 @@ use simcore::datagen::DatasetConfig;
 pub struct RunArgs {
     #[command(flatten)]
     process: ProcessArgs,
+    /// Continue IL from the run directory's latest checkpoint.
+    #[arg(long)]
+    resume: bool,
+    /// Testing hook: exit (code 137, as if killed) right after the IL checkpoint of this step.
+    #[arg(long, hide = true)]
+    exit_after_checkpoint: Option<u64>,
 }
 
 /// Runs the learner process.
@@ -46,7 +52,19 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
     tracing::info!(run = %p.run_id, transport = ?tcfg.kind, "learner up");
     let stop = || interrupted.load(Ordering::SeqCst);
     let mut sched = learner::collect::run_scheduler(&cfg);
-    let result = run_stages(endpoint.as_mut(), &mut sched, &cfg, &dataset, p, &stop);
+    let opts = learner::il::IlOptions {
+        resume: args.resume,
+        exit_after_checkpoint: args.exit_after_checkpoint,
+    };
+    let result = run_stages(
+        endpoint.as_mut(),
+        &mut sched,
+        &cfg,
+        &dataset,
+        p,
+        &opts,
+        &stop,
+    );
     // Tell the actors to stop and give the message a moment to reach them.
     endpoint
         .publish_control(ControlCommand::Shutdown)
@@ -70,6 +88,7 @@ fn run_stages(
     cfg: &RunConfig,
     dataset: &DatasetConfig,
     p: &ProcessArgs,
+    il_opts: &learner::il::IlOptions,
     stop: &dyn Fn() -> bool,
 ) -> Result<()> {
     if let Some(c) = &cfg.collect {
@@ -107,7 +126,8 @@ fn run_stages(
     // Where RL starts: this run's IL policy, or a checkpoint (then the table says "start").
     let mut random = None;
     let rl_start = if let Some(il) = &cfg.il {
-        let out = learner::il::run_il(endpoint, sched, cfg, il, dataset, &p.run_dir, stop)?;
+        let out =
+            learner::il::run_il(endpoint, sched, cfg, il, dataset, &p.run_dir, il_opts, stop)?;
         let v = &out.last_val;
         let rnd = out.random.as_ref().map(|r| ("random", r));
         print_table(
