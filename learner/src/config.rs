@@ -45,8 +45,12 @@ pub struct RunSection {
     pub max_restarts: u32,
     /// An actor silent this long is declared dead and its tasks re-issued (default 20 s).
     pub heartbeat_timeout_s: f64,
-    /// Tasks queued at each actor at once, so its preloader can look ahead (default 2).
+    /// Tasks queued at each actor at once, so its preloader can look ahead (default 2). RL
+    /// with `staleness` > 0 needs more (e.g. 8) for actors to keep working during updates.
     pub tasks_per_actor: u32,
+    /// What the learner trains on (default `flex`, burn's CPU backend; `wgpu` needs the
+    /// learner built with `--features wgpu`). Actors always infer on flex.
+    pub device: crate::device::DeviceChoice,
 }
 
 impl Default for RunSection {
@@ -60,6 +64,7 @@ impl Default for RunSection {
             max_restarts: 3,
             heartbeat_timeout_s: 20.0,
             tasks_per_actor: 2,
+            device: crate::device::DeviceChoice::Flex,
         }
     }
 }
@@ -286,6 +291,12 @@ impl RunConfig {
             p.push(format!(
                 "run.heartbeat_timeout_s {} must be positive",
                 r.heartbeat_timeout_s
+            ));
+        }
+        if !r.device.available() {
+            p.push(format!(
+                "run.device {:?}: this build has no such backend (build the learner with --features wgpu)",
+                r.device
             ));
         }
         if r.tasks_per_actor == 0 {

@@ -11,7 +11,6 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use burn::optim::{AdamWConfig, GradientsParams};
-use burn::prelude::*;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use serde::Serialize;
@@ -299,7 +298,7 @@ pub fn run_il(
     );
     anyhow::ensure!(!demos.is_empty(), "no complete demonstration arrived");
 
-    let device = Device::flex().autodiff();
+    let device = cfg.run.device.device().autodiff();
     // Seed the backend so initial weights (and so the run) follow the run seed.
     device.seed(cfg.run.seed);
     let mut policy = Policy::new(&pcfg, &device)?;

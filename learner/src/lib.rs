@@ -13,12 +13,14 @@
 //!   optimiser state, metadata) for resuming and exporting runs.
 //!
 //! The model lives here so that the actor binary can depend on this library for inference
-//! (`Device::flex()`) while the learner trains the same type on `Device::flex().autodiff()`.
+//! (`Device::flex()`) while the learner trains the same type on `Device::flex().autodiff()`
+//! (or on wgpu, [`device`]).
 
 pub mod actions;
 pub mod checkpoint;
 pub mod collect;
 pub mod config;
+pub mod device;
 pub mod error;
 pub mod grpo;
 pub mod il;

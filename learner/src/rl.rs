@@ -52,6 +52,9 @@ pub struct RlSection {
     pub val_split: String,
     /// Validation episodes (default 100).
     pub val_episodes: usize,
+    /// Draw prompts from the first this many training episodes (default 0 = all of them); a
+    /// small pool is a diagnostic: GRPO should then fit those prompts.
+    pub train_episodes: usize,
     /// Start from this checkpoint directory instead of this run's IL stage (e.g. a previous
     /// run's `checkpoints/step_002000`); the run may then have no `[il]` section.
     pub init_checkpoint: Option<std::path::PathBuf>,
@@ -67,6 +70,7 @@ impl Default for RlSection {
             val_every: 10,
             val_split: "val_unseen".into(),
             val_episodes: 100,
+            train_episodes: 0,
             init_checkpoint: None,
             grpo: GrpoConfig::default(),
         }
@@ -134,6 +138,7 @@ struct IterationLog {
     trajectories_dropped: usize,
     policy_lag: u64,
     optimizer_steps: usize,
+    entropy: f32,
     loss: f32,
     clip_frac_low: f32,
     clip_frac_high: f32,
@@ -201,6 +206,10 @@ pub fn run_rl(
     let (ep_path, _) = split_files(&dataset.out_dir, "train");
     let train = EpisodeDataset::read(&ep_path)?;
     let pcfg = policy.config().clone();
+    let pool = match rl.train_episodes {
+        0 => train.episodes.len(),
+        n => n.min(train.episodes.len()),
+    };
     let mut optim = AdamWConfig::new().init();
     let mut rng = Pcg64Mcg::seed_from_u64(cfg.run.seed ^ 0x2222);
     let mut log = std::fs::OpenOptions::new()
@@ -276,8 +285,7 @@ pub fn run_rl(
                 version,
                 temperature: rl.temperature,
             };
-            let (b, tasks) =
-                BatchGen::start(started, g, cfg.run.seed, train.episodes.len(), &mut src)?;
+            let (b, tasks) = BatchGen::start(started, g, cfg.run.seed, pool, &mut src)?;
             submit(&mut collector, sched, tasks);
             inflight.push_back(b);
         }
@@ -312,7 +320,7 @@ pub fn run_rl(
                     version,
                     temperature: rl.temperature,
                 };
-                let tasks = b.on_record(rec, roll, g, train.episodes.len(), &mut src)?;
+                let tasks = b.on_record(rec, roll, g, pool, &mut src)?;
                 submit(&mut collector, sched, tasks);
             }
         }
@@ -397,6 +405,7 @@ pub fn run_rl(
             trajectories_dropped: dropped,
             policy_lag: lag,
             optimizer_steps: st.steps,
+            entropy: st.entropy,
             loss: st.loss,
             clip_frac_low: st.clip_frac_low,
             clip_frac_high: st.clip_frac_high,

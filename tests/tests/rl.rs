@@ -1,7 +1,9 @@
 //! End-to-end GRPO on the CI dataset (2 actors): IL, then RL iterations through policy
 //! snapshots. Every logged advantage must follow from the logged rewards of its group (verl's
 //! unbiased-std normalisation), the per-iteration log must carry the documented fields, the
-//! training curves must be drawn, and the training reward must rise.
+//! training curves must be drawn, and the training reward must rise clearly (the run draws its
+//! prompts from a pool of 16, `rl.train_episodes`). A second run exercises staleness 1 (batches
+//! generated while the previous one trains) and the DAPO filter.
 
 use std::collections::BTreeMap;
 
@@ -89,8 +91,102 @@ fn ci_sized_grpo_run_logs_consistent_advantages_and_improves_reward() {
     println!(
         "training reward: first {k} iterations {first:.2}, last {k} {last:.2}; all {rewards:.2?}"
     );
+    // On its pool of 16 prompts GRPO more than doubled the reward here (1.22 -> 2.75); ask for
+    // a clear rise, not just any.
     assert!(
-        last > first,
-        "mean training reward over the last {k} iterations ({last:.2}) does not exceed the first {k} ({first:.2}): {rewards:?}"
+        last > 1.5 * first,
+        "mean training reward over the last {k} iterations ({last:.2}) is not clearly above the first {k} ({first:.2}): {rewards:?}"
     );
+}
+
+#[test]
+fn stale_batches_and_the_dapo_filter_run_end_to_end() {
+    let sb = Sandbox::new("rlstale");
+    let body = r#"
+[run]
+name = "rl-stale"
+actors = 2
+tasks_per_actor = 8
+
+[policy]
+max_instruction_len = 96
+d_model = 48
+n_layers = 1
+d_ff = 96
+encoder_channels = [8, 8, 8, 8]
+
+[il]
+steps = 60
+batch_episodes = 8
+lr = 1e-3
+warmup_steps = 5
+val_every = 60
+val_split = "val_unseen"
+val_episodes = 4
+random_baseline = false
+
+[rl]
+iterations = 6
+val_every = 6
+val_episodes = 4
+
+[rl.grpo]
+lr = 1e-4
+staleness = 1
+dapo_filter = true
+dapo_max_rounds = 20
+reward = { kind = "path_alignment", w_succ = 10.0, w_ndtw = 5.0 }
+"#;
+    let out = sb.launch(&sb.run_config(body)).output().unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    let iters: Vec<serde_json::Value> = std::fs::read_to_string(sb.path("run/rl_log.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(iters.len(), 6);
+    let lags: Vec<u64> = iters
+        .iter()
+        .map(|it| it["policy_lag"].as_u64().unwrap())
+        .collect();
+    // Iteration 1's batch starts with it; each later one was generated while its predecessor
+    // trained, by the policy one version older.
+    assert_eq!(lags[0], 0, "{lags:?}");
+    assert!(
+        lags.iter().all(|&l| l <= 1),
+        "lag beyond the bound: {lags:?}"
+    );
+    assert!(lags.contains(&1), "no batch ran ahead: {lags:?}");
+    // DAPO: every group trained on has rewards that are not all equal.
+    let mut groups: BTreeMap<(u64, u64), Vec<f64>> = BTreeMap::new();
+    for l in std::fs::read_to_string(sb.path("run/rl_trajectories.jsonl"))
+        .unwrap()
+        .lines()
+    {
+        let t: serde_json::Value = serde_json::from_str(l).unwrap();
+        groups
+            .entry((
+                t["iteration"].as_u64().unwrap(),
+                t["group_id"].as_u64().unwrap(),
+            ))
+            .or_default()
+            .push(t["reward"].as_f64().unwrap());
+    }
+    assert_eq!(groups.len(), 6 * 8, "8 groups kept per iteration");
+    for (key, rewards) in &groups {
+        assert!(
+            rewards.iter().any(|r| r != &rewards[0]),
+            "group {key:?} has zero reward variance: {rewards:?}"
+        );
+    }
+    let rounds: u64 = iters
+        .iter()
+        .map(|it| it["generation_rounds"].as_u64().unwrap())
+        .sum();
+    let dropped: u64 = iters
+        .iter()
+        .map(|it| it["groups_dapo_dropped"].as_u64().unwrap())
+        .sum();
+    println!("lags {lags:?}, generation rounds {rounds}, groups dropped {dropped}");
+    assert!(rounds >= 6);
 }

@@ -39,6 +39,10 @@ pub struct TransportConfig {
     /// How long a send waits for a full queue before failing with
     /// [`TransportError::Backpressure`]. Default: 2 s.
     pub send_timeout: Duration,
+    /// iceoryx2: how long a wait polls the queues (busy, with `spin_loop` hints) before it
+    /// blocks on the OS; a reply within this window skips the wake-up latency of a blocking
+    /// wait (~25 µs measured) at the cost of that much CPU per wait. Zero blocks at once.
+    pub spin_wait: Duration,
     /// HTTP: the learner binds this address, actors connect to it. Default: `127.0.0.1:0`
     /// (a free port; the learner's [`crate::LearnerEndpoint::actor_config`] has the real one).
     pub http_addr: String,
@@ -60,6 +64,7 @@ impl TransportConfig {
             max_snapshot_bytes: 16 << 20,
             queue_depth: 128,
             send_timeout: Duration::from_secs(2),
+            spin_wait: Duration::from_micros(50),
             http_addr: "127.0.0.1:0".to_owned(),
             layout_version_override: None,
         }

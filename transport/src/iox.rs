@@ -35,6 +35,22 @@ type Ipc = ipc::Service;
 /// Longest single sleep on a notification before the queues are checked directly again.
 const WAIT_SLICE: Duration = Duration::from_millis(5);
 
+/// Polls `ready` until it holds, `window` has passed or `deadline` is reached.
+fn spin(
+    window: Duration,
+    deadline: Instant,
+    mut ready: impl FnMut() -> Result<bool, TransportError>,
+) -> Result<bool, TransportError> {
+    let until = (Instant::now() + window).min(deadline);
+    while Instant::now() < until {
+        if ready()? {
+            return Ok(true);
+        }
+        std::hint::spin_loop();
+    }
+    Ok(false)
+}
+
 /// The learner's sending side of one actor's task service.
 type TaskPort = (Publisher<Ipc, TaskAssignment, ()>, Notifier<Ipc>);
 
@@ -498,6 +514,9 @@ impl LearnerEndpoint for IoxLearner {
 
     fn wait(&mut self, timeout: Duration) -> Result<bool, TransportError> {
         let deadline = Instant::now() + timeout;
+        if spin(self.cfg.spin_wait, deadline, || self.has_data())? {
+            return Ok(true);
+        }
         loop {
             if self.has_data()? {
                 return Ok(true);
@@ -559,6 +578,7 @@ pub(crate) struct IoxActor {
     actor_id: u32,
     max_frame_bytes: usize,
     send_timeout: Duration,
+    spin_wait: Duration,
     hello: Hello,
     learner_hello_checked: bool,
     last_policy: Option<u64>,
@@ -619,6 +639,7 @@ impl IoxActor {
             actor_id,
             max_frame_bytes: cfg.max_frame_bytes,
             send_timeout: cfg.send_timeout,
+            spin_wait: cfg.spin_wait,
             hello: cfg.hello(Role::Actor, actor_id),
             learner_hello_checked: false,
             last_policy: None,
@@ -682,6 +703,13 @@ impl ActorEndpoint for IoxActor {
 
     fn recv_task(&mut self, timeout: Duration) -> Result<Option<TaskAssignment>, TransportError> {
         let deadline = Instant::now() + timeout;
+        let spin_until = (Instant::now() + self.spin_wait).min(deadline);
+        while Instant::now() < spin_until {
+            if let Some(t) = self.try_recv_task()? {
+                return Ok(Some(t));
+            }
+            std::hint::spin_loop();
+        }
         loop {
             if let Some(t) = self.try_recv_task()? {
                 return Ok(Some(t));

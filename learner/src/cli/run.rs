@@ -140,7 +140,7 @@ fn run_stages(
         random = out.random;
         Some((out.policy, out.version, ["IL", "IL+RL"]))
     } else if let Some(ckpt) = cfg.rl.as_ref().and_then(|rl| rl.init_checkpoint.as_ref()) {
-        let device = burn::prelude::Device::flex().autodiff();
+        let device = cfg.run.device.device().autodiff();
         let (policy, _, meta) = learner::Checkpoint::load(ckpt, &device)
             .with_context(|| format!("loading rl.init_checkpoint {}", ckpt.display()))?;
         println!(

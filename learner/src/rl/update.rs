@@ -75,6 +75,8 @@ pub(super) struct UpdateStats {
     pub clip_frac_high: f32,
     pub approx_kl: f32,
     pub grad_norm: f32,
+    /// Mean entropy of the action head over the batch's action positions, before the update.
+    pub entropy: f32,
 }
 
 /// Runs the update; returns the new policy. Skips it (0 steps) when no trajectory carries a
@@ -121,6 +123,9 @@ pub(super) fn update(
                 keep.extend(it.keep.iter().cloned());
             }
             let out = policy.forward_sequence(&seqs, &frames)?;
+            if st.steps == 0 {
+                st.entropy = crate::grpo::mean_entropy(&out, temperature);
+            }
             let mut batch = LossBatch::from_output(&out, temperature, &old, adv, None)?;
             // Forced END_OF_TURN tokens were not the policy's choice: no loss on them.
             batch.mask = batch.mask * per_token_tensor(&out, &keep)?;

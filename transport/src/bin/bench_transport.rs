@@ -128,8 +128,16 @@ fn throughput(kind: TransportKind, n: u32) -> Res<(f64, f64)> {
 }
 
 /// Round trip turn → task; returns sorted latencies in µs.
-fn round_trip(kind: TransportKind, n: u32, spin: bool) -> Res<Vec<f64>> {
-    let cfg = base_config(kind, if spin { "rts" } else { "rtb" });
+/// `spin`: both sides busy-poll; otherwise they use the transport's waits, which poll for
+/// `spin_wait` before blocking.
+fn round_trip(kind: TransportKind, n: u32, spin: bool, spin_wait: Duration) -> Res<Vec<f64>> {
+    let tag = format!(
+        "rt{}{}",
+        if spin { "s" } else { "b" },
+        spin_wait.as_micros()
+    );
+    let mut cfg = base_config(kind, &tag);
+    cfg.spin_wait = spin_wait;
     let mut learner = connect_learner(&cfg)?;
     let acfg = learner.actor_config();
     // Start only once the learner has seen the hello: turns arriving while it waits for hellos
@@ -290,7 +298,7 @@ fn main() -> Result<(), TransportError> {
         std::mem::size_of::<TurnRecordHeader>()
     );
     if std::env::args().any(|a| a == "--rtt-only") {
-        let lat = round_trip(TransportKind::Iceoryx2, rt_iox, false)?;
+        let lat = round_trip(TransportKind::Iceoryx2, rt_iox, false, Duration::ZERO)?;
         let slow = lat.iter().filter(|&&l| l > 4000.0).count();
         println!(
             "iceoryx2 blocking rtt: p50 {:.1} p99 {:.1} max {:.1} µs, {slow} over 4 ms",
@@ -318,20 +326,42 @@ fn main() -> Result<(), TransportError> {
     println!("iceoryx2 / http throughput: {:.1}x", tput[0] / tput[1]);
 
     println!("\n== round trip: actor sends turn record, learner answers with a task (µs)");
-    for (kind, n, spin) in [
-        (TransportKind::Iceoryx2, rt_iox, false),
-        (TransportKind::Iceoryx2, rt_iox, true),
-        (TransportKind::Http, rt_http, false),
+    let window = TransportConfig::new(TransportKind::Iceoryx2, "x").spin_wait;
+    for (kind, n, spin, spin_wait, label) in [
+        (
+            TransportKind::Iceoryx2,
+            rt_iox,
+            false,
+            Duration::ZERO,
+            "(blocking waits)".to_string(),
+        ),
+        (
+            TransportKind::Iceoryx2,
+            rt_iox,
+            false,
+            window,
+            format!("(waits, {} µs spin)", window.as_micros()),
+        ),
+        (
+            TransportKind::Iceoryx2,
+            rt_iox,
+            true,
+            Duration::ZERO,
+            "(both sides spinning)".to_string(),
+        ),
+        (
+            TransportKind::Http,
+            rt_http,
+            false,
+            Duration::ZERO,
+            "(blocking waits)".to_string(),
+        ),
     ] {
-        let lat = round_trip(kind, n, spin)?;
+        let lat = round_trip(kind, n, spin, spin_wait)?;
         println!(
             "{:>9} {:<22} n={n:>6}  p50 {:>9.1}  p99 {:>9.1}  max {:>9.1}",
             name(kind),
-            if spin {
-                "(both sides spinning)"
-            } else {
-                "(blocking waits)"
-            },
+            label,
             pct(&lat, 0.5),
             pct(&lat, 0.99),
             lat[lat.len() - 1]
