@@ -139,6 +139,7 @@ struct IterationLog {
     policy_lag: u64,
     optimizer_steps: usize,
     entropy: f32,
+    ref_kl: Option<f32>,
     loss: f32,
     clip_frac_low: f32,
     clip_frac_high: f32,
@@ -212,6 +213,16 @@ pub fn run_rl(
     };
     let mut optim = AdamWConfig::new().init();
     let mut rng = Pcg64Mcg::seed_from_u64(cfg.run.seed ^ 0x2222);
+    // The frozen start (IL) policy, for the optional k3 KL term; inference only.
+    let reference = if g.kl_coef > 0.0 {
+        Some(Policy::from_bytes(
+            &pcfg,
+            &policy.to_bytes()?,
+            &cfg.run.device.device(),
+        )?)
+    } else {
+        None
+    };
     let mut log = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
@@ -377,7 +388,15 @@ pub fn run_rl(
                 items.push(TrainItem::new(&pcfg, &instruction, &turns, a as f32));
             }
         }
-        let (new_policy, st) = update(policy, &mut optim, &items, g, rl.temperature, &mut rng)?;
+        let (new_policy, st) = update(
+            policy,
+            &mut optim,
+            &items,
+            g,
+            rl.temperature,
+            reference.as_ref(),
+            &mut rng,
+        )?;
         policy = new_policy;
         let seconds_update = t_upd.elapsed().as_secs_f64();
         let recs: Vec<&EpisodeRecord> = groups
@@ -406,6 +425,7 @@ pub fn run_rl(
             policy_lag: lag,
             optimizer_steps: st.steps,
             entropy: st.entropy,
+            ref_kl: st.ref_kl,
             loss: st.loss,
             clip_frac_low: st.clip_frac_low,
             clip_frac_high: st.clip_frac_high,

@@ -3,7 +3,7 @@
 //! unbiased-std normalisation), the per-iteration log must carry the documented fields, the
 //! training curves must be drawn, and the training reward must rise clearly (the run draws its
 //! prompts from a pool of 16, `rl.train_episodes`). A second run exercises staleness 1 (batches
-//! generated while the previous one trains) and the DAPO filter.
+//! generated while the previous one trains), the DAPO filter and the KL term to the IL policy.
 
 use std::collections::BTreeMap;
 
@@ -133,6 +133,7 @@ val_episodes = 4
 [rl.grpo]
 lr = 1e-4
 staleness = 1
+kl_coef = 0.01
 dapo_filter = true
 dapo_max_rounds = 20
 reward = { kind = "path_alignment", w_succ = 10.0, w_ndtw = 5.0 }
@@ -157,6 +158,20 @@ reward = { kind = "path_alignment", w_succ = 10.0, w_ndtw = 5.0 }
         "lag beyond the bound: {lags:?}"
     );
     assert!(lags.contains(&1), "no batch ran ahead: {lags:?}");
+    // The k3 KL to the frozen IL policy: 0 before the first update, then positive.
+    let kls: Vec<f64> = iters
+        .iter()
+        .map(|it| {
+            it["ref_kl"]
+                .as_f64()
+                .expect("ref_kl logged with kl_coef > 0")
+        })
+        .collect();
+    assert!(
+        kls[0].abs() < 1e-6,
+        "the first batch is scored by the reference itself: {kls:?}"
+    );
+    assert!(kls.iter().all(|&k| k >= 0.0) && kls[5] > 0.0, "{kls:?}");
     // DAPO: every group trained on has rewards that are not all equal.
     let mut groups: BTreeMap<(u64, u64), Vec<f64>> = BTreeMap::new();
     for l in std::fs::read_to_string(sb.path("run/rl_trajectories.jsonl"))

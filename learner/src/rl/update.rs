@@ -77,16 +77,21 @@ pub(super) struct UpdateStats {
     pub grad_norm: f32,
     /// Mean entropy of the action head over the batch's action positions, before the update.
     pub entropy: f32,
+    /// Mean k3 KL to the reference (IL) policy, when `kl_coef` > 0.
+    pub ref_kl: Option<f32>,
 }
 
 /// Runs the update; returns the new policy. Skips it (0 steps) when no trajectory carries a
-/// non-zero advantage: such a batch has no policy gradient, only weight decay.
+/// non-zero advantage: such a batch has no policy gradient, only weight decay. With
+/// `kl_coef` > 0, `reference` (the frozen IL policy) gives the log-probs of the k3 KL term.
+#[allow(clippy::too_many_arguments)]
 pub(super) fn update(
     mut policy: Policy,
     optim: &mut ModuleOptimizer,
     items: &[TrainItem],
     g: &GrpoConfig,
     temperature: f32,
+    reference: Option<&Policy>,
     rng: &mut Pcg64Mcg,
 ) -> Result<(Policy, UpdateStats)> {
     let mut st = UpdateStats::default();
@@ -126,7 +131,15 @@ pub(super) fn update(
             if st.steps == 0 {
                 st.entropy = crate::grpo::mean_entropy(&out, temperature);
             }
-            let mut batch = LossBatch::from_output(&out, temperature, &old, adv, None)?;
+            let ref_logp = match reference {
+                Some(r) if g.kl_coef > 0.0 => Some(
+                    r.forward_sequence(&seqs, &frames)?
+                        .per_sequence_log_probs(temperature),
+                ),
+                _ => None,
+            };
+            let mut batch =
+                LossBatch::from_output(&out, temperature, &old, adv, ref_logp.as_deref())?;
             // Forced END_OF_TURN tokens were not the policy's choice: no loss on them.
             batch.mask = batch.mask * per_token_tensor(&out, &keep)?;
             let pl = policy_loss(&lcfg, batch)?;
@@ -144,6 +157,9 @@ pub(super) fn update(
             st.clip_frac_high += pl.stats.clip_frac_high;
             st.approx_kl += pl.stats.approx_kl;
             st.grad_norm += norm;
+            if let Some(k) = pl.stats.ref_kl {
+                *st.ref_kl.get_or_insert(0.0) += k;
+            }
         }
     }
     let n = st.steps.max(1) as f32;
@@ -152,5 +168,8 @@ pub(super) fn update(
     st.clip_frac_high /= n;
     st.approx_kl /= n;
     st.grad_norm /= n;
+    if let Some(k) = st.ref_kl.as_mut() {
+        *k /= n;
+    }
     Ok((policy, st))
 }
