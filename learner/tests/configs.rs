@@ -17,3 +17,23 @@ fn every_run_config_loads() {
     }
     assert!(n >= 3, "found {n} run configs in {}", dir.display());
 }
+
+/// The README's `[rl]` / `[rl.grpo]` reference block parses as a run config (so its key names
+/// and values cannot drift from the structs).
+#[test]
+fn the_readme_grpo_block_parses() {
+    let readme =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../README.md"))
+            .unwrap();
+    let block = readme
+        .split("```toml\n")
+        .skip(1)
+        .map(|b| b.split("```").next().unwrap())
+        .find(|b| b.contains("[rl.grpo]"))
+        .expect("README has a ```toml block with [rl.grpo]");
+    let cfg =
+        learner::config::RunConfig::from_toml(block, "README.md").unwrap_or_else(|e| panic!("{e}"));
+    let rl = cfg.rl.expect("[rl] section");
+    assert_eq!(rl.grpo.group_size, 4);
+    assert_eq!(rl.grpo.lr, 2e-5);
+}
