@@ -336,6 +336,9 @@ pub fn run_rl(
             }
         }
         let batch = inflight.pop_front().expect("the loop above waited for it");
+        // Turn records that arrived after their episode was counted (a re-issued task's first
+        // run, say) belong to no batch any more.
+        buffers.retain(|id, _| inflight.iter().any(|b| b.owns(*id)));
         debug_assert_eq!(batch.iteration, it);
         let (groups, counts) = batch.finish();
         let seconds_rollout = t_roll.elapsed().as_secs_f64();

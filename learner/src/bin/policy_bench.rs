@@ -2,7 +2,9 @@
 //! backward, and with an AdamW step) and inference turns/s with the KV cache against full
 //! recomputation.
 //!
-//! Usage: `policy_bench [STEPS]` (default 10 timed training steps after 2 warm-up steps).
+//! Usage: `policy_bench [STEPS] [--wgpu]` (default 10 timed training steps after 2 warm-up
+//! steps; `--wgpu` trains on burn-wgpu, in a build with `--features wgpu`; inference stays on
+//! flex, as in the actors).
 
 use std::time::Instant;
 
@@ -19,10 +21,17 @@ const TURNS: usize = 6;
 const EPISODES: usize = 20;
 
 fn main() {
-    let steps: usize = std::env::args()
-        .nth(1)
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(10);
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let steps: usize = args.iter().find_map(|s| s.parse().ok()).unwrap_or(10);
+    let choice = if args.iter().any(|a| a == "--wgpu") {
+        learner::device::DeviceChoice::Wgpu
+    } else {
+        learner::device::DeviceChoice::Flex
+    };
+    if !choice.available() {
+        eprintln!("--wgpu needs a build with --features wgpu");
+        std::process::exit(2);
+    }
     let config = PolicyConfig::default();
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
     let mut rng = StdRng::seed_from_u64(1);
@@ -55,10 +64,10 @@ fn main() {
     let positions: usize = seqs.iter().map(|s| s.len_with(l, k)).sum();
     let padded = BATCH * seqs.iter().map(|s| s.len_with(l, k)).max().unwrap_or(0);
 
-    let device = Device::flex().autodiff();
+    let device = choice.device().autodiff();
     let mut policy = Policy::new(&config, &device).expect("valid config");
     println!(
-        "quickstart policy: {} parameters, {threads} CPU threads, batch {BATCH} x {TURNS} turns, \
+        "quickstart policy on {choice:?}: {} parameters, {threads} CPU threads, batch {BATCH} x {TURNS} turns, \
          {positions} positions ({padded} padded)",
         policy.num_params()
     );
