@@ -233,7 +233,6 @@ pub fn run_rl(
         .append(true)
         .open(run_dir.join("rl_trajectories.jsonl"))
         .context("opening rl_trajectories.jsonl")?;
-    let mut next_task = 10_000_000u64;
     // Task templates of every training episode (budgets, ids), built once.
     let (templates, template_ids) = episode_tasks(
         cfg,
@@ -245,6 +244,14 @@ pub fn run_rl(
         0,
         0,
     )?;
+    // Every task of the stage draws its id from here (batches and validations alike).
+    let mut src = TaskSource {
+        templates: &templates,
+        ids: &template_ids,
+        next_task: 10_000_000,
+        version,
+        temperature: rl.temperature,
+    };
     let mut curves: Vec<(f64, f64, f64, f64)> = Vec::new();
     let mut val_curve: Vec<(f64, f64)> = Vec::new();
     version += 1;
@@ -257,11 +264,11 @@ pub fn run_rl(
         rl.val_episodes,
         &policy,
         version,
-        next_task,
+        src.next_task,
         run_dir,
         stop,
     )?;
-    next_task += rl.val_episodes as u64 + 1;
+    src.next_task += rl.val_episodes as u64 + 1;
     val_curve.push((0.0, first_val.sr));
     println!(
         "RL start: val ({}, greedy) SR {:.3} SPL {:.3}",
@@ -289,13 +296,7 @@ pub fn run_rl(
         let horizon = (it + g.staleness as u64).min(next_val).min(rl.iterations);
         while started < horizon {
             started += 1;
-            let mut src = TaskSource {
-                templates: &templates,
-                ids: &template_ids,
-                next_task: &mut next_task,
-                version,
-                temperature: rl.temperature,
-            };
+            src.version = version;
             let (b, tasks) = BatchGen::start(started, g, cfg.run.seed, pool, &mut src)?;
             submit(&mut collector, sched, tasks);
             inflight.push_back(b);
@@ -324,13 +325,7 @@ pub fn run_rl(
                     tracing::warn!(task = rec.task_id, "episode end of no RL batch");
                     continue;
                 };
-                let mut src = TaskSource {
-                    templates: &templates,
-                    ids: &template_ids,
-                    next_task: &mut next_task,
-                    version,
-                    temperature: rl.temperature,
-                };
+                src.version = version;
                 let tasks = b.on_record(rec, roll, g, pool, &mut src)?;
                 submit(&mut collector, sched, tasks);
             }
@@ -485,11 +480,11 @@ pub fn run_rl(
                 rl.val_episodes,
                 &policy,
                 version,
-                next_task,
+                src.next_task,
                 run_dir,
                 stop,
             )?;
-            next_task += rl.val_episodes as u64 + 1;
+            src.next_task += rl.val_episodes as u64 + 1;
             val_curve.push((it as f64, last_val.sr));
             println!(
                 "RL it {it:>3}: val ({}, greedy) SR {:.3} OSR {:.3} SPL {:.3} nDTW {:.3} NE {:.2}",

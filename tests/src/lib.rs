@@ -161,3 +161,12 @@ pub fn text(out: &Output) -> String {
         String::from_utf8_lossy(&out.stderr)
     )
 }
+
+/// A policy small enough for end-to-end runs of a few seconds (a `[policy]` section).
+pub const TINY_POLICY: &str = "[policy]
+max_instruction_len = 96
+d_model = 48
+n_layers = 1
+d_ff = 96
+encoder_channels = [8, 8, 8, 8]
+";

@@ -67,18 +67,16 @@ fn train_lines(sb: &Sandbox, from: u64) -> Vec<(u64, f64, f64, f64, f64)> {
 
 #[test]
 fn an_interrupted_il_run_resumes_to_the_same_weights() {
-    let body = r#"
+    let body = format!(
+        "{}{}{}",
+        r#"
 [run]
 name = "il-resume"
 actors = 2
 
-[policy]
-max_instruction_len = 96
-d_model = 48
-n_layers = 1
-d_ff = 96
-encoder_channels = [8, 8, 8, 8]
-
+"#,
+        e2e_tests::TINY_POLICY,
+        r#"
 [il]
 steps = 40
 batch_episodes = 4
@@ -88,16 +86,17 @@ val_every = 20
 val_split = "val_unseen"
 val_episodes = 4
 random_baseline = false
-"#;
+"#
+    );
     // The uninterrupted run.
     let whole = Sandbox::new("ilwhole");
-    let out = whole.launch(&whole.run_config(body)).output().unwrap();
+    let out = whole.launch(&whole.run_config(&body)).output().unwrap();
     assert!(out.status.success(), "{}", text(&out));
 
     // The same run, its learner dying right after the step-20 checkpoint, then resumed.
     let cut = Sandbox::new("ilcut");
     let out = cut
-        .launch(&cut.run_config(body))
+        .launch(&cut.run_config(&body))
         .arg("--learner-exit-after-checkpoint")
         .arg("20")
         .output()

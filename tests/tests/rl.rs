@@ -102,19 +102,17 @@ fn ci_sized_grpo_run_logs_consistent_advantages_and_improves_reward() {
 #[test]
 fn stale_batches_and_the_dapo_filter_run_end_to_end() {
     let sb = Sandbox::new("rlstale");
-    let body = r#"
+    let body = format!(
+        "{}{}{}",
+        r#"
 [run]
 name = "rl-stale"
 actors = 2
 tasks_per_actor = 8
 
-[policy]
-max_instruction_len = 96
-d_model = 48
-n_layers = 1
-d_ff = 96
-encoder_channels = [8, 8, 8, 8]
-
+"#,
+        e2e_tests::TINY_POLICY,
+        r#"
 [il]
 steps = 60
 batch_episodes = 8
@@ -137,8 +135,9 @@ kl_coef = 0.01
 dapo_filter = true
 dapo_max_rounds = 20
 reward = { kind = "path_alignment", w_succ = 10.0, w_ndtw = 5.0 }
-"#;
-    let out = sb.launch(&sb.run_config(body)).output().unwrap();
+"#
+    );
+    let out = sb.launch(&sb.run_config(&body)).output().unwrap();
     assert!(out.status.success(), "{}", text(&out));
     let iters: Vec<serde_json::Value> = std::fs::read_to_string(sb.path("run/rl_log.jsonl"))
         .unwrap()

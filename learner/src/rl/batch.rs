@@ -38,7 +38,7 @@ pub(super) struct TaskSource<'a> {
     /// The train episodes' ids, parallel to `templates`.
     pub ids: &'a [String],
     /// The next free task id (shared by every batch and validation).
-    pub next_task: &'a mut u64,
+    pub next_task: u64,
     /// The policy version new tasks ask for (the newest published).
     pub version: u64,
     /// Sampling temperature.
@@ -155,8 +155,8 @@ impl BatchGen {
         t.group_id = (self.iteration << 16) | grp.slot as u64;
         (0..self.group_size)
             .map(|r| {
-                t.task_id = *src.next_task;
-                *src.next_task += 1;
+                t.task_id = src.next_task;
+                src.next_task += 1;
                 t.rollout_index = r as u32;
                 t.seed = self.rng.random();
                 self.waiting.insert(t.task_id, (gi, r as u32));
@@ -255,7 +255,6 @@ mod tests {
     struct Fixture {
         templates: Vec<TaskAssignment>,
         ids: Vec<String>,
-        next_task: u64,
     }
 
     impl Fixture {
@@ -269,14 +268,13 @@ mod tests {
                     })
                     .collect(),
                 ids: (0..n).map(|i| format!("ep{i}")).collect(),
-                next_task: 100,
             }
         }
-        fn src(&mut self) -> TaskSource<'_> {
+        fn src(&self, next_task: u64) -> TaskSource<'_> {
             TaskSource {
                 templates: &self.templates,
                 ids: &self.ids,
-                next_task: &mut self.next_task,
+                next_task,
                 version: 7,
                 temperature: 0.9,
             }
@@ -289,8 +287,9 @@ mod tests {
         g: &GrpoConfig,
         succeeds: impl Fn(u64, u32, usize) -> bool,
     ) -> (Vec<Group>, BatchCounts, usize) {
-        let mut fx = Fixture::new(50);
-        let (mut b, mut tasks) = BatchGen::start(3, g, 42, 50, &mut fx.src()).unwrap();
+        let fx = Fixture::new(50);
+        let mut src = fx.src(100);
+        let (mut b, mut tasks) = BatchGen::start(3, g, 42, 50, &mut src).unwrap();
         let mut issued = 0;
         let mut round = 0;
         while !tasks.is_empty() {
@@ -304,14 +303,8 @@ mod tests {
                 assert_eq!(id, format!("ep{}", t.episode.index));
                 let ok = succeeds(t.group_id & 0xffff, t.rollout_index, round);
                 next.extend(
-                    b.on_record(
-                        record(t.task_id, ok),
-                        Rollout::default(),
-                        g,
-                        50,
-                        &mut fx.src(),
-                    )
-                    .unwrap(),
+                    b.on_record(record(t.task_id, ok), Rollout::default(), g, 50, &mut src)
+                        .unwrap(),
                 );
             }
             tasks = next;
@@ -377,8 +370,9 @@ mod tests {
             dapo_max_rounds: 2,
             ..Default::default()
         };
-        let mut fx = Fixture::new(10);
-        let (mut b, mut tasks) = BatchGen::start(1, &g, 0, 10, &mut fx.src()).unwrap();
+        let fx = Fixture::new(10);
+        let mut src = fx.src(100);
+        let (mut b, mut tasks) = BatchGen::start(1, &g, 0, 10, &mut src).unwrap();
         let mut failed = None;
         'outer: while !tasks.is_empty() {
             let mut next = Vec::new();
@@ -388,7 +382,7 @@ mod tests {
                     Rollout::default(),
                     &g,
                     10,
-                    &mut fx.src(),
+                    &mut src,
                 ) {
                     Ok(more) => next.extend(more),
                     Err(e) => {
@@ -406,18 +400,17 @@ mod tests {
     #[test]
     fn prompts_and_seeds_depend_on_seed_and_iteration_only() {
         let g = GrpoConfig::default();
-        let mut a = Fixture::new(100);
-        let mut b = Fixture::new(100);
-        b.next_task = 5_000;
-        let (_, ta) = BatchGen::start(4, &g, 9, 100, &mut a.src()).unwrap();
-        let (_, tb) = BatchGen::start(4, &g, 9, 100, &mut b.src()).unwrap();
+        let fx = Fixture::new(100);
+        let (mut a, mut b) = (fx.src(100), fx.src(5_000));
+        let (_, ta) = BatchGen::start(4, &g, 9, 100, &mut a).unwrap();
+        let (_, tb) = BatchGen::start(4, &g, 9, 100, &mut b).unwrap();
         let key = |t: &[(TaskAssignment, String)]| -> Vec<(String, u64, u64)> {
             t.iter()
                 .map(|(t, id)| (id.clone(), t.seed, t.group_id))
                 .collect()
         };
         assert_eq!(key(&ta), key(&tb));
-        let (_, tc) = BatchGen::start(5, &g, 9, 100, &mut a.src()).unwrap();
+        let (_, tc) = BatchGen::start(5, &g, 9, 100, &mut a).unwrap();
         assert_ne!(key(&ta), key(&tc));
     }
 }
