@@ -225,12 +225,34 @@ pub fn episode_tasks(
     Ok((tasks, ids))
 }
 
-/// A scheduler for a whole run (it remembers the actors across stages).
-pub fn run_scheduler(cfg: &RunConfig) -> Scheduler {
-    Scheduler::new(
+/// A scheduler for a whole run (it remembers the actors across stages), with the scene of
+/// every episode of `dataset`'s splits, so that a scene's episodes go to one actor.
+pub fn run_scheduler(cfg: &RunConfig, dataset: &DatasetConfig) -> Scheduler {
+    let mut s = Scheduler::new(
         cfg.run.tasks_per_actor as usize,
         Duration::from_secs_f64(cfg.run.heartbeat_timeout_s),
-    )
+    );
+    s.set_scene_keys(scene_keys(dataset));
+    s
+}
+
+/// A key per (split code, episode index) naming the episode's scene (FNV-1a of its id); splits
+/// whose files are missing are skipped (their tasks then go anywhere).
+pub fn scene_keys(dataset: &DatasetConfig) -> BTreeMap<(u32, u64), u64> {
+    let mut keys = BTreeMap::new();
+    for (code, split) in crate::process::SPLIT_CODES.iter().enumerate() {
+        let (ep_path, _) = split_files(&dataset.out_dir, split);
+        let Ok(ds) = EpisodeDataset::read(&ep_path) else {
+            continue;
+        };
+        for (i, e) in ds.episodes.iter().enumerate() {
+            let key = e.scene_id.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+                (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
+            });
+            keys.insert((code as u32, i as u64), key);
+        }
+    }
+    keys
 }
 
 /// The learner's side of the rollout plane for one log: tasks go in with [`Collector::submit`]

@@ -52,6 +52,10 @@ pub struct Scheduler {
     actors: BTreeMap<u32, ActorSlot>,
     total: usize,
     stats: SchedulerStats,
+    /// Scene key of each (split code, episode index), when known ([`Self::set_scene_keys`]).
+    scene_keys: BTreeMap<(u32, u64), u64>,
+    /// The actor each scene's episodes go to (the one that has it cached).
+    scene_owner: BTreeMap<u64, u32>,
 }
 
 impl Scheduler {
@@ -69,7 +73,39 @@ impl Scheduler {
             actors: BTreeMap::new(),
             total: 0,
             stats: SchedulerStats::default(),
+            scene_keys: BTreeMap::new(),
+            scene_owner: BTreeMap::new(),
         }
+    }
+
+    /// Tells the scheduler which scene each episode is in, as a key per (split code, episode
+    /// index). Dispatch then sends a scene's episodes to the actor that first got one of them
+    /// (scene affinity: each actor loads and caches fewer scenes), falling back to any task
+    /// when none of that actor's scenes is queued, so no actor idles.
+    pub fn set_scene_keys(&mut self, keys: BTreeMap<(u32, u64), u64>) {
+        self.scene_keys = keys;
+    }
+
+    /// The queue position of the task to give `actor` next: the first (within a look-ahead
+    /// window) of a scene it owns, else of a scene nobody owns yet, else the front.
+    fn pick(&self, actor: u32, window: usize) -> usize {
+        if self.scene_keys.is_empty() {
+            return 0;
+        }
+        let key = |t: &TaskAssignment| {
+            self.scene_keys
+                .get(&(t.episode.split, t.episode.index))
+                .copied()
+        };
+        let mut unowned = None;
+        for (i, t) in self.queue.iter().take(window).enumerate() {
+            match key(t).and_then(|k| self.scene_owner.get(&k)) {
+                Some(&owner) if owner == actor => return i,
+                None if unowned.is_none() && key(t).is_some() => unowned = Some(i),
+                _ => {}
+            }
+        }
+        unowned.unwrap_or(0)
     }
 
     /// Adds tasks to run (task ids must be unique).
@@ -184,12 +220,21 @@ impl Scheduler {
                 if load >= self.per_actor {
                     continue;
                 }
-                let Some(task) = self.queue.pop_front() else {
+                if self.queue.is_empty() {
                     break 'outer;
-                };
+                }
+                let window = 4 * self.per_actor * live.len();
+                let at = self.pick(actor, window);
+                let task = self.queue.remove(at).expect("index within the queue");
                 if send(actor, &task).is_err() {
-                    self.queue.push_front(task);
+                    self.queue.insert(at, task);
                     continue;
+                }
+                if let Some(&k) = self
+                    .scene_keys
+                    .get(&(task.episode.split, task.episode.index))
+                {
+                    self.scene_owner.entry(k).or_insert(actor);
                 }
                 self.in_flight.insert(task.task_id, (actor, task));
                 self.sent_at.insert(task.task_id, Instant::now());
@@ -346,5 +391,63 @@ mod tests {
             Ok(())
         });
         assert_eq!(again, vec![(0, 7)]);
+    }
+
+    #[test]
+    fn scene_affinity_keeps_a_scenes_episodes_on_one_actor_without_idling() {
+        let t0 = Instant::now();
+        let mut s = Scheduler::new(1, Duration::from_secs(60));
+        // Episodes 0..8 of split 0: scenes A B A B A B A A (keys 10 and 20).
+        let scenes = [10u64, 20, 10, 20, 10, 20, 10, 10];
+        s.set_scene_keys(
+            scenes
+                .iter()
+                .enumerate()
+                .map(|(i, &k)| ((0, i as u64), k))
+                .collect(),
+        );
+        s.submit((0..8).map(|i| {
+            let mut t = task(100 + i);
+            t.episode.index = i;
+            t
+        }));
+        s.on_hello(0, 1, t0);
+        s.on_hello(1, 2, t0);
+        let mut sent: Vec<(u32, u64)> = Vec::new();
+        let take = |s: &mut Scheduler, sent: &mut Vec<(u32, u64)>| {
+            s.dispatch(|a, t| -> Result<(), ()> {
+                sent.push((a, t.episode.index));
+                Ok(())
+            });
+        };
+        take(&mut s, &mut sent);
+        // Actor 0 takes the front (scene A); actor 1 takes the first unowned scene (B).
+        assert_eq!(sent, vec![(0, 0), (1, 1)]);
+        for round in 0..3 {
+            let (done0, done1) = (sent[sent.len() - 2].1, sent[sent.len() - 1].1);
+            s.on_episode_end(&end(100 + done0)).unwrap();
+            s.on_episode_end(&end(100 + done1)).unwrap();
+            take(&mut s, &mut sent);
+            assert!(
+                sent.len() >= 2 * (round + 2) - 1,
+                "no actor idles: {sent:?}"
+            );
+        }
+        for &(a, i) in &sent {
+            let want = if scenes[i as usize] == 10 { 0 } else { 1 };
+            // Scene B runs out after three episodes; actor 1 then helps with scene A.
+            if !(a == 1 && scenes[i as usize] == 10) {
+                assert_eq!(
+                    a, want,
+                    "episode {i} of scene {} went to actor {a}: {sent:?}",
+                    scenes[i as usize]
+                );
+            }
+        }
+        let b_on_1 = sent
+            .iter()
+            .filter(|&&(a, i)| a == 1 && scenes[i as usize] == 20)
+            .count();
+        assert_eq!(b_on_1, 3, "every scene-B episode on actor 1: {sent:?}");
     }
 }

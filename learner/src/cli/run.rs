@@ -51,7 +51,7 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
         transport::connect_learner(&tcfg).context("opening the learner's transport endpoint")?;
     tracing::info!(run = %p.run_id, transport = ?tcfg.kind, "learner up");
     let stop = || interrupted.load(Ordering::SeqCst);
-    let mut sched = learner::collect::run_scheduler(&cfg);
+    let mut sched = learner::collect::run_scheduler(&cfg, &dataset);
     let opts = learner::il::IlOptions {
         resume: args.resume,
         exit_after_checkpoint: args.exit_after_checkpoint,
