@@ -40,17 +40,6 @@ enum Command {
     Run(cli::run::RunArgs),
 }
 
-/// Logs to stderr, `RUST_LOG` overriding the default `info`.
-fn init_tracing() {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .init();
-}
-
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let stdout = std::io::stdout();
@@ -58,7 +47,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Checkpoint(cmd) => cli::checkpoint::run(cmd, &mut out),
         Command::Run(args) => {
-            init_tracing();
+            learner::process::init_tracing();
             cli::run::run(args)
         }
     }

@@ -1,5 +1,5 @@
-//! What every process of a run (launch, learner, actors) is told on its command line, and the
-//! transport configuration all of them derive from it identically.
+//! What every process of a run (launch, learner, actors) is told on its command line, the
+//! transport configuration all of them derive from it identically, and their logging set-up.
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -90,4 +90,16 @@ pub fn split_code(name: &str) -> Option<u32> {
         .iter()
         .position(|s| *s == name)
         .map(|i| i as u32)
+}
+
+/// Logs through `tracing` to stderr (colour on a terminal), `RUST_LOG` overriding the default
+/// `info`; every process of a run calls it once at start.
+pub fn init_tracing() {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .init();
 }

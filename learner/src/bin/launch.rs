@@ -56,13 +56,7 @@ struct Args {
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .init();
+    learner::process::init_tracing();
     match run(Args::parse()) {
         Ok(code) => code,
         Err(e) => {
@@ -328,9 +322,9 @@ impl Supervisor {
         Ok(code)
     }
 
-    /// Gives actors time to take the learner's shutdown, then terminates and reaps them.
-    fn stop_all(&mut self) {
-        let deadline = Instant::now() + Duration::from_secs(10);
+    /// Waits up to `within` for every child to exit.
+    fn wait_children(&mut self, within: Duration) {
+        let deadline = Instant::now() + within;
         while Instant::now() < deadline
             && self
                 .children
@@ -339,20 +333,17 @@ impl Supervisor {
         {
             std::thread::sleep(Duration::from_millis(50));
         }
+    }
+
+    /// Gives actors time to take the learner's shutdown, then terminates and reaps them.
+    fn stop_all(&mut self) {
+        self.wait_children(Duration::from_secs(10));
         for c in &mut self.children {
             if matches!(c.try_wait(), Ok(None)) {
                 let _ = kill(Pid::from_raw(c.id() as i32), Signal::SIGTERM);
             }
         }
-        let deadline = Instant::now() + Duration::from_secs(3);
-        while Instant::now() < deadline
-            && self
-                .children
-                .iter_mut()
-                .any(|c| matches!(c.try_wait(), Ok(None)))
-        {
-            std::thread::sleep(Duration::from_millis(50));
-        }
+        self.wait_children(Duration::from_secs(3));
         for c in &mut self.children {
             let _ = c.kill();
             let _ = c.wait();
