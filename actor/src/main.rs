@@ -218,13 +218,14 @@ impl Actor {
         queue.push_back(task);
     }
 
-    /// The newest snapshot, waiting (up to 30 s) until its version is at least `wanted`.
+    /// The newest snapshot and its version, waiting (up to 30 s) until that version is at
+    /// least `wanted`.
     fn policy_at_least(
         &mut self,
         ep: &mut dyn ActorEndpoint,
         wanted: u64,
         vocab: usize,
-    ) -> Result<&learner::Policy, String> {
+    ) -> Result<(u64, &learner::Policy), String> {
         let deadline = Instant::now() + Duration::from_secs(30);
         loop {
             if let Some(snap) = ep
@@ -238,7 +239,8 @@ impl Actor {
                 self.policy = Some((snap.header.version, p));
             }
             if self.policy.as_ref().is_some_and(|(v, _)| *v >= wanted) {
-                return Ok(&self.policy.as_ref().expect("just checked").1);
+                let (v, p) = self.policy.as_ref().expect("just checked");
+                return Ok((*v, p));
             }
             if Instant::now() > deadline {
                 return Err(format!(
@@ -341,9 +343,8 @@ impl Actor {
             PolicyKind::Random => Box::new(RandomDriver::new(task.seed, max_chunk)),
             PolicyKind::LearnerSnapshot => {
                 let vocab = split.dataset.instruction_vocab.len();
-                self.policy_at_least(ep, task.policy_version, vocab)?;
-                let (v, policy) = self.policy.as_ref().expect("loaded just above");
-                acting_version = *v;
+                let (v, policy) = self.policy_at_least(ep, task.policy_version, vocab)?;
+                acting_version = v;
                 let instruction = episode.instruction.unpadded_tokens();
                 let decoder = policy
                     .start_episode(&instruction)

@@ -123,7 +123,8 @@ pub struct IlOutcome {
     pub version: u64,
 }
 
-/// Publishes `policy` as `version` and runs the validation episodes greedily through the actors.
+/// Publishes `policy` as `version` and runs the validation episodes greedily through the actors,
+/// numbering their tasks from `*next_task` (advanced past them).
 #[allow(clippy::too_many_arguments)]
 pub fn validate(
     endpoint: &mut dyn LearnerEndpoint,
@@ -134,7 +135,7 @@ pub fn validate(
     episodes: usize,
     policy: &Policy,
     version: u64,
-    first_task_id: u64,
+    next_task: &mut u64,
     run_dir: &Path,
     stop: &dyn Fn() -> bool,
 ) -> Result<CollectSummary> {
@@ -150,8 +151,9 @@ pub fn validate(
         PolicyKind::LearnerSnapshot,
         version,
         TaskAssignment::FLAG_EVAL | TaskAssignment::FLAG_GREEDY,
-        first_task_id,
+        *next_task,
     )?;
+    *next_task += tasks.len() as u64;
     let (_, summary) = run_tasks(
         endpoint,
         sched,
@@ -346,33 +348,9 @@ pub fn run_il(
     let mut last_val = CollectSummary::default();
     let t_train = Instant::now();
     let (mut tok_window, mut t_window) = (0usize, Instant::now());
-    // A run resumed after its last step only re-validates the final policy.
-    let steps = if first_step >= il.steps && il.steps > 0 {
-        il.steps - 1..il.steps
-    } else {
-        first_step..il.steps
-    };
-    let revalidate_only = first_step >= il.steps && il.steps > 0;
-    for step in steps {
+    for step in first_step..il.steps {
         if stop() {
             anyhow::bail!("interrupted at IL step {step}");
-        }
-        if revalidate_only {
-            version += 1;
-            last_val = validate(
-                endpoint,
-                sched,
-                cfg,
-                dataset,
-                &il.val_split,
-                il.val_episodes,
-                &policy,
-                version,
-                next_task,
-                run_dir,
-                stop,
-            )?;
-            break;
         }
         let mut rng = step_rng(cfg.run.seed, step);
         let batch: Vec<&Demo> = (0..il.batch_episodes)
@@ -385,7 +363,7 @@ pub fn run_il(
                 let base = frames.len();
                 frames.extend(d.frames.iter().map(|f| f.as_slice()));
                 for mut s in episode_sequences(&pcfg, &d.instruction, &d.turns) {
-                    offset_frames(&mut s, base);
+                    s.shift_frames(base);
                     seqs.push(s);
                 }
             }
@@ -419,8 +397,7 @@ pub fn run_il(
         if (step + 1) % il.val_every == 0 || last {
             version += 1;
             pb.suspend(|| -> Result<()> {
-                last_val = validate(endpoint, sched, cfg, dataset, &il.val_split, il.val_episodes, &policy, version, next_task, run_dir, stop)?;
-                next_task += il.val_episodes as u64 + 1;
+                last_val = validate(endpoint, sched, cfg, dataset, &il.val_split, il.val_episodes, &policy, version, &mut next_task, run_dir, stop)?;
                 println!(
                     "IL step {}: val ({}, greedy) SR {:.3} OSR {:.3} SPL {:.3} nDTW {:.3} NE {:.2} ({} episodes, {:.1} s)",
                     step + 1,
@@ -461,6 +438,23 @@ pub fn run_il(
             }
         }
     }
+    if first_step >= il.steps && il.steps > 0 {
+        // Resumed after its last step: only the final policy's validation is left to do.
+        version += 1;
+        last_val = validate(
+            endpoint,
+            sched,
+            cfg,
+            dataset,
+            &il.val_split,
+            il.val_episodes,
+            &policy,
+            version,
+            &mut next_task,
+            run_dir,
+            stop,
+        )?;
+    }
     pb.finish_and_clear();
     println!(
         "IL: {} steps in {:.1} s",
@@ -473,15 +467,6 @@ pub fn run_il(
         random,
         version,
     })
-}
-
-/// Shifts a sequence's frame indices by `base` (its episode's frames start there in the batch).
-fn offset_frames(s: &mut Sequence, base: usize) {
-    for item in &mut s.items {
-        if let crate::policy::SeqItem::Frame(f) = item {
-            *f += base;
-        }
-    }
 }
 
 /// Fraction of target positions whose argmax is the target.

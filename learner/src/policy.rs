@@ -324,6 +324,16 @@ impl Sequence {
         }
     }
 
+    /// Shifts the frame indices by `base`: the sequence's episode's frames start there in a
+    /// batch's frame list.
+    pub fn shift_frames(&mut self, base: usize) {
+        for item in &mut self.items {
+            if let SeqItem::Frame(f) = item {
+                *f += base;
+            }
+        }
+    }
+
     /// Positions this sequence takes with instruction length `l` and `k` tokens per frame.
     pub fn len_with(&self, l: usize, k: usize) -> usize {
         l + self

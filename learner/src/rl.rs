@@ -264,11 +264,10 @@ pub fn run_rl(
         rl.val_episodes,
         &policy,
         version,
-        src.next_task,
+        &mut src.next_task,
         run_dir,
         stop,
     )?;
-    src.next_task += rl.val_episodes as u64 + 1;
     val_curve.push((0.0, first_val.sr));
     println!(
         "RL start: val ({}, greedy) SR {:.3} SPL {:.3}",
@@ -340,14 +339,7 @@ pub fn run_rl(
 
         // Rewards and group-relative advantages.
         let t_upd = Instant::now();
-        let rewards: Vec<f64> = groups
-            .iter()
-            .flat_map(|grp| {
-                grp.members
-                    .iter()
-                    .map(|m| g.reward.reward(&outcome_of(&m.rec)).total)
-            })
-            .collect();
+        let rewards: Vec<f64> = groups.iter().flat_map(|grp| grp.rewards(g)).collect();
         let advantages = batch_advantages(&rewards, g.group_size, g.advantage_norm)?;
         let mut items = Vec::new();
         let (mut dropped, mut lag) = (0, 0u64);
@@ -403,14 +395,11 @@ pub fn run_rl(
             .collect();
         let n = recs.len().max(1) as f64;
         let mean = rewards.iter().sum::<f64>() / rewards.len().max(1) as f64;
-        let std = (rewards.iter().map(|r| (r - mean).powi(2)).sum::<f64>()
-            / rewards.len().max(1) as f64)
-            .sqrt();
         let line = IterationLog {
             iteration: it,
             policy_version: version,
             reward_mean: mean,
-            reward_std: std,
+            reward_std: crate::grpo::population_std(&rewards),
             success_rate: recs.iter().filter(|r| r.success).count() as f64 / n,
             mean_steps: recs.iter().map(|r| r.steps as f64).sum::<f64>() / n,
             early_stop_rate: recs.iter().filter(|r| r.status == "early_stopped").count() as f64 / n,
@@ -453,9 +442,8 @@ pub fn run_rl(
             seconds_rollout,
             seconds_update
         );
-        if (it % rl.val_every == 0 || it == rl.iterations)
-            && let Some(grp) = groups.first()
-        {
+        let validating = it % rl.val_every == 0 || it == rl.iterations;
+        if validating && let Some(grp) = groups.first() {
             let ep = &train.episodes[grp.prompt];
             let paths: Vec<Vec<glam::Vec3>> = grp
                 .members
@@ -467,7 +455,7 @@ pub fn run_rl(
                 tracing::warn!("drawing {}: {e:#}", path.display());
             }
         }
-        if it % rl.val_every == 0 || it == rl.iterations {
+        if validating {
             debug_assert!(inflight.is_empty(), "no batch runs across a validation");
             collector.flush()?;
             version += 1;
@@ -480,11 +468,10 @@ pub fn run_rl(
                 rl.val_episodes,
                 &policy,
                 version,
-                src.next_task,
+                &mut src.next_task,
                 run_dir,
                 stop,
             )?;
-            src.next_task += rl.val_episodes as u64 + 1;
             val_curve.push((it as f64, last_val.sr));
             println!(
                 "RL it {it:>3}: val ({}, greedy) SR {:.3} OSR {:.3} SPL {:.3} nDTW {:.3} NE {:.2}",

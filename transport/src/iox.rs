@@ -703,12 +703,12 @@ impl ActorEndpoint for IoxActor {
 
     fn recv_task(&mut self, timeout: Duration) -> Result<Option<TaskAssignment>, TransportError> {
         let deadline = Instant::now() + timeout;
-        let spin_until = (Instant::now() + self.spin_wait).min(deadline);
-        while Instant::now() < spin_until {
-            if let Some(t) = self.try_recv_task()? {
-                return Ok(Some(t));
-            }
-            std::hint::spin_loop();
+        let mut got = None;
+        if spin(self.spin_wait, deadline, || {
+            got = self.try_recv_task()?;
+            Ok(got.is_some())
+        })? {
+            return Ok(got);
         }
         loop {
             if let Some(t) = self.try_recv_task()? {

@@ -31,6 +31,16 @@ pub(super) struct Group {
     pub members: Vec<Member>,
 }
 
+impl Group {
+    /// Each member's reward under `g.reward`, in rollout order.
+    pub fn rewards(&self, g: &GrpoConfig) -> Vec<f64> {
+        self.members
+            .iter()
+            .map(|m| g.reward.reward(&outcome_of(&m.rec)).total)
+            .collect()
+    }
+}
+
 /// What a batch needs from its surroundings to make tasks.
 pub(super) struct TaskSource<'a> {
     /// One task template per train episode (budget, episode reference).
@@ -206,12 +216,7 @@ impl BatchGen {
             return Ok(Vec::new());
         };
         for grp in round {
-            let rewards: Vec<f64> = grp
-                .members
-                .iter()
-                .map(|m| g.reward.reward(&outcome_of(&m.rec)).total)
-                .collect();
-            match filter.offer(&rewards)? {
+            match filter.offer(&grp.rewards(g))? {
                 DapoVerdict::Keep => self.kept.push(grp),
                 DapoVerdict::ZeroVariance | DapoVerdict::Surplus => {}
             }

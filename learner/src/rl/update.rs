@@ -12,7 +12,7 @@ use rand_pcg::Pcg64Mcg;
 
 use super::RolloutTurn;
 use crate::grpo::{GrpoConfig, LossBatch, clip_global_norm, per_token_tensor, policy_loss};
-use crate::policy::{Paradigm, Policy, PolicyConfig, SeqItem, Sequence, episode_sequences};
+use crate::policy::{Paradigm, Policy, PolicyConfig, Sequence, episode_sequences};
 
 /// One trajectory ready for the loss: its sequences (frame indices into `frames`), and per
 /// sequence its behaviour log-probs and loss weights (0 for forced tokens), one per action
@@ -116,11 +116,7 @@ pub(super) fn update(
                 frames.extend(it.frames.iter().map(|f| f.as_slice()));
                 for s in &it.seqs {
                     let mut s = s.clone();
-                    for item in &mut s.items {
-                        if let SeqItem::Frame(f) = item {
-                            *f += base;
-                        }
-                    }
+                    s.shift_frames(base);
                     seqs.push(s);
                     adv.push(it.advantage);
                 }
