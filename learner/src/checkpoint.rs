@@ -101,6 +101,12 @@ pub struct RunState {
     /// Layout version of the shared-memory schema the run used.
     #[serde(default)]
     pub schema_version: u32,
+    /// Last policy version published to the actors (RL resumes numbering after it).
+    #[serde(default)]
+    pub policy_version: u64,
+    /// The next free task id of the stage (RL resumes numbering from it).
+    #[serde(default)]
+    pub next_task: u64,
     /// Free-form metrics; non-finite values are stored as `null` and read back as NaN.
     #[serde(default, with = "metrics_serde")]
     pub metrics: BTreeMap<String, f64>,
@@ -623,6 +629,27 @@ impl Checkpoint {
         };
         let (policy, optimizer, meta) = Self::load(&dir, device)?;
         Ok(Some((dir, policy, optimizer, meta)))
+    }
+
+    /// The newest readable checkpoint of `stage` in the run (by step, then iteration), if any.
+    /// A resume picks its stage's own: an RL checkpoint is newer than the IL ones it started
+    /// from, yet IL resumes from the last IL one.
+    pub fn latest_of_stage(run_dir: &Path, stage: Stage) -> Result<Option<PathBuf>> {
+        if !Self::checkpoints_dir(run_dir).is_dir() {
+            return Ok(None);
+        }
+        let newest = Self::list(run_dir)?
+            .into_iter()
+            .filter_map(|e| match e.meta {
+                Ok(m) if m.run.stage == stage => Some(((m.run.step, m.run.iteration), e.path)),
+                Ok(_) => None,
+                Err(why) => {
+                    tracing::warn!("skipping checkpoint {}: {why}", e.path.display());
+                    None
+                }
+            })
+            .max_by(|a, b| a.0.cmp(&b.0));
+        Ok(newest.map(|(_, p)| p))
     }
 
     /// The checkpoint `latest` points at, if any (`run_dir` as in [`Self::checkpoints_dir`]).

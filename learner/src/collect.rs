@@ -7,7 +7,7 @@ use std::io::Write;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use shm_schema::{EpisodeEnd, EpisodeRef, EpisodeStatus, PolicyKind, SceneId, TaskAssignment};
 use simcore::datagen::{DatasetConfig, split_files};
 use simcore::dataset::EpisodeDataset;
@@ -88,23 +88,29 @@ impl EpisodeRecord {
 }
 
 /// Means of the recorded episodes that did not fail with an error.
-#[derive(Clone, Debug, Default, Serialize)]
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct CollectSummary {
     /// Episodes finished.
     pub episodes: usize,
     /// Episodes that ended in an error (missing scene, bad task...).
     pub errors: usize,
     /// Mean NE over finite values.
+    #[serde(deserialize_with = "f64_or_nan")]
     pub ne: f64,
     /// Oracle success rate.
+    #[serde(deserialize_with = "f64_or_nan")]
     pub osr: f64,
     /// Success rate.
+    #[serde(deserialize_with = "f64_or_nan")]
     pub sr: f64,
     /// Mean SPL.
+    #[serde(deserialize_with = "f64_or_nan")]
     pub spl: f64,
     /// Mean nDTW.
+    #[serde(deserialize_with = "f64_or_nan")]
     pub ndtw: f64,
     /// Early-stop rate.
+    #[serde(deserialize_with = "f64_or_nan")]
     pub early_stop_rate: f64,
     /// Tasks re-issued after an actor restart or timeout.
     pub reissued: u64,
@@ -113,11 +119,18 @@ pub struct CollectSummary {
     /// Turn records received.
     pub turn_records: u64,
     /// Wall time of the stage in seconds.
+    #[serde(deserialize_with = "f64_or_nan")]
     pub seconds: f64,
     /// Primitive environment steps taken by all episodes.
     pub env_steps: u64,
     /// Environment steps per wall-clock second (rendering, motion, policy, transport).
+    #[serde(deserialize_with = "f64_or_nan")]
     pub env_steps_per_s: f64,
+}
+
+/// An `f64` that JSON wrote as `null` (serde_json's spelling of NaN) reads back as NaN.
+fn f64_or_nan<'de, D: serde::Deserializer<'de>>(d: D) -> std::result::Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
 impl CollectSummary {

@@ -175,15 +175,27 @@ pub fn shape_hash(policy: &Policy) -> u64 {
     u64::from_str_radix(&hex[..16.min(hex.len())], 16).unwrap_or(0)
 }
 
-/// How the IL stage starts.
+/// How the training stages start, for IL and RL alike.
 #[derive(Clone, Debug, Default)]
-pub struct IlOptions {
-    /// Continue from the run directory's latest IL checkpoint (weights, AdamW state, step).
-    /// Batches are drawn from a per-step RNG, so the resumed run takes exactly the steps the
-    /// uninterrupted one would have.
+pub struct StageOptions {
+    /// Continue from the run directory's newest checkpoint of each stage (weights, AdamW
+    /// state, step or iteration). IL batches come from a per-step RNG and RL batches and
+    /// updates from per-iteration ones, so the resumed run does exactly what the uninterrupted
+    /// one would have.
     pub resume: bool,
-    /// Testing hook: exit the process (code 137) right after the checkpoint of this step.
-    pub exit_after_checkpoint: Option<u64>,
+    /// Testing hook: exit the process (code 137) right after the checkpoint of this IL step
+    /// or RL iteration.
+    pub exit_after_checkpoint: Option<(Stage, u64)>,
+}
+
+impl StageOptions {
+    /// Carries out the testing hook after the checkpoint of `stage` at `at`.
+    pub fn checkpoint_written(&self, stage: Stage, at: u64) {
+        if self.exit_after_checkpoint == Some((stage, at)) {
+            tracing::error!("testing hook: exiting after the {stage} checkpoint of {at}");
+            std::process::exit(137);
+        }
+    }
 }
 
 /// The RNG that draws IL step `step`'s batch: a function of the run seed and the step only.
@@ -200,7 +212,7 @@ pub fn run_il(
     il: &IlSection,
     dataset: &DatasetConfig,
     run_dir: &Path,
-    opts: &IlOptions,
+    opts: &StageOptions,
     stop: &dyn Fn() -> bool,
 ) -> Result<IlOutcome> {
     let (ep_path, _) = split_files(&dataset.out_dir, "train");
@@ -308,10 +320,14 @@ pub fn run_il(
     let mut first_step = 0;
     let mut version = 0u64;
     if opts.resume {
-        match Checkpoint::load_latest(run_dir, &device)
-            .with_context(|| format!("resuming from {}", run_dir.display()))?
-        {
-            Some((dir, p, state, meta)) if meta.run.stage == Stage::Il => {
+        let newest = Checkpoint::latest_of_stage(run_dir, Stage::Il)
+            .with_context(|| format!("resuming from {}", run_dir.display()))?;
+        let loaded = newest
+            .map(|dir| Checkpoint::load(&dir, &device).map(|(p, st, m)| (dir, p, st, m)))
+            .transpose()
+            .with_context(|| format!("resuming from {}", run_dir.display()))?;
+        match loaded {
+            Some((dir, p, state, meta)) => {
                 policy = p;
                 optim = state
                     .with_context(|| format!("{}: no optimiser state to resume", dir.display()))?
@@ -328,11 +344,6 @@ pub fn run_il(
                     checkpoint: dir.display().to_string(),
                 })?;
             }
-            Some((dir, _, _, meta)) => anyhow::bail!(
-                "{}: the latest checkpoint is of stage {:?}, not IL; only IL resumes",
-                dir.display(),
-                meta.run.stage
-            ),
             None => println!(
                 "IL: nothing to resume in {}, starting at step 0",
                 run_dir.display()
@@ -425,17 +436,13 @@ pub fn run_il(
                 // Batches come from `step_rng(seed, step)`: the seed and next step are the state.
                 rng_state: vec![cfg.run.seed, step + 1],
                 schema_version: shm_schema::LAYOUT_VERSION,
+                policy_version: version,
+                next_task,
                 metrics: last_val.as_metrics(),
             };
             Checkpoint::save_step(run_dir, &policy, Some(&optim), &state)
                 .context("saving a checkpoint")?;
-            if opts.exit_after_checkpoint == Some(step + 1) {
-                tracing::error!(
-                    "testing hook: exiting after the checkpoint of step {}",
-                    step + 1
-                );
-                std::process::exit(137);
-            }
+            opts.checkpoint_written(Stage::Il, step + 1);
         }
     }
     if first_step >= il.steps && il.steps > 0 {

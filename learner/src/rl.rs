@@ -9,6 +9,7 @@
 //! curves go to PNG.
 
 mod batch;
+mod resume;
 mod update;
 
 use std::collections::{BTreeMap, VecDeque};
@@ -18,7 +19,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use burn::optim::AdamWConfig;
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
 use serde::{Deserialize, Serialize};
 use shm_schema::{PolicyKind, TaskAssignment};
@@ -30,7 +31,7 @@ use crate::checkpoint::{Checkpoint, RunState, Stage};
 use crate::collect::{CollectSummary, Collector, EpisodeRecord, episode_tasks};
 use crate::config::RunConfig;
 use crate::grpo::{GrpoConfig, batch_advantages};
-use crate::il::{shape_hash, validate};
+use crate::il::{StageOptions, shape_hash, validate};
 use crate::plots::{Curve, save_panels};
 use crate::policy::Policy;
 use crate::reward::EpisodeOutcome;
@@ -184,8 +185,15 @@ fn outcome_of(r: &EpisodeRecord) -> EpisodeOutcome {
     }
 }
 
+/// The RNG that shuffles iteration `it`'s mini-batches: a function of the run seed and the
+/// iteration only, so a resumed run shuffles as the uninterrupted one did.
+fn update_rng(seed: u64, it: u64) -> Pcg64Mcg {
+    Pcg64Mcg::seed_from_u64((seed ^ 0x2222).wrapping_add(it.wrapping_mul(0x9e37_79b9_7f4a_7c15)))
+}
+
 /// Runs GRPO starting from `policy` (on the autodiff device); `version` is the last published
-/// policy version.
+/// policy version. With `opts.resume` it continues from the run's newest RL checkpoint
+/// (`policy` stays the reference of the KL term).
 ///
 /// With `staleness` k > 0 the batches of up to k later iterations are generated while this
 /// one trains (never across a validation, which needs the actors to itself): their tasks ask
@@ -201,6 +209,7 @@ pub fn run_rl(
     mut policy: Policy,
     mut version: u64,
     run_dir: &Path,
+    opts: &StageOptions,
     stop: &dyn Fn() -> bool,
 ) -> Result<RlOutcome> {
     let g = &rl.grpo;
@@ -212,7 +221,6 @@ pub fn run_rl(
         n => n.min(train.episodes.len()),
     };
     let mut optim = AdamWConfig::new().init();
-    let mut rng = Pcg64Mcg::seed_from_u64(cfg.run.seed ^ 0x2222);
     // The frozen start (IL) policy, for the optional k3 KL term; inference only.
     let reference = if g.kl_coef > 0.0 {
         Some(Policy::from_bytes(
@@ -223,15 +231,45 @@ pub fn run_rl(
     } else {
         None
     };
+    let resumed = if opts.resume {
+        resume::load(run_dir, &pcfg, &cfg.run.device.device().autodiff())?
+    } else {
+        None
+    };
+    let (log_path, tlog_path, val_path) = (
+        run_dir.join("rl_log.jsonl"),
+        run_dir.join("rl_trajectories.jsonl"),
+        run_dir.join("rl_val.jsonl"),
+    );
+    if opts.resume {
+        // Cut the logs back to the checkpoint (to nothing without one): the interrupted run
+        // may have gone on past it.
+        let (done, next_task) = resumed
+            .as_ref()
+            .map_or((0, FIRST_TASK), |r| (r.iteration, r.next_task));
+        let has_val = resumed.is_some();
+        use resume::{field_u64, keep_lines};
+        keep_lines(&log_path, |v| field_u64(v, "iteration") <= done)?;
+        keep_lines(&tlog_path, |v| field_u64(v, "iteration") <= done)?;
+        keep_lines(&val_path, |v| has_val && field_u64(v, "iteration") <= done)?;
+        keep_lines(&run_dir.join(EPISODES_LOG), |v| {
+            field_u64(v, "task_id") < next_task
+        })?;
+    }
+    let mut val_log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&val_path)
+        .context("opening rl_val.jsonl")?;
     let mut log = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
-        .open(run_dir.join("rl_log.jsonl"))
+        .open(&log_path)
         .context("opening rl_log.jsonl")?;
     let mut tlog = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
-        .open(run_dir.join("rl_trajectories.jsonl"))
+        .open(&tlog_path)
         .context("opening rl_trajectories.jsonl")?;
     // Task templates of every training episode (budgets, ids), built once.
     let (templates, template_ids) = episode_tasks(
@@ -248,37 +286,79 @@ pub fn run_rl(
     let mut src = TaskSource {
         templates: &templates,
         ids: &template_ids,
-        next_task: 10_000_000,
+        next_task: FIRST_TASK,
         version,
         temperature: rl.temperature,
     };
     let mut curves: Vec<(f64, f64, f64, f64)> = Vec::new();
     let mut val_curve: Vec<(f64, f64)> = Vec::new();
-    version += 1;
-    let first_val = validate(
-        endpoint,
-        sched,
-        cfg,
-        dataset,
-        &rl.val_split,
-        rl.val_episodes,
-        &policy,
-        version,
-        &mut src.next_task,
-        run_dir,
-        stop,
-    )?;
-    val_curve.push((0.0, first_val.sr));
-    println!(
-        "RL start: val ({}, greedy) SR {:.3} SPL {:.3}",
-        rl.val_split, first_val.sr, first_val.spl
-    );
-    let mut last_val = first_val.clone();
-    let mut collector = Collector::new(cfg, run_dir, "rl_episodes.jsonl")?;
+    let (first_val, mut last_val, done, mut optimizer_steps);
+    if let Some(r) = resumed {
+        // Continue after the checkpoint's iteration; the curves so far come from the logs.
+        println!(
+            "RL resumed from {} (iteration {} of {})",
+            r.dir.display(),
+            r.iteration,
+            rl.iterations
+        );
+        policy = r.policy;
+        optim = r.optimizer.apply(optim);
+        (version, src.next_task, done, optimizer_steps) =
+            (r.version, r.next_task, r.iteration, r.optimizer_steps);
+        let vals: Vec<resume::ValLine> = resume::read_lines(&val_path)?;
+        let (Some(a), Some(b)) = (vals.first(), vals.last()) else {
+            anyhow::bail!("{}: no validation to resume from", val_path.display());
+        };
+        (first_val, last_val) = (a.summary.clone(), b.summary.clone());
+        val_curve.extend(vals.iter().map(|v| (v.iteration as f64, v.summary.sr)));
+        let lines: Vec<serde_json::Value> = resume::read_lines(&log_path)?;
+        let num = |v: &serde_json::Value, k: &str| v.get(k).and_then(|x| x.as_f64());
+        for v in &lines {
+            if let (Some(it), Some(r), Some(st), Some(es)) = (
+                num(v, "iteration"),
+                num(v, "reward_mean"),
+                num(v, "mean_steps"),
+                num(v, "early_stop_rate"),
+            ) {
+                curves.push((it, r, st, es));
+            }
+        }
+    } else {
+        version += 1;
+        first_val = validate(
+            endpoint,
+            sched,
+            cfg,
+            dataset,
+            &rl.val_split,
+            rl.val_episodes,
+            &policy,
+            version,
+            &mut src.next_task,
+            run_dir,
+            stop,
+        )?;
+        write_line(
+            &mut val_log,
+            &resume::ValLine {
+                iteration: 0,
+                policy_version: version,
+                summary: first_val.clone(),
+            },
+        )?;
+        val_curve.push((0.0, first_val.sr));
+        println!(
+            "RL start: val ({}, greedy) SR {:.3} SPL {:.3}",
+            rl.val_split, first_val.sr, first_val.spl
+        );
+        last_val = first_val.clone();
+        (done, optimizer_steps) = (0, 0);
+    }
+    let mut collector = Collector::new(cfg, run_dir, EPISODES_LOG)?;
     let mut buffers: BTreeMap<u64, Rollout> = BTreeMap::new();
     let mut inflight: VecDeque<BatchGen> = VecDeque::new();
-    let mut started = 0u64;
-    for it in 1..=rl.iterations {
+    let mut started = done;
+    for it in done + 1..=rl.iterations {
         if stop() {
             anyhow::bail!("interrupted at RL iteration {it}");
         }
@@ -359,8 +439,7 @@ pub fn run_rl(
                     success: m.rec.success,
                     early_stopped: m.rec.status == "early_stopped",
                 };
-                serde_json::to_writer(&mut tlog, &line)?;
-                tlog.write_all(b"\n")?;
+                write_line(&mut tlog, &line)?;
                 let roll = &m.roll;
                 let complete = !roll.turns.is_empty()
                     && roll.turns.keys().copied().eq(0..roll.turns.len() as u32)
@@ -385,9 +464,10 @@ pub fn run_rl(
             g,
             rl.temperature,
             reference.as_ref(),
-            &mut rng,
+            &mut update_rng(cfg.run.seed, it),
         )?;
         policy = new_policy;
+        optimizer_steps += st.steps as u64;
         let seconds_update = t_upd.elapsed().as_secs_f64();
         let recs: Vec<&EpisodeRecord> = groups
             .iter()
@@ -422,8 +502,7 @@ pub fn run_rl(
             seconds_update,
             seconds_publish,
         };
-        serde_json::to_writer(&mut log, &line)?;
-        log.write_all(b"\n")?;
+        write_line(&mut log, &line)?;
         curves.push((
             it as f64,
             line.reward_mean,
@@ -472,18 +551,30 @@ pub fn run_rl(
                 run_dir,
                 stop,
             )?;
+            write_line(
+                &mut val_log,
+                &resume::ValLine {
+                    iteration: it,
+                    policy_version: version,
+                    summary: last_val.clone(),
+                },
+            )?;
             val_curve.push((it as f64, last_val.sr));
             println!(
                 "RL it {it:>3}: val ({}, greedy) SR {:.3} OSR {:.3} SPL {:.3} nDTW {:.3} NE {:.2}",
                 rl.val_split, last_val.sr, last_val.osr, last_val.spl, last_val.ndtw, last_val.ne
             );
+            // No batch is in flight here: the checkpoint is all a resume needs.
             let state = RunState {
-                step: it,
+                step: optimizer_steps,
                 epoch: 0,
                 iteration: it,
                 stage: Stage::Rl,
-                rng_state: vec![rng.random()],
+                // Batches come from (seed, iteration) RNGs, updates from `update_rng`.
+                rng_state: vec![cfg.run.seed, it + 1],
                 schema_version: shm_schema::LAYOUT_VERSION,
+                policy_version: version,
+                next_task: src.next_task,
                 metrics: last_val.as_metrics(),
             };
             Checkpoint::save(
@@ -493,6 +584,7 @@ pub fn run_rl(
                 &state,
             )
             .context("saving an RL checkpoint")?;
+            opts.checkpoint_written(Stage::Rl, it);
         }
         let panels = [
             Curve {
@@ -520,6 +612,19 @@ pub fn run_rl(
         last_val,
         first_val,
     })
+}
+
+/// The stage's first task id (IL's start at 1,000,000, so the two never share one).
+const FIRST_TASK: u64 = 10_000_000;
+
+/// The per-episode log of RL batches.
+const EPISODES_LOG: &str = "rl_episodes.jsonl";
+
+/// Appends `value` to a JSONL log.
+fn write_line(log: &mut std::fs::File, value: &impl Serialize) -> Result<()> {
+    serde_json::to_writer(&mut *log, value)?;
+    log.write_all(b"\n")?;
+    Ok(())
 }
 
 /// Hands a batch's new tasks to the collector.

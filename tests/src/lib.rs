@@ -131,6 +131,19 @@ impl Sandbox {
         c
     }
 
+    /// `launch --resume` of the sandbox's run directory, with its iceoryx2 isolation.
+    pub fn resume(&self) -> Command {
+        let mut c = Command::new(bin_dir().join("launch"));
+        c.current_dir(self.dir.path())
+            .arg("--resume")
+            .arg(self.path("run"))
+            .arg("--iox-prefix")
+            .arg(&self.iox_prefix)
+            .arg("--iox-root")
+            .arg(format!("{}/", self.iox_root().display()));
+        c
+    }
+
     /// The run's `episodes.jsonl`, parsed.
     pub fn episodes(&self) -> Vec<serde_json::Value> {
         let text = std::fs::read_to_string(self.path("run/episodes.jsonl")).unwrap_or_default();
@@ -170,3 +183,37 @@ n_layers = 1
 d_ff = 96
 encoder_channels = [8, 8, 8, 8]
 ";
+
+/// Asserts, through `learner checkpoint diff`, that two checkpoints hold the same weights
+/// tensor by tensor (their files' bytes may differ: safetensors writes its header map in hash
+/// order).
+pub fn assert_same_weights(a: &Path, b: &Path) {
+    let diff = Command::new(bin_dir().join("learner"))
+        .args(["checkpoint", "diff"])
+        .arg(a)
+        .arg(b)
+        .output()
+        .unwrap();
+    assert!(diff.status.success(), "{}", text(&diff));
+    let report = String::from_utf8_lossy(&diff.stdout).into_owned();
+    let rows: Vec<&str> = report
+        .lines()
+        .skip_while(|l| !l.starts_with("tensors:"))
+        .skip(2)
+        .take_while(|l| l.starts_with("  "))
+        .collect();
+    assert!(rows.len() > 10, "{report}");
+    for row in rows {
+        let max_diff: f64 = row.split_whitespace().nth(2).unwrap().parse().unwrap();
+        assert_eq!(max_diff, 0.0, "weights differ: {row}\n{report}");
+    }
+}
+
+/// The lines of a JSONL file in the sandbox, parsed.
+pub fn jsonl(path: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(path)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}

@@ -108,16 +108,7 @@ random_baseline = false
     );
     assert!(cut.path("run/checkpoints/step_000020/meta.json").exists());
     assert!(!cut.path("run/checkpoints/step_000040").exists());
-    let out = std::process::Command::new(bin_dir().join("launch"))
-        .current_dir(cut.dir.path())
-        .arg("--resume")
-        .arg(cut.path("run"))
-        .arg("--iox-prefix")
-        .arg(&cut.iox_prefix)
-        .arg("--iox-root")
-        .arg(format!("{}/", cut.iox_root().display()))
-        .output()
-        .unwrap();
+    let out = cut.resume().output().unwrap();
     assert!(out.status.success(), "{}", text(&out));
     assert!(
         String::from_utf8_lossy(&out.stdout).contains("IL resumed from"),
@@ -133,27 +124,9 @@ random_baseline = false
         a, b,
         "training after the resume must repeat the uninterrupted run"
     );
-    let diff = std::process::Command::new(bin_dir().join("learner"))
-        .args(["checkpoint", "diff"])
-        .arg(whole.path("run/checkpoints/step_000040"))
-        .arg(cut.path("run/checkpoints/step_000040"))
-        .output()
-        .unwrap();
-    assert!(diff.status.success(), "{}", text(&diff));
-    let report = String::from_utf8_lossy(&diff.stdout).into_owned();
-    let rows: Vec<&str> = report
-        .lines()
-        .skip_while(|l| !l.starts_with("tensors:"))
-        .skip(2)
-        .take_while(|l| l.starts_with("  "))
-        .collect();
-    assert!(rows.len() > 10, "{report}");
-    for row in rows {
-        let max_diff: f64 = row.split_whitespace().nth(2).unwrap().parse().unwrap();
-        assert_eq!(
-            max_diff, 0.0,
-            "weights differ after the resume: {row}\n{report}"
-        );
-    }
+    e2e_tests::assert_same_weights(
+        &whole.path("run/checkpoints/step_000040"),
+        &cut.path("run/checkpoints/step_000040"),
+    );
     assert!(cut.stale_shm().is_empty(), "{:?}", cut.stale_shm());
 }

@@ -4,6 +4,8 @@
 //! training curves must be drawn, and the training reward must rise clearly (the run draws its
 //! prompts from a pool of 16, `rl.train_episodes`). A second run exercises staleness 1 (batches
 //! generated while the previous one trains), the DAPO filter and the KL term to the IL policy.
+//! A third kills the learner after an RL checkpoint and resumes it: the rest of the run must
+//! repeat the uninterrupted one exactly.
 
 use std::collections::BTreeMap;
 
@@ -203,4 +205,109 @@ reward = { kind = "path_alignment", w_succ = 10.0, w_ndtw = 5.0 }
         .sum();
     println!("lags {lags:?}, generation rounds {rounds}, groups dropped {dropped}");
     assert!(rounds >= 6);
+}
+
+/// A log line without its wall-clock fields.
+fn untimed(mut v: serde_json::Value) -> serde_json::Value {
+    if let Some(m) = v.as_object_mut() {
+        m.retain(|k, _| !k.starts_with("seconds") && k != "env_steps_per_s");
+        for inner in m.values_mut() {
+            *inner = untimed(inner.take());
+        }
+    }
+    v
+}
+
+#[test]
+fn an_interrupted_rl_run_resumes_to_the_same_weights_and_logs() {
+    let body = format!(
+        "{}{}{}",
+        r#"
+[run]
+name = "rl-resume"
+actors = 2
+
+"#,
+        e2e_tests::TINY_POLICY,
+        r#"
+[il]
+steps = 40
+batch_episodes = 8
+lr = 1e-3
+warmup_steps = 5
+val_every = 40
+val_split = "val_unseen"
+val_episodes = 4
+random_baseline = false
+
+[rl]
+iterations = 6
+val_every = 2
+val_episodes = 6
+
+[rl.grpo]
+lr = 1e-4
+mini_batches = 2
+kl_coef = 0.01
+# The nDTW term gives every group reward variance, so every iteration updates.
+reward = { kind = "path_alignment", w_succ = 10.0, w_ndtw = 5.0 }
+"#
+    );
+    let whole = Sandbox::new("rlwhole");
+    let out = whole.launch(&whole.run_config(&body)).output().unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+
+    // The learner dies right after the iteration-4 checkpoint; the resume runs 5 and 6.
+    let cut = Sandbox::new("rlcut");
+    let out = cut
+        .launch(&cut.run_config(&body))
+        .args(["--learner-exit-after-checkpoint", "rl:4"])
+        .output()
+        .unwrap();
+    assert!(
+        !out.status.success(),
+        "the learner was meant to die\n{}",
+        text(&out)
+    );
+    assert!(cut.path("run/checkpoints/rl_iter_00004/meta.json").exists());
+    assert!(!cut.path("run/checkpoints/rl_iter_00006").exists());
+    let out = cut.resume().output().unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("RL resumed from"), "{}", text(&out));
+
+    // Logs (rewards, advantages, losses, versions, validations) as the uninterrupted run's.
+    for log in ["rl_log.jsonl", "rl_trajectories.jsonl", "rl_val.jsonl"] {
+        let read = |sb: &Sandbox| -> Vec<serde_json::Value> {
+            e2e_tests::jsonl(&sb.path(&format!("run/{log}")))
+                .into_iter()
+                .map(untimed)
+                .collect()
+        };
+        let (a, b) = (read(&whole), read(&cut));
+        assert!(!a.is_empty(), "{log} is empty");
+        assert_eq!(a, b, "{log} differs after the resume");
+    }
+    let iters = e2e_tests::jsonl(&cut.path("run/rl_log.jsonl"));
+    assert_eq!(iters.len(), 6);
+    assert!(
+        iters[4..]
+            .iter()
+            .all(|it| it["optimizer_steps"].as_u64() == Some(2)),
+        "the resumed iterations must update: {iters:?}"
+    );
+    let ids = |sb: &Sandbox| -> Vec<u64> {
+        let mut v: Vec<u64> = e2e_tests::jsonl(&sb.path("run/rl_episodes.jsonl"))
+            .iter()
+            .map(|e| e["task_id"].as_u64().unwrap())
+            .collect();
+        v.sort_unstable();
+        v
+    };
+    assert_eq!(ids(&whole), ids(&cut), "each RL episode logged once");
+    e2e_tests::assert_same_weights(
+        &whole.path("run/checkpoints/rl_iter_00006"),
+        &cut.path("run/checkpoints/rl_iter_00006"),
+    );
+    assert!(cut.stale_shm().is_empty(), "{:?}", cut.stale_shm());
 }

@@ -50,9 +50,10 @@ struct Args {
     /// Testing hook: start the learner announcing this schema layout version.
     #[arg(long, hide = true)]
     learner_layout_version: Option<u32>,
-    /// Testing hook: the learner dies right after writing the IL checkpoint of this step.
+    /// Testing hook: the learner dies right after writing the checkpoint of IL step N (`N`)
+    /// or RL iteration N (`rl:N`).
     #[arg(long, hide = true)]
-    learner_exit_after_checkpoint: Option<u64>,
+    learner_exit_after_checkpoint: Option<String>,
 }
 
 fn main() -> ExitCode {
@@ -196,7 +197,7 @@ fn run(mut args: Args) -> Result<ExitCode> {
         learner_args.push("--resume".into());
     }
     if let Some(step) = args.learner_exit_after_checkpoint {
-        learner_args.extend(["--exit-after-checkpoint".into(), step.to_string()]);
+        learner_args.extend(["--exit-after-checkpoint".into(), step]);
     }
     let mut learner = sup.spawn("learner", &learner_args, "learner", true)?;
     for i in 0..cfg.run.actors {

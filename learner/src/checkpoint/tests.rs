@@ -33,6 +33,8 @@ fn run_state(step: u64) -> RunState {
         stage: Stage::Rl,
         rng_state: vec![0xdead_beef, 42, u64::MAX],
         schema_version: 5,
+        policy_version: 9,
+        next_task: 1234,
         metrics: BTreeMap::from([("loss".to_owned(), 0.25), ("success".to_owned(), 0.5)]),
     }
 }
@@ -126,6 +128,8 @@ fn save_load_gives_identical_log_probs_and_meta() {
             .unwrap()
             .is_none()
     );
+    assert_eq!(meta.run.policy_version, 9);
+    assert_eq!(meta.run.next_task, 1234);
     // Loading on the autodiff device works too.
     let (ad, _, _) = Checkpoint::load(&dir, &device.clone().autodiff()).unwrap();
     assert_eq!(log_probs(&ad.valid(), &frames, &seqs), before);
@@ -400,4 +404,40 @@ fn rfc3339_formats_known_instants() {
     assert_eq!(rfc3339(0), "1970-01-01T00:00:00Z");
     assert_eq!(rfc3339(951_782_400), "2000-02-29T00:00:00Z");
     assert_eq!(rfc3339(1_700_000_000), "2023-11-14T22:13:20Z");
+}
+
+#[test]
+fn each_stage_resumes_from_its_own_newest_checkpoint() {
+    let device = Device::flex();
+    let policy = Policy::new(&tiny_config(), &device).unwrap();
+    let run = tempfile::tempdir().unwrap();
+    let none = Checkpoint::latest_of_stage(run.path(), Stage::Il).unwrap();
+    assert!(none.is_none(), "no checkpoints directory yet");
+    let il = |step| RunState {
+        step,
+        stage: Stage::Il,
+        ..RunState::default()
+    };
+    Checkpoint::save_step(run.path(), &policy, None, &il(20)).unwrap();
+    Checkpoint::save_step(run.path(), &policy, None, &il(10)).unwrap();
+    let rl_dir = |it: u64| run.path().join(format!("checkpoints/rl_iter_{it:05}"));
+    for it in [4, 2] {
+        let state = RunState {
+            step: it,
+            iteration: it,
+            stage: Stage::Rl,
+            ..RunState::default()
+        };
+        Checkpoint::save(&rl_dir(it), &policy, None, &state).unwrap();
+    }
+    // `latest` names the last one written; each stage still finds its newest.
+    assert_eq!(Checkpoint::latest(run.path()).unwrap(), Some(rl_dir(2)));
+    assert_eq!(
+        Checkpoint::latest_of_stage(run.path(), Stage::Il).unwrap(),
+        Some(Checkpoint::step_dir(run.path(), 20))
+    );
+    assert_eq!(
+        Checkpoint::latest_of_stage(run.path(), Stage::Rl).unwrap(),
+        Some(rl_dir(4))
+    );
 }

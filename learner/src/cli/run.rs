@@ -7,6 +7,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
+use learner::checkpoint::Stage;
 use learner::collect::{collect_tasks, run_tasks};
 use learner::config::RunConfig;
 use learner::process::{EXIT_BAD_SETUP, ProcessArgs};
@@ -18,12 +19,25 @@ use simcore::datagen::DatasetConfig;
 pub struct RunArgs {
     #[command(flatten)]
     process: ProcessArgs,
-    /// Continue IL from the run directory's latest checkpoint.
+    /// Continue IL and RL from the run directory's newest checkpoint of each stage.
     #[arg(long)]
     resume: bool,
-    /// Testing hook: exit (code 137, as if killed) right after the IL checkpoint of this step.
-    #[arg(long, hide = true)]
-    exit_after_checkpoint: Option<u64>,
+    /// Testing hook: exit (code 137, as if killed) right after the checkpoint of IL step N
+    /// (`N` or `il:N`) or of RL iteration N (`rl:N`).
+    #[arg(long, hide = true, value_parser = parse_checkpoint_hook)]
+    exit_after_checkpoint: Option<(Stage, u64)>,
+}
+
+/// Parses `N`, `il:N` or `rl:N`.
+fn parse_checkpoint_hook(text: &str) -> std::result::Result<(Stage, u64), String> {
+    let (stage, n) = match text.split_once(':') {
+        None => (Stage::Il, text),
+        Some(("il", n)) => (Stage::Il, n),
+        Some(("rl", n)) => (Stage::Rl, n),
+        Some((other, _)) => return Err(format!("unknown stage {other:?} (il or rl)")),
+    };
+    let n = n.parse().map_err(|e| format!("{n:?}: {e}"))?;
+    Ok((stage, n))
 }
 
 /// Runs the learner process.
@@ -52,7 +66,7 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
     tracing::info!(run = %p.run_id, transport = ?tcfg.kind, "learner up");
     let stop = || interrupted.load(Ordering::SeqCst);
     let mut sched = learner::collect::run_scheduler(&cfg, &dataset);
-    let opts = learner::il::IlOptions {
+    let opts = learner::il::StageOptions {
         resume: args.resume,
         exit_after_checkpoint: args.exit_after_checkpoint,
     };
@@ -88,7 +102,7 @@ fn run_stages(
     cfg: &RunConfig,
     dataset: &DatasetConfig,
     p: &ProcessArgs,
-    il_opts: &learner::il::IlOptions,
+    opts: &learner::il::StageOptions,
     stop: &dyn Fn() -> bool,
 ) -> Result<()> {
     if let Some(c) = &cfg.collect {
@@ -126,8 +140,7 @@ fn run_stages(
     // Where RL starts: this run's IL policy, or a checkpoint (then the table says "start").
     let mut random = None;
     let rl_start = if let Some(il) = &cfg.il {
-        let out =
-            learner::il::run_il(endpoint, sched, cfg, il, dataset, &p.run_dir, il_opts, stop)?;
+        let out = learner::il::run_il(endpoint, sched, cfg, il, dataset, &p.run_dir, opts, stop)?;
         let v = &out.last_val;
         let rnd = out.random.as_ref().map(|r| ("random", r));
         print_table(
@@ -156,7 +169,7 @@ fn run_stages(
     if let (Some(rl), Some((policy, version, [from, to]))) = (&cfg.rl, rl_start) {
         let t0 = Instant::now();
         let r = learner::rl::run_rl(
-            endpoint, sched, cfg, rl, dataset, policy, version, &p.run_dir, stop,
+            endpoint, sched, cfg, rl, dataset, policy, version, &p.run_dir, opts, stop,
         )?;
         let (a, b) = (&r.first_val, &r.last_val);
         let title = format!(
