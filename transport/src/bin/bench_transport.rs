@@ -8,7 +8,8 @@
 //! * policy snapshot publish of 1, 10 and 50 MB to 1 and 2 actor threads: the learner's publish
 //!   call, and until every actor holds the verified copy.
 //!
-//! Usage: `bench_transport [--quick] [--rtt-only]`. Endpoints are not `Send`, so each thread
+//! Usage: `bench_transport [--quick] [--rtt-only | --throughput-only]` (the last two measure
+//! iceoryx2 alone, for profiling). Endpoints are not `Send`, so each thread
 //! opens its own.
 
 use std::sync::mpsc;
@@ -297,6 +298,12 @@ fn main() -> Result<(), TransportError> {
         "bench_transport: turn record = {}-byte header + {W}x{H}x3 RGB ({FRAME} bytes); {cores} cores",
         std::mem::size_of::<TurnRecordHeader>()
     );
+    if std::env::args().any(|a| a == "--throughput-only") {
+        let (rps, mbs) = throughput(TransportKind::Iceoryx2, n_iox)?;
+        println!("iceoryx2: {n_iox} records  {rps:.0} records/s  {mbs:.1} MB/s");
+        cleanup_files();
+        return Ok(());
+    }
     if std::env::args().any(|a| a == "--rtt-only") {
         let lat = round_trip(TransportKind::Iceoryx2, rt_iox, false, Duration::ZERO)?;
         let slow = lat.iter().filter(|&&l| l > 4000.0).count();
