@@ -451,6 +451,13 @@ impl Policy {
         &self.config
     }
 
+    /// The same weights with the image encoder frozen (`true`: no gradient reaches it) or
+    /// trained; the architecture is unchanged.
+    pub fn with_frozen_encoder(mut self, freeze: bool) -> Self {
+        self.config.freeze_encoder = freeze;
+        self
+    }
+
     /// The device the parameters live on.
     pub fn device(&self) -> Device {
         self.head.weight.val().device()

@@ -59,6 +59,9 @@ pub struct RlSection {
     /// Start from this checkpoint directory instead of this run's IL stage (e.g. a previous
     /// run's `checkpoints/step_002000`); the run may then have no `[il]` section.
     pub init_checkpoint: Option<std::path::PathBuf>,
+    /// Freeze the image encoder for the RL stage only (default false): the update then trains
+    /// the transformer and heads, and skips the CNN's backward pass.
+    pub freeze_encoder: bool,
     /// GRPO numerics (group size, clip, loss aggregation, dynamic sampling, reward, lr).
     pub grpo: GrpoConfig,
 }
@@ -73,6 +76,7 @@ impl Default for RlSection {
             val_episodes: 100,
             train_episodes: 0,
             init_checkpoint: None,
+            freeze_encoder: false,
             grpo: GrpoConfig::default(),
         }
     }
@@ -213,6 +217,9 @@ pub fn run_rl(
     stop: &dyn Fn() -> bool,
 ) -> Result<RlOutcome> {
     let g = &rl.grpo;
+    if rl.freeze_encoder {
+        policy = policy.with_frozen_encoder(true);
+    }
     let (ep_path, _) = split_files(&dataset.out_dir, "train");
     let train = EpisodeDataset::read(&ep_path)?;
     let pcfg = policy.config().clone();

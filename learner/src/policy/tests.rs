@@ -266,12 +266,17 @@ fn parameter_counts_add_up() {
 #[test]
 fn gradients_reach_all_parameters_unless_the_encoder_is_frozen() {
     let mut rng = StdRng::seed_from_u64(2);
-    for freeze in [false, true] {
+    // Frozen from the config, and frozen later (RL's `rl.freeze_encoder`) on the same weights.
+    for (freeze, later) in [(false, false), (true, false), (true, true)] {
         let config = PolicyConfig {
-            freeze_encoder: freeze,
+            freeze_encoder: freeze && !later,
             ..small_config()
         };
-        let policy = Policy::new(&config, &Device::flex().autodiff()).unwrap();
+        let mut policy = Policy::new(&config, &Device::flex().autodiff()).unwrap();
+        if later {
+            policy = policy.with_frozen_encoder(true);
+        }
+        let config = policy.config().clone();
         let frames = random_frames(2, config.frame_bytes(), &mut rng);
         // Every word id appears so every embedding row could get a gradient; it does not
         // matter for the count, which is per parameter tensor.
