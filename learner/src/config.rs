@@ -51,6 +51,10 @@ pub struct RunSection {
     /// What the learner trains on (default `flex`, burn's CPU backend; `wgpu` needs the
     /// learner built with `--features wgpu`). Actors always infer on flex.
     pub device: crate::device::DeviceChoice,
+    /// iceoryx2: microseconds a wait polls the queues before blocking (default 50). Cuts a
+    /// round trip from ~25 µs to ~3 µs, but every wait burns up to this much CPU: where the
+    /// processes outnumber the cores, 0 leaves that CPU to the actors.
+    pub spin_wait_us: u64,
 }
 
 impl Default for RunSection {
@@ -65,6 +69,7 @@ impl Default for RunSection {
             heartbeat_timeout_s: 20.0,
             tasks_per_actor: 2,
             device: crate::device::DeviceChoice::Flex,
+            spin_wait_us: 50,
         }
     }
 }
@@ -297,6 +302,12 @@ impl RunConfig {
             p.push(format!(
                 "run.device {:?}: this build has no such backend (build the learner with --features wgpu)",
                 r.device
+            ));
+        }
+        if r.spin_wait_us > 10_000 {
+            p.push(format!(
+                "run.spin_wait_us {} is over 10000 (10 ms of busy polling per wait)",
+                r.spin_wait_us
             ));
         }
         if r.tasks_per_actor == 0 {
