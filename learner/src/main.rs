@@ -10,6 +10,10 @@
 //! learner run --config <run>/config.toml --run-dir <run> --run-id <id>   # started by launch
 //! ```
 
+// burn allocates per tensor op; mimalloc keeps freed buffers instead of unmapping them.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 use std::process::ExitCode;
 
 use std::io::Write;

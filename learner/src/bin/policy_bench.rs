@@ -6,6 +6,10 @@
 //! steps; `--wgpu` trains on burn-wgpu, in a build with `--features wgpu`; inference stays on
 //! flex, as in the actors).
 
+// burn allocates per tensor op; mimalloc keeps freed buffers instead of unmapping them.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 use std::time::Instant;
 
 use burn::module::Module;
