@@ -494,7 +494,7 @@ impl Policy {
     }
 
     /// Encodes frames (HWC RGB bytes of `image_size²`) into `[n, K, d_model]` visual tokens,
-    /// detached when the encoder is frozen.
+    /// outside the autodiff graph when the encoder is frozen.
     pub fn encode_frames(&self, frames: &[&[u8]]) -> Result<Tensor<3>> {
         let c = &self.config;
         let (s, per) = (c.image_size, c.frame_bytes());
@@ -518,11 +518,13 @@ impl Policy {
             TensorData::new(data, [frames.len(), 3, s, s]),
             &self.device(),
         );
-        let tokens = self.encoder.forward(images);
-        Ok(if c.freeze_encoder {
-            tokens.detach()
+        // A frozen encoder runs without autodiff and its tokens enter the graph as constants.
+        // (`detach` on its output leaked: burn kept the encoder's graph of every step that no
+        // backward pass ever consumed, ~0.4 GB per RL iteration.)
+        Ok(if c.freeze_encoder && images.is_autodiff() {
+            self.encoder.valid().forward(images.inner()).autodiff()
         } else {
-            tokens
+            self.encoder.forward(images)
         })
     }
 

@@ -215,6 +215,9 @@ fn run(mut args: Args) -> Result<ExitCode> {
                 "run {run_id} finished (learner exit {code}, {restarts} actor restarts); results in {}",
                 run_dir.display()
             );
+            if code != 0 {
+                print_learner_error(&run_dir.join("logs").join("learner.log"));
+            }
             Ok(ExitCode::from(code.clamp(0, 255) as u8))
         }
         Err(e) => {
@@ -403,5 +406,15 @@ fn remove_shm_files(prefix: &str) {
                 let _ = std::fs::remove_file(e.path());
             }
         }
+    }
+}
+
+/// Echoes the `error:` lines a failed learner left in its log, so the cause is on the terminal.
+fn print_learner_error(log: &std::path::Path) {
+    let Ok(text) = std::fs::read_to_string(log) else {
+        return;
+    };
+    for line in text.lines().filter(|l| l.starts_with("error:")) {
+        eprintln!("learner {line}");
     }
 }

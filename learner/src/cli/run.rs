@@ -154,8 +154,16 @@ fn run_stages(
         Some((out.policy, out.version, ["IL", "IL+RL"]))
     } else if let Some(ckpt) = cfg.rl.as_ref().and_then(|rl| rl.init_checkpoint.as_ref()) {
         let device = cfg.run.device.device().autodiff();
-        let (policy, _, meta) = learner::Checkpoint::load(ckpt, &device)
-            .with_context(|| format!("loading rl.init_checkpoint {}", ckpt.display()))?;
+        // Built from the run's [policy] (as the actors build theirs), so a checkpoint of another
+        // architecture is refused with both shapes named instead of the section being ignored.
+        let (train, _) = simcore::datagen::split_files(&dataset.out_dir, "train");
+        let vocab = simcore::dataset::EpisodeDataset::read(&train)
+            .with_context(|| format!("reading {}", train.display()))?
+            .instruction_vocab
+            .len();
+        let (policy, _, meta) =
+            learner::Checkpoint::load_with_config(ckpt, &cfg.policy_for_vocab(vocab), &device)
+                .with_context(|| format!("loading rl.init_checkpoint {}", ckpt.display()))?;
         println!(
             "RL from {} (step {}, stage {:?})",
             ckpt.display(),

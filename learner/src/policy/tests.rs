@@ -296,6 +296,29 @@ fn gradients_reach_all_parameters_unless_the_encoder_is_frozen() {
 }
 
 #[test]
+fn a_frozen_encoder_builds_no_autodiff_graph() {
+    // Its tokens enter the graph as constants, with the trained encoder's values
+    // (`tests/frozen_memory.rs` checks no graph is left behind).
+    let mut rng = StdRng::seed_from_u64(4);
+    let policy = Policy::new(&small_config(), &Device::flex().autodiff()).unwrap();
+    let frames = random_frames(2, small_config().frame_bytes(), &mut rng);
+    let trained = policy.encode_frames(&refs(&frames)).unwrap();
+    assert!(trained.is_autodiff() && trained.is_tracked());
+    let frozen = policy.with_frozen_encoder(true);
+    let tokens = frozen.encode_frames(&refs(&frames)).unwrap();
+    assert!(tokens.is_autodiff(), "still usable in the training graph");
+    assert!(
+        !tokens.is_tracked(),
+        "no graph recorded for the frozen encoder"
+    );
+    // The same values either way, and plain-device inference is untouched.
+    let diff = (tokens - trained.detach()).abs().max().into_scalar::<f32>();
+    assert_eq!(diff, 0.0);
+    let plain = frozen.valid().encode_frames(&refs(&frames)).unwrap();
+    assert!(!plain.is_autodiff());
+}
+
+#[test]
 fn config_parses_with_defaults_and_rejects_unknown_fields() {
     let c: PolicyConfig = toml::from_str("paradigm = \"single_turn\"\nd_model = 64").unwrap();
     assert_eq!(c.paradigm, Paradigm::SingleTurn);
