@@ -4,10 +4,6 @@
 //! A task that cannot run (missing scene or episode) ends with an error the learner logs; the
 //! actor keeps serving.
 
-// burn allocates per tensor op; mimalloc keeps freed buffers instead of unmapping them.
-#[global_allocator]
-static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
-
 use std::collections::{BTreeMap, HashMap, VecDeque};
 
 use std::process::ExitCode;

@@ -51,10 +51,22 @@ pub struct RunSection {
     /// What the learner trains on (default `flex`, burn's CPU backend; `wgpu` needs the
     /// learner built with `--features wgpu`). Actors always infer on flex.
     pub device: crate::device::DeviceChoice,
-    /// iceoryx2: microseconds a wait polls the queues before blocking (default 50). Cuts a
-    /// round trip from ~25 µs to ~3 µs, but every wait burns up to this much CPU: where the
-    /// processes outnumber the cores, 0 leaves that CPU to the actors.
-    pub spin_wait_us: u64,
+    /// iceoryx2: microseconds a wait polls the queues before blocking. Cuts a round trip from
+    /// ~25 µs to ~3 µs, but every wait burns up to this much CPU. Default: 50 when the machine
+    /// has a core for each actor and the learner, else 0, which leaves that CPU to the actors
+    /// (2 actors on 2 cores: 1.27-1.32x one actor's env steps/s with 50, 1.39-1.42x with 0).
+    pub spin_wait_us: Option<u64>,
+}
+
+impl RunSection {
+    /// The spin window the transport uses: `spin_wait_us`, or its machine-dependent default.
+    pub fn spin_wait(&self) -> std::time::Duration {
+        let us = self.spin_wait_us.unwrap_or_else(|| {
+            let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+            if cores > self.actors as usize { 50 } else { 0 }
+        });
+        std::time::Duration::from_micros(us)
+    }
 }
 
 impl Default for RunSection {
@@ -69,7 +81,7 @@ impl Default for RunSection {
             heartbeat_timeout_s: 20.0,
             tasks_per_actor: 2,
             device: crate::device::DeviceChoice::Flex,
-            spin_wait_us: 50,
+            spin_wait_us: None,
         }
     }
 }
@@ -304,10 +316,9 @@ impl RunConfig {
                 r.device
             ));
         }
-        if r.spin_wait_us > 10_000 {
+        if let Some(us) = r.spin_wait_us.filter(|&us| us > 10_000) {
             p.push(format!(
-                "run.spin_wait_us {} is over 10000 (10 ms of busy polling per wait)",
-                r.spin_wait_us
+                "run.spin_wait_us {us} is over 10000 (10 ms of busy polling per wait)"
             ));
         }
         if r.tasks_per_actor == 0 {
@@ -432,6 +443,7 @@ fn learner_max_chunk() -> usize {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::time::Duration;
 
     #[test]
     fn every_problem_is_listed_with_its_field() {
@@ -466,6 +478,28 @@ mod tests {
             ..ActorSection::default()
         };
         assert_eq!(off.step_budget(45), 500);
+    }
+
+    #[test]
+    fn the_spin_window_is_given_or_fits_the_cores() {
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let mut r = RunSection {
+            actors: cores as u32,
+            ..RunSection::default()
+        };
+        assert_eq!(
+            r.spin_wait(),
+            Duration::ZERO,
+            "no core left for the learner"
+        );
+        r.actors = cores as u32 - 1;
+        assert_eq!(r.spin_wait(), Duration::from_micros(50));
+        r.spin_wait_us = Some(7);
+        assert_eq!(r.spin_wait(), Duration::from_micros(7));
+        let e = RunConfig::from_toml("[run]\nspin_wait_us = 20000\n", "s.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("run.spin_wait_us 20000"), "{e}");
     }
 
     #[test]

@@ -50,7 +50,7 @@ impl ProcessArgs {
         t.max_frame_bytes = (cam.width * cam.height * 3) as usize;
         t.send_timeout = Duration::from_secs(5);
         t.layout_version_override = self.layout_version;
-        t.spin_wait = Duration::from_micros(cfg.run.spin_wait_us);
+        t.spin_wait = cfg.run.spin_wait();
         t
     }
 
