@@ -251,16 +251,15 @@ pub fn run_rl(
     if opts.resume {
         // Cut the logs back to the checkpoint (to nothing without one): the interrupted run
         // may have gone on past it.
-        let (done, next_task) = resumed
-            .as_ref()
-            .map_or((0, FIRST_TASK), |r| (r.iteration, r.next_task));
-        let has_val = resumed.is_some();
         use resume::{field_u64, keep_lines};
-        keep_lines(&log_path, |v| field_u64(v, "iteration") <= done)?;
-        keep_lines(&tlog_path, |v| field_u64(v, "iteration") <= done)?;
-        keep_lines(&val_path, |v| has_val && field_u64(v, "iteration") <= done)?;
+        let r = resumed.as_ref();
+        let upto_checkpoint =
+            |v: &serde_json::Value| r.is_some_and(|r| field_u64(v, "iteration") <= r.iteration);
+        for path in [&log_path, &tlog_path, &val_path] {
+            keep_lines(path, upto_checkpoint)?;
+        }
         keep_lines(&run_dir.join(EPISODES_LOG), |v| {
-            field_u64(v, "task_id") < next_task
+            r.is_some_and(|r| field_u64(v, "task_id") < r.next_task)
         })?;
     }
     let mut val_log = std::fs::OpenOptions::new()
@@ -318,40 +317,29 @@ pub fn run_rl(
         };
         (first_val, last_val) = (a.summary.clone(), b.summary.clone());
         val_curve.extend(vals.iter().map(|v| (v.iteration as f64, v.summary.sr)));
-        let lines: Vec<serde_json::Value> = resume::read_lines(&log_path)?;
-        let num = |v: &serde_json::Value, k: &str| v.get(k).and_then(|x| x.as_f64());
-        for v in &lines {
-            if let (Some(it), Some(r), Some(st), Some(es)) = (
-                num(v, "iteration"),
-                num(v, "reward_mean"),
-                num(v, "mean_steps"),
-                num(v, "early_stop_rate"),
-            ) {
-                curves.push((it, r, st, es));
-            }
-        }
+        let lines: Vec<resume::CurveLine> = resume::read_lines(&log_path)?;
+        curves.extend(lines.iter().map(|l| {
+            (
+                l.iteration as f64,
+                l.reward_mean,
+                l.mean_steps,
+                l.early_stop_rate,
+            )
+        }));
     } else {
-        version += 1;
-        first_val = validate(
+        first_val = validate_logged(
             endpoint,
             sched,
             cfg,
             dataset,
-            &rl.val_split,
-            rl.val_episodes,
+            rl,
             &policy,
-            version,
+            0,
+            &mut version,
             &mut src.next_task,
+            &mut val_log,
             run_dir,
             stop,
-        )?;
-        write_line(
-            &mut val_log,
-            &resume::ValLine {
-                iteration: 0,
-                policy_version: version,
-                summary: first_val.clone(),
-            },
         )?;
         val_curve.push((0.0, first_val.sr));
         println!(
@@ -544,27 +532,19 @@ pub fn run_rl(
         if validating {
             debug_assert!(inflight.is_empty(), "no batch runs across a validation");
             collector.flush()?;
-            version += 1;
-            last_val = validate(
+            last_val = validate_logged(
                 endpoint,
                 sched,
                 cfg,
                 dataset,
-                &rl.val_split,
-                rl.val_episodes,
+                rl,
                 &policy,
-                version,
+                it,
+                &mut version,
                 &mut src.next_task,
+                &mut val_log,
                 run_dir,
                 stop,
-            )?;
-            write_line(
-                &mut val_log,
-                &resume::ValLine {
-                    iteration: it,
-                    policy_version: version,
-                    summary: last_val.clone(),
-                },
             )?;
             val_curve.push((it as f64, last_val.sr));
             println!(
@@ -626,6 +606,46 @@ const FIRST_TASK: u64 = 10_000_000;
 
 /// The per-episode log of RL batches.
 const EPISODES_LOG: &str = "rl_episodes.jsonl";
+
+/// Greedy validation of `policy` as the next policy version after `*version` (advanced to it),
+/// recorded in `rl_val.jsonl` as iteration `it` (0: the start policy).
+#[allow(clippy::too_many_arguments)]
+fn validate_logged(
+    endpoint: &mut dyn LearnerEndpoint,
+    sched: &mut Scheduler,
+    cfg: &RunConfig,
+    dataset: &DatasetConfig,
+    rl: &RlSection,
+    policy: &Policy,
+    it: u64,
+    version: &mut u64,
+    next_task: &mut u64,
+    val_log: &mut std::fs::File,
+    run_dir: &Path,
+    stop: &dyn Fn() -> bool,
+) -> Result<CollectSummary> {
+    *version += 1;
+    let summary = validate(
+        endpoint,
+        sched,
+        cfg,
+        dataset,
+        &rl.val_split,
+        rl.val_episodes,
+        policy,
+        *version,
+        next_task,
+        run_dir,
+        stop,
+    )?;
+    let line = resume::ValLine {
+        iteration: it,
+        policy_version: *version,
+        summary,
+    };
+    write_line(val_log, &line)?;
+    Ok(line.summary)
+}
 
 /// Appends `value` to a JSONL log.
 fn write_line(log: &mut std::fs::File, value: &impl Serialize) -> Result<()> {

@@ -115,15 +115,10 @@ impl Sandbox {
         p
     }
 
-    /// The `launch` command for `config` with the sandbox's run directory and iceoryx2
-    /// isolation.
-    pub fn launch(&self, config: &Path) -> Command {
+    /// `launch` in the sandbox with its iceoryx2 isolation, before the run's own arguments.
+    fn launch_command(&self) -> Command {
         let mut c = Command::new(bin_dir().join("launch"));
         c.current_dir(self.dir.path())
-            .arg("--config")
-            .arg(config)
-            .arg("--run-dir")
-            .arg(self.path("run"))
             .arg("--iox-prefix")
             .arg(&self.iox_prefix)
             .arg("--iox-root")
@@ -131,17 +126,45 @@ impl Sandbox {
         c
     }
 
-    /// `launch --resume` of the sandbox's run directory, with its iceoryx2 isolation.
-    pub fn resume(&self) -> Command {
-        let mut c = Command::new(bin_dir().join("launch"));
-        c.current_dir(self.dir.path())
-            .arg("--resume")
-            .arg(self.path("run"))
-            .arg("--iox-prefix")
-            .arg(&self.iox_prefix)
-            .arg("--iox-root")
-            .arg(format!("{}/", self.iox_root().display()));
+    /// The `launch` command for `config` with the sandbox's run directory and iceoryx2
+    /// isolation.
+    pub fn launch(&self, config: &Path) -> Command {
+        let mut c = self.launch_command();
+        c.arg("--config")
+            .arg(config)
+            .arg("--run-dir")
+            .arg(self.path("run"));
         c
+    }
+
+    /// `launch --resume` of the sandbox's run directory, with its iceoryx2 isolation.
+    fn resume(&self) -> Command {
+        let mut c = self.launch_command();
+        c.arg("--resume").arg(self.path("run"));
+        c
+    }
+
+    /// Launches `config` with the learner dying (exit 137) right after the checkpoint `hook`
+    /// names (`N`: IL step N, `rl:N`: RL iteration N), and checks the run failed.
+    pub fn launch_killed_after(&self, config: &Path, hook: &str) {
+        let out = self
+            .launch(config)
+            .args(["--learner-exit-after-checkpoint", hook])
+            .output()
+            .unwrap();
+        assert!(
+            !out.status.success(),
+            "the learner was meant to die\n{}",
+            text(&out)
+        );
+    }
+
+    /// Resumes the run and checks it succeeded and printed `marker`.
+    pub fn resume_ok(&self, marker: &str) {
+        let out = self.resume().output().unwrap();
+        assert!(out.status.success(), "{}", text(&out));
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(stdout.contains(marker), "{}", text(&out));
     }
 
     /// The run's `episodes.jsonl`, parsed.

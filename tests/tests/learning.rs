@@ -95,26 +95,10 @@ random_baseline = false
 
     // The same run, its learner dying right after the step-20 checkpoint, then resumed.
     let cut = Sandbox::new("ilcut");
-    let out = cut
-        .launch(&cut.run_config(&body))
-        .arg("--learner-exit-after-checkpoint")
-        .arg("20")
-        .output()
-        .unwrap();
-    assert!(
-        !out.status.success(),
-        "the learner was meant to die\n{}",
-        text(&out)
-    );
+    cut.launch_killed_after(&cut.run_config(&body), "20");
     assert!(cut.path("run/checkpoints/step_000020/meta.json").exists());
     assert!(!cut.path("run/checkpoints/step_000040").exists());
-    let out = cut.resume().output().unwrap();
-    assert!(out.status.success(), "{}", text(&out));
-    assert!(
-        String::from_utf8_lossy(&out.stdout).contains("IL resumed from"),
-        "{}",
-        text(&out)
-    );
+    cut.resume_ok("IL resumed from");
     // Same losses and gradient norms after the cut (so the same AdamW state), and the same
     // final weights, tensor by tensor (the files' bytes differ: safetensors writes its header
     // map in hash order).

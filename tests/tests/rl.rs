@@ -259,22 +259,10 @@ reward = { kind = "path_alignment", w_succ = 10.0, w_ndtw = 5.0 }
 
     // The learner dies right after the iteration-4 checkpoint; the resume runs 5 and 6.
     let cut = Sandbox::new("rlcut");
-    let out = cut
-        .launch(&cut.run_config(&body))
-        .args(["--learner-exit-after-checkpoint", "rl:4"])
-        .output()
-        .unwrap();
-    assert!(
-        !out.status.success(),
-        "the learner was meant to die\n{}",
-        text(&out)
-    );
+    cut.launch_killed_after(&cut.run_config(&body), "rl:4");
     assert!(cut.path("run/checkpoints/rl_iter_00004/meta.json").exists());
     assert!(!cut.path("run/checkpoints/rl_iter_00006").exists());
-    let out = cut.resume().output().unwrap();
-    assert!(out.status.success(), "{}", text(&out));
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(stdout.contains("RL resumed from"), "{}", text(&out));
+    cut.resume_ok("RL resumed from");
 
     // Logs (rewards, advantages, losses, versions, validations) as the uninterrupted run's.
     for log in ["rl_log.jsonl", "rl_trajectories.jsonl", "rl_val.jsonl"] {

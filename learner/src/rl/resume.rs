@@ -114,6 +114,15 @@ pub(super) struct ValLine {
     pub summary: CollectSummary,
 }
 
+/// The fields of an `rl_log.jsonl` line that the curves plot.
+#[derive(Clone, Debug, serde::Deserialize)]
+pub(super) struct CurveLine {
+    pub iteration: u64,
+    pub reward_mean: f64,
+    pub mean_steps: f64,
+    pub early_stop_rate: f64,
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
