@@ -772,6 +772,10 @@ pub struct GrpoConfig {
     /// its RL/IL ratio (1e-6 / 2e-5 = 1/20) applied to the ~4e-4 a small (~1.4 M parameter)
     /// transformer is trained with in IL. Tune per run.
     pub lr: f64,
+    /// The lr follows a cosine over the RL iterations from `lr` down to `min_lr_ratio · lr`
+    /// at the last one ([`Self::lr_at`]). Default 1.0: constant, as verl and the released
+    /// ActiveVLN code train.
+    pub min_lr_ratio: f64,
     /// ActiveVLN's dynamic sampling (re-roll groups without any success). Default true.
     pub dynamic_sampling: bool,
     /// Rollouts per group in all, the first included ([`GroupSampler`]). Default 2 (the
@@ -805,6 +809,7 @@ impl Default for GrpoConfig {
             advantage_norm: AdvantageNorm::MeanStd,
             max_grad_norm: 1.0,
             lr: 2e-5,
+            min_lr_ratio: 1.0,
             dynamic_sampling: true,
             max_attempts: 2,
             dapo_filter: false,
@@ -854,6 +859,12 @@ impl GrpoConfig {
         if !(self.lr > 0.0 && self.lr <= 1.0) {
             problems.push(format!("lr must be in (0, 1], got {}", self.lr));
         }
+        if !(0.0..=1.0).contains(&self.min_lr_ratio) {
+            problems.push(format!(
+                "min_lr_ratio must be in [0, 1], got {}",
+                self.min_lr_ratio
+            ));
+        }
         if self.max_attempts == 0 {
             problems.push("max_attempts must be at least 1".to_owned());
         }
@@ -875,6 +886,16 @@ impl GrpoConfig {
         } else {
             Err(Error::InvalidConfig(problems.join("; ")))
         }
+    }
+
+    /// The learning rate of RL iteration `it` (1-based) of `iterations`: `lr` at the first,
+    /// cosine down to `min_lr_ratio · lr` at the last. A function of the iteration alone, so a
+    /// resumed run follows the same schedule.
+    pub fn lr_at(&self, it: u64, iterations: u64) -> f64 {
+        let span = iterations.saturating_sub(1).max(1) as f64;
+        let t = (it.saturating_sub(1) as f64 / span).min(1.0);
+        let min = self.lr * self.min_lr_ratio;
+        min + (self.lr - min) * 0.5 * (1.0 + (std::f64::consts::PI * t).cos())
     }
 
     /// The loss hyper-parameters.

@@ -53,6 +53,13 @@ pub struct RlSection {
     pub val_split: String,
     /// Validation episodes (default 100).
     pub val_episodes: usize,
+    /// Model selection: with a split here (e.g. `val_seen`), every validation also evaluates
+    /// the policy greedily on it, and the stage's result is the validated policy (the start
+    /// included) with the best SR there; `val_split` stays untouched by the choice. Default
+    /// none: the result is the last iteration's policy.
+    pub select_split: Option<String>,
+    /// Episodes of `select_split` per evaluation (default 0 = all of them).
+    pub select_episodes: usize,
     /// Draw prompts from the first this many training episodes (default 0 = all of them); a
     /// small pool is a diagnostic: GRPO should then fit those prompts.
     pub train_episodes: usize,
@@ -74,6 +81,8 @@ impl Default for RlSection {
             val_every: 10,
             val_split: "val_unseen".into(),
             val_episodes: 100,
+            select_split: None,
+            select_episodes: 0,
             train_episodes: 0,
             init_checkpoint: None,
             freeze_encoder: false,
@@ -93,6 +102,12 @@ impl RlSection {
             p.push(format!(
                 "rl.temperature {} must be positive",
                 self.temperature
+            ));
+        }
+        if self.select_split.as_deref() == Some(self.val_split.as_str()) {
+            p.push(format!(
+                "rl.select_split {} is the validation split: choosing the policy on the split it is reported on would overstate it",
+                self.val_split
             ));
         }
         if let Err(e) = self.grpo.validate() {
@@ -143,6 +158,8 @@ struct IterationLog {
     trajectories_dropped: usize,
     policy_lag: u64,
     optimizer_steps: usize,
+    /// The learning rate of this iteration's steps.
+    lr: f64,
     entropy: f32,
     ref_kl: Option<f32>,
     loss: f32,
@@ -177,6 +194,48 @@ pub struct RlOutcome {
     pub last_val: CollectSummary,
     /// Validation before the first update (the IL policy's), when run.
     pub first_val: CollectSummary,
+    /// The policy `rl.select_split` chose, when set.
+    pub selected: Option<Selected>,
+}
+
+/// The validated policy with the best SR on `rl.select_split`.
+#[derive(Clone, Debug, Serialize)]
+pub struct Selected {
+    /// Its RL iteration (0: the start policy).
+    pub iteration: u64,
+    /// Its checkpoint directory, relative to the run directory (none for the start policy,
+    /// which is the IL stage's last checkpoint or `rl.init_checkpoint`).
+    pub checkpoint: Option<String>,
+    /// The split it was chosen on.
+    pub select_split: String,
+    /// Its metrics there.
+    pub select: CollectSummary,
+    /// Its metrics on `rl.val_split`.
+    pub val: CollectSummary,
+}
+
+/// The RL checkpoint directory of iteration `it`, relative to the run directory.
+fn checkpoint_dir(it: u64) -> String {
+    format!("checkpoints/rl_iter_{it:05}")
+}
+
+/// The validation with the best selection-split SR (the earliest of equals).
+fn select_best(vals: &[resume::ValLine], split: &str) -> Option<Selected> {
+    let mut best: Option<(&resume::ValLine, &CollectSummary)> = None;
+    for v in vals {
+        if let Some(s) = &v.select
+            && best.is_none_or(|(_, b)| s.sr > b.sr)
+        {
+            best = Some((v, s));
+        }
+    }
+    best.map(|(v, s)| Selected {
+        iteration: v.iteration,
+        checkpoint: (v.iteration > 0).then(|| checkpoint_dir(v.iteration)),
+        select_split: split.to_owned(),
+        select: s.clone(),
+        val: v.summary.clone(),
+    })
 }
 
 fn outcome_of(r: &EpisodeRecord) -> EpisodeOutcome {
@@ -298,6 +357,8 @@ pub fn run_rl(
     };
     let mut curves: Vec<(f64, f64, f64, f64)> = Vec::new();
     let mut val_curve: Vec<(f64, f64)> = Vec::new();
+    // Every validation of the stage, for model selection.
+    let mut vals: Vec<resume::ValLine> = Vec::new();
     let (first_val, mut last_val, done, mut optimizer_steps);
     if let Some(r) = resumed {
         // Continue after the checkpoint's iteration; the curves so far come from the logs.
@@ -311,7 +372,7 @@ pub fn run_rl(
         optim = r.optimizer.apply(optim);
         (version, src.next_task, done, optimizer_steps) =
             (r.version, r.next_task, r.iteration, r.optimizer_steps);
-        let vals: Vec<resume::ValLine> = resume::read_lines(&val_path)?;
+        vals = resume::read_lines(&val_path)?;
         let (Some(a), Some(b)) = (vals.first(), vals.last()) else {
             anyhow::bail!("{}: no validation to resume from", val_path.display());
         };
@@ -327,7 +388,7 @@ pub fn run_rl(
             )
         }));
     } else {
-        first_val = validate_logged(
+        let v = validate_logged(
             endpoint,
             sched,
             cfg,
@@ -341,6 +402,8 @@ pub fn run_rl(
             run_dir,
             stop,
         )?;
+        first_val = v.summary.clone();
+        vals.push(v);
         val_curve.push((0.0, first_val.sr));
         println!(
             "RL start: val ({}, greedy) SR {:.3} SPL {:.3}",
@@ -452,11 +515,13 @@ pub fn run_rl(
                 items.push(TrainItem::new(&pcfg, &instruction, &turns, a as f32));
             }
         }
+        let lr = g.lr_at(it, rl.iterations);
         let (new_policy, st) = update(
             policy,
             &mut optim,
             &items,
             g,
+            lr,
             rl.temperature,
             reference.as_ref(),
             &mut update_rng(cfg.run.seed, it),
@@ -486,6 +551,7 @@ pub fn run_rl(
             trajectories_dropped: dropped,
             policy_lag: lag,
             optimizer_steps: st.steps,
+            lr,
             entropy: st.entropy,
             ref_kl: st.ref_kl,
             loss: st.loss,
@@ -532,7 +598,7 @@ pub fn run_rl(
         if validating {
             debug_assert!(inflight.is_empty(), "no batch runs across a validation");
             collector.flush()?;
-            last_val = validate_logged(
+            let v = validate_logged(
                 endpoint,
                 sched,
                 cfg,
@@ -546,6 +612,8 @@ pub fn run_rl(
                 run_dir,
                 stop,
             )?;
+            last_val = v.summary.clone();
+            vals.push(v);
             val_curve.push((it as f64, last_val.sr));
             println!(
                 "RL it {it:>3}: val ({}, greedy) SR {:.3} OSR {:.3} SPL {:.3} nDTW {:.3} NE {:.2}",
@@ -565,7 +633,7 @@ pub fn run_rl(
                 metrics: last_val.as_metrics(),
             };
             Checkpoint::save(
-                &run_dir.join("checkpoints").join(format!("rl_iter_{it:05}")),
+                &run_dir.join(checkpoint_dir(it)),
                 &policy,
                 Some(&optim),
                 &state,
@@ -594,10 +662,21 @@ pub fn run_rl(
         save_panels(&run_dir.join("rl_curves.png"), "RL iteration", &panels)?;
     }
     collector.flush()?;
+    let selected = rl
+        .select_split
+        .as_deref()
+        .and_then(|split| select_best(&vals, split));
+    if let Some(s) = &selected {
+        println!(
+            "RL selected iteration {} by {} SR {:.3}: {} SR {:.3}",
+            s.iteration, s.select_split, s.select.sr, rl.val_split, s.val.sr
+        );
+    }
     Ok(RlOutcome {
         policy,
         last_val,
         first_val,
+        selected,
     })
 }
 
@@ -608,7 +687,8 @@ const FIRST_TASK: u64 = 10_000_000;
 const EPISODES_LOG: &str = "rl_episodes.jsonl";
 
 /// Greedy validation of `policy` as the next policy version after `*version` (advanced to it),
-/// recorded in `rl_val.jsonl` as iteration `it` (0: the start policy).
+/// and on `rl.select_split` when set (one more version), recorded in `rl_val.jsonl` as
+/// iteration `it` (0: the start policy).
 #[allow(clippy::too_many_arguments)]
 fn validate_logged(
     endpoint: &mut dyn LearnerEndpoint,
@@ -623,7 +703,7 @@ fn validate_logged(
     val_log: &mut std::fs::File,
     run_dir: &Path,
     stop: &dyn Fn() -> bool,
-) -> Result<CollectSummary> {
+) -> Result<resume::ValLine> {
     *version += 1;
     let summary = validate(
         endpoint,
@@ -638,13 +718,39 @@ fn validate_logged(
         run_dir,
         stop,
     )?;
+    let policy_version = *version;
+    let select = match &rl.select_split {
+        Some(split) => {
+            *version += 1;
+            let s = validate(
+                endpoint,
+                sched,
+                cfg,
+                dataset,
+                split,
+                rl.select_episodes,
+                policy,
+                *version,
+                next_task,
+                run_dir,
+                stop,
+            )?;
+            println!(
+                "RL it {it:>3}: select ({split}, greedy) SR {:.3} SPL {:.3}",
+                s.sr, s.spl
+            );
+            Some(s)
+        }
+        None => None,
+    };
     let line = resume::ValLine {
         iteration: it,
-        policy_version: *version,
+        policy_version,
         summary,
+        select,
     };
     write_line(val_log, &line)?;
-    Ok(line.summary)
+    Ok(line)
 }
 
 /// Appends `value` to a JSONL log.

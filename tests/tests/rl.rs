@@ -244,9 +244,13 @@ random_baseline = false
 iterations = 6
 val_every = 2
 val_episodes = 6
+# Model selection on a split of its own (the CI dataset's other split is train).
+select_split = "train"
+select_episodes = 6
 
 [rl.grpo]
 lr = 1e-4
+min_lr_ratio = 0.1
 mini_batches = 2
 kl_coef = 0.01
 # The nDTW term gives every group reward variance, so every iteration updates.
@@ -278,6 +282,35 @@ reward = { kind = "path_alignment", w_succ = 10.0, w_ndtw = 5.0 }
     }
     let iters = e2e_tests::jsonl(&cut.path("run/rl_log.jsonl"));
     assert_eq!(iters.len(), 6);
+    // The cosine lr schedule, a function of the iteration alone: 1e-4 at the first, 1e-5 at
+    // the last.
+    let lrs: Vec<f64> = iters.iter().map(|it| it["lr"].as_f64().unwrap()).collect();
+    assert!(
+        (lrs[0] - 1e-4).abs() < 1e-12 && (lrs[5] - 1e-5).abs() < 1e-12,
+        "{lrs:?}"
+    );
+    assert!(lrs.windows(2).all(|w| w[1] < w[0]), "{lrs:?}");
+    // Model selection: the policy with the best SR on the selection split (the earliest of
+    // equals) among the validations at iterations 0, 2, 4 and 6, the resumed run's included.
+    let vals = e2e_tests::jsonl(&cut.path("run/rl_val.jsonl"));
+    assert_eq!(vals.len(), 4);
+    let sr = |v: &serde_json::Value| v["select"]["sr"].as_f64().expect("select logged");
+    let best = vals
+        .iter()
+        .fold(&vals[0], |b, v| if sr(v) > sr(b) { v } else { b });
+    let finals = |sb: &Sandbox| -> serde_json::Value {
+        let text = std::fs::read_to_string(sb.path("run/final_metrics.json")).unwrap();
+        untimed(serde_json::from_str(&text).unwrap())
+    };
+    let sel = &finals(&cut)["selected"];
+    assert_eq!(sel["iteration"], best["iteration"], "{sel}");
+    assert_eq!(sel["val"], untimed(best["summary"].clone()), "{sel}");
+    assert_eq!(sel["select"], untimed(best["select"].clone()), "{sel}");
+    assert_eq!(
+        finals(&whole),
+        finals(&cut),
+        "final_metrics.json after the resume"
+    );
     assert!(
         iters[4..]
             .iter()

@@ -187,12 +187,29 @@ fn run_stages(
             t0.elapsed().as_secs_f64()
         );
         let rnd = random.as_ref().map(|r| ("random", r));
-        print_table(&title, rnd.into_iter().chain([(from, a), (to, b)]));
-        let summary = if from == "IL" {
+        let chosen = format!("{to}*");
+        let sel = r.selected.as_ref().map(|s| (chosen.as_str(), &s.val));
+        print_table(
+            &title,
+            rnd.into_iter().chain([(from, a), (to, b)]).chain(sel),
+        );
+        if let Some(s) = &r.selected {
+            println!(
+                "  {chosen}: the policy of RL iteration {} ({}), chosen by greedy SR {:.3} on {} among the stage's validations",
+                s.iteration,
+                s.checkpoint.as_deref().unwrap_or("the start policy"),
+                s.select.sr,
+                s.select_split
+            );
+        }
+        let mut summary = if from == "IL" {
             serde_json::json!({ "il": a, "il_rl": b, "random": random })
         } else {
             serde_json::json!({ "start": a, "rl": b })
         };
+        if let Some(s) = &r.selected {
+            summary["selected"] = serde_json::to_value(s)?;
+        }
         write_json(&p.run_dir, "final_metrics.json", &summary)?;
     }
     Ok(())

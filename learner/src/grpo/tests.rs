@@ -594,3 +594,29 @@ fn config_validate_lists_every_problem() {
     }
     assert!(!msg.ends_with('.'));
 }
+
+#[test]
+fn rl_lr_is_constant_by_default_and_follows_the_cosine_when_asked() {
+    let mut g = GrpoConfig {
+        lr: 1e-3,
+        ..GrpoConfig::default()
+    };
+    let constant: Vec<f64> = [1, 50, 100].iter().map(|&it| g.lr_at(it, 100)).collect();
+    assert_close(&constant, &[1e-3, 1e-3, 1e-3], 1e-15);
+    // min 1e-4: iteration 1 at the peak, the midpoint (t = 1/2) at (1e-3 + 1e-4) / 2, the last
+    // at the floor; 5 iterations put t = 1/4 at it 2: 1e-4 + 9e-4 * (1 + cos(pi/4)) / 2.
+    g.min_lr_ratio = 0.1;
+    let got: Vec<f64> = (1..=5).map(|it| g.lr_at(it, 5)).collect();
+    let quarter = 1e-4 + 9e-4 * (1.0 + std::f64::consts::FRAC_1_SQRT_2) / 2.0;
+    let three_quarters = 1e-4 + 9e-4 * (1.0 - std::f64::consts::FRAC_1_SQRT_2) / 2.0;
+    assert_close(&got, &[1e-3, quarter, 5.5e-4, three_quarters, 1e-4], 1e-15);
+    // One iteration in all: the peak.
+    assert_close(&[g.lr_at(1, 1)], &[1e-3], 1e-15);
+    g.min_lr_ratio = 1.5;
+    assert!(
+        g.validate()
+            .unwrap_err()
+            .to_string()
+            .contains("min_lr_ratio")
+    );
+}

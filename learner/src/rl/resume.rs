@@ -112,6 +112,9 @@ pub(super) struct ValLine {
     pub iteration: u64,
     pub policy_version: u64,
     pub summary: CollectSummary,
+    /// The same policy on `rl.select_split`, when set.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub select: Option<CollectSummary>,
 }
 
 /// The fields of an `rl_log.jsonl` line that the curves plot.

@@ -90,6 +90,7 @@ pub(super) fn update(
     optim: &mut ModuleOptimizer,
     items: &[TrainItem],
     g: &GrpoConfig,
+    lr: f64,
     temperature: f32,
     reference: Option<&Policy>,
     rng: &mut Pcg64Mcg,
@@ -143,7 +144,7 @@ pub(super) fn update(
             let mut grads = GradientsParams::from_grads(pl.loss.backward(), &policy);
             let norm = clip_global_norm(&policy, &mut grads, g.max_grad_norm);
             if norm.is_finite() {
-                policy = optim.step(g.lr, policy, grads);
+                policy = optim.step(lr, policy, grads);
             } else {
                 tracing::warn!("non-finite gradient norm; step skipped");
             }
