@@ -356,10 +356,10 @@ pub fn run_rl(
         temperature: rl.temperature,
     };
     let mut curves: Vec<(f64, f64, f64, f64)> = Vec::new();
-    let mut val_curve: Vec<(f64, f64)> = Vec::new();
-    // Every validation of the stage, for model selection.
+    // Every validation of the stage (the start policy's first): the curve, the outcome and
+    // model selection all read it.
     let mut vals: Vec<resume::ValLine> = Vec::new();
-    let (first_val, mut last_val, done, mut optimizer_steps);
+    let (done, mut optimizer_steps);
     if let Some(r) = resumed {
         // Continue after the checkpoint's iteration; the curves so far come from the logs.
         println!(
@@ -373,11 +373,9 @@ pub fn run_rl(
         (version, src.next_task, done, optimizer_steps) =
             (r.version, r.next_task, r.iteration, r.optimizer_steps);
         vals = resume::read_lines(&val_path)?;
-        let (Some(a), Some(b)) = (vals.first(), vals.last()) else {
+        if vals.is_empty() {
             anyhow::bail!("{}: no validation to resume from", val_path.display());
-        };
-        (first_val, last_val) = (a.summary.clone(), b.summary.clone());
-        val_curve.extend(vals.iter().map(|v| (v.iteration as f64, v.summary.sr)));
+        }
         let lines: Vec<resume::CurveLine> = resume::read_lines(&log_path)?;
         curves.extend(lines.iter().map(|l| {
             (
@@ -402,14 +400,11 @@ pub fn run_rl(
             run_dir,
             stop,
         )?;
-        first_val = v.summary.clone();
-        vals.push(v);
-        val_curve.push((0.0, first_val.sr));
         println!(
             "RL start: val ({}, greedy) SR {:.3} SPL {:.3}",
-            rl.val_split, first_val.sr, first_val.spl
+            rl.val_split, v.summary.sr, v.summary.spl
         );
-        last_val = first_val.clone();
+        vals.push(v);
         (done, optimizer_steps) = (0, 0);
     }
     let mut collector = Collector::new(cfg, run_dir, EPISODES_LOG)?;
@@ -612,12 +607,10 @@ pub fn run_rl(
                 run_dir,
                 stop,
             )?;
-            last_val = v.summary.clone();
-            vals.push(v);
-            val_curve.push((it as f64, last_val.sr));
+            let m = &v.summary;
             println!(
                 "RL it {it:>3}: val ({}, greedy) SR {:.3} OSR {:.3} SPL {:.3} nDTW {:.3} NE {:.2}",
-                rl.val_split, last_val.sr, last_val.osr, last_val.spl, last_val.ndtw, last_val.ne
+                rl.val_split, m.sr, m.osr, m.spl, m.ndtw, m.ne
             );
             // No batch is in flight here: the checkpoint is all a resume needs.
             let state = RunState {
@@ -630,7 +623,7 @@ pub fn run_rl(
                 schema_version: shm_schema::LAYOUT_VERSION,
                 policy_version: version,
                 next_task: src.next_task,
-                metrics: last_val.as_metrics(),
+                metrics: v.summary.as_metrics(),
             };
             Checkpoint::save(
                 &run_dir.join(checkpoint_dir(it)),
@@ -639,6 +632,7 @@ pub fn run_rl(
                 &state,
             )
             .context("saving an RL checkpoint")?;
+            vals.push(v);
             opts.checkpoint_written(Stage::Rl, it);
         }
         let panels = [
@@ -648,7 +642,10 @@ pub fn run_rl(
             },
             Curve {
                 title: "val SR (greedy)",
-                points: val_curve.clone(),
+                points: vals
+                    .iter()
+                    .map(|v| (v.iteration as f64, v.summary.sr))
+                    .collect(),
             },
             Curve {
                 title: "episode length (primitive steps)",
@@ -672,10 +669,12 @@ pub fn run_rl(
             s.iteration, s.select_split, s.select.sr, rl.val_split, s.val.sr
         );
     }
+    let summary =
+        |v: Option<&resume::ValLine>| v.expect("the start policy is validated").summary.clone();
     Ok(RlOutcome {
         policy,
-        last_val,
-        first_val,
+        last_val: summary(vals.last()),
+        first_val: summary(vals.first()),
         selected,
     })
 }
@@ -704,37 +703,18 @@ fn validate_logged(
     run_dir: &Path,
     stop: &dyn Fn() -> bool,
 ) -> Result<resume::ValLine> {
-    *version += 1;
-    let summary = validate(
-        endpoint,
-        sched,
-        cfg,
-        dataset,
-        &rl.val_split,
-        rl.val_episodes,
-        policy,
-        *version,
-        next_task,
-        run_dir,
-        stop,
-    )?;
+    let mut greedy = |split: &str, episodes: usize, version: &mut u64| {
+        *version += 1;
+        validate(
+            endpoint, sched, cfg, dataset, split, episodes, policy, *version, next_task, run_dir,
+            stop,
+        )
+    };
+    let summary = greedy(&rl.val_split, rl.val_episodes, version)?;
     let policy_version = *version;
     let select = match &rl.select_split {
         Some(split) => {
-            *version += 1;
-            let s = validate(
-                endpoint,
-                sched,
-                cfg,
-                dataset,
-                split,
-                rl.select_episodes,
-                policy,
-                *version,
-                next_task,
-                run_dir,
-                stop,
-            )?;
+            let s = greedy(split, rl.select_episodes, version)?;
             println!(
                 "RL it {it:>3}: select ({split}, greedy) SR {:.3} SPL {:.3}",
                 s.sr, s.spl
