@@ -343,7 +343,13 @@ impl Checkpoint {
         optimizer: Option<&ModuleOptimizer>,
         run: &RunState,
     ) -> Result<Meta> {
-        Self::save_inner(dir, policy, optimizer, run, None)
+        Self::save_inner(dir, policy, optimizer, run, None, true)
+    }
+
+    /// [`Self::save`] without optimiser state that leaves the `latest` file alone: for weights
+    /// that are not the run's training state (an average of checkpoints, a weight EMA).
+    pub fn save_detached(dir: &Path, policy: &Policy, run: &RunState) -> Result<Meta> {
+        Self::save_inner(dir, policy, None, run, None, false)
     }
 
     /// [`Self::save`] into [`Self::step_dir`]`(run_dir, run.step)`; returns the directory.
@@ -364,6 +370,7 @@ impl Checkpoint {
         optimizer: Option<&ModuleOptimizer>,
         run: &RunState,
         crash: Option<CrashPoint>,
+        point_latest: bool,
     ) -> Result<Meta> {
         let (parent, name) = split_dir(dir)?;
         fs::create_dir_all(&parent).map_err(|e| io_err(&parent, e))?;
@@ -401,7 +408,9 @@ impl Checkpoint {
         if crash == Some(CrashPoint::BeforeLatest) {
             return Err(simulated_crash());
         }
-        write_atomic(&parent.join(LATEST_FILE), format!("{name}\n").as_bytes())?;
+        if point_latest {
+            write_atomic(&parent.join(LATEST_FILE), format!("{name}\n").as_bytes())?;
+        }
         Ok(meta)
     }
 
@@ -631,8 +640,8 @@ impl Checkpoint {
         Ok(Some((dir, policy, optimizer, meta)))
     }
 
-    /// The newest readable checkpoint of `stage` in the run (by step, then iteration), if any.
-    /// A resume picks its stage's own: an RL checkpoint is newer than the IL ones it started
+    /// The newest readable checkpoint of `stage` with optimiser state in the run (by step, then
+    /// iteration), if any. A resume picks its stage's own: an RL checkpoint is newer than the IL ones it started
     /// from, yet IL resumes from the last IL one.
     pub fn latest_of_stage(run_dir: &Path, stage: Stage) -> Result<Option<PathBuf>> {
         if !Self::checkpoints_dir(run_dir).is_dir() {
@@ -641,7 +650,11 @@ impl Checkpoint {
         let newest = Self::list(run_dir)?
             .into_iter()
             .filter_map(|e| match e.meta {
-                Ok(m) if m.run.stage == stage => Some(((m.run.step, m.run.iteration), e.path)),
+                // Only a checkpoint with optimiser state can resume training (averaged and
+                // EMA checkpoints have none).
+                Ok(m) if m.run.stage == stage && m.has_optimizer() => {
+                    Some(((m.run.step, m.run.iteration), e.path))
+                }
                 Ok(_) => None,
                 Err(why) => {
                     tracing::warn!("skipping checkpoint {}: {why}", e.path.display());
@@ -731,6 +744,61 @@ impl Checkpoint {
         }
         write_atomic(out, &bytes)?;
         Ok(meta)
+    }
+
+    /// Averages the weights of the checkpoints `dirs` parameter by parameter, with equal
+    /// weights, and saves the mean to `out` without optimiser state and without touching any
+    /// `latest` file. (The mean of a run's late checkpoints — checkpoint averaging, as in SWA —
+    /// smooths the noise of the last updates.) Every input is verified and must have the last
+    /// one's model shape (else refused with both shapes named); the saved run state is the last
+    /// input's, its metrics replaced by `averaged_checkpoints`.
+    pub fn average(dirs: &[PathBuf], out: &Path, device: &Device) -> Result<Meta> {
+        let Some(last) = dirs.last() else {
+            return Err(Error::InvalidCheckpoint(
+                "averaging needs at least one checkpoint".to_owned(),
+            ));
+        };
+        let (policy, _, meta) = Self::load(last, device)?;
+        let expected: Vec<(String, Vec<usize>)> = meta
+            .model_shape
+            .iter()
+            .map(|p| (p.name.clone(), p.shape.clone()))
+            .collect();
+        let mut sums: Vec<(String, Vec<usize>, Vec<f64>)> = Vec::new();
+        for dir in dirs {
+            let (m, tensors) = Self::read_tensors(dir)?;
+            if let Some(details) = shape_differences(&m.model_shape, &expected) {
+                return Err(Error::ModelShapeMismatch {
+                    path: dir.clone(),
+                    details: with_config_differences(details, &m.config, &meta.config),
+                });
+            }
+            if sums.is_empty() {
+                sums = tensors
+                    .iter()
+                    .map(|t| (t.name.clone(), t.shape.clone(), vec![0.0; t.values.len()]))
+                    .collect();
+            }
+            // Same shapes, and both lists are in name order.
+            for ((_, _, acc), t) in sums.iter_mut().zip(&tensors) {
+                for (a, &v) in acc.iter_mut().zip(&t.values) {
+                    *a += f64::from(v);
+                }
+            }
+        }
+        let n = dirs.len() as f64;
+        let mean: Vec<NamedTensor> = sums
+            .into_iter()
+            .map(|(name, shape, acc)| NamedTensor {
+                name,
+                shape,
+                values: acc.iter().map(|a| (a / n) as f32).collect(),
+            })
+            .collect();
+        let policy = with_float_weights(policy, &mean, out)?;
+        let mut run = meta.run.clone();
+        run.metrics = BTreeMap::from([("averaged_checkpoints".to_owned(), n)]);
+        Self::save_detached(out, &policy, &run)
     }
 
     /// Reads the weights of a verified checkpoint as f32 tensors, in name order.
@@ -1072,6 +1140,16 @@ fn apply_safetensors(policy: Policy, bytes: &[u8], path: &Path) -> Result<Policy
             .map(ParamId::from);
         tensors.insert(name, (data, id));
     }
+    load_tensors(policy, tensors, path)
+}
+
+/// `policy` with its float parameters replaced by `tensors` (by module path), refused naming
+/// `path` and every parameter that is missing, extra or of another shape.
+fn load_tensors(
+    policy: Policy,
+    tensors: HashMap<String, (TensorData, Option<ParamId>)>,
+    path: &Path,
+) -> Result<Policy> {
     let mut loader = Loader {
         path: Vec::new(),
         tensors,
@@ -1088,8 +1166,47 @@ fn apply_safetensors(policy: Policy, bytes: &[u8], path: &Path) -> Result<Policy
     if loader.problems.is_empty() {
         Ok(policy)
     } else {
-        Err(corrupt(loader.problems.join("; ")))
+        Err(Error::CorruptFile {
+            path: path.to_path_buf(),
+            reason: loader.problems.join("; "),
+        })
     }
+}
+
+/// The policy's float parameters as f32 tensors, in name order (as [`Checkpoint::read_tensors`]
+/// gives a checkpoint's).
+pub(crate) fn float_weights(policy: &Policy) -> Vec<NamedTensor> {
+    let mut out: Vec<NamedTensor> = collect_tensors(policy)
+        .into_iter()
+        .map(|t| NamedTensor {
+            name: t.path,
+            shape: t.data.shape().to_vec(),
+            values: t
+                .data
+                .convert::<f32>()
+                .try_to_vec::<f32>()
+                .expect("converted to f32"),
+        })
+        .collect();
+    out.sort_by(|a, b| a.name.cmp(&b.name));
+    out
+}
+
+/// `policy` with its float parameters set to `weights` (parameter ids kept); `origin` names
+/// the weights' source in errors.
+pub(crate) fn with_float_weights(
+    policy: Policy,
+    weights: &[NamedTensor],
+    origin: &Path,
+) -> Result<Policy> {
+    let tensors = weights
+        .iter()
+        .map(|t| {
+            let data = TensorData::new(t.values.clone(), t.shape.clone());
+            (t.name.clone(), (data, None))
+        })
+        .collect();
+    load_tensors(policy, tensors, origin)
 }
 
 fn view_to_f32(view: &TensorView<'_>) -> Option<Vec<f32>> {

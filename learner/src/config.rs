@@ -245,6 +245,30 @@ impl IlSection {
     }
 }
 
+/// Greedy evaluation of saved checkpoints through the actors, with the VLN-CE metrics: the way
+/// to score a checkpoint (e.g. one made by `learner checkpoint average`) on any split.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EvalSection {
+    /// Checkpoint directories, evaluated in this order (required; relative to the working
+    /// directory, like `rl.init_checkpoint`).
+    pub checkpoints: Vec<PathBuf>,
+    /// Split (default val_unseen).
+    pub split: String,
+    /// Episodes from the start of the split (default 0: all of them).
+    pub episodes: usize,
+}
+
+impl Default for EvalSection {
+    fn default() -> Self {
+        Self {
+            checkpoints: Vec::new(),
+            split: "val_unseen".into(),
+            episodes: 0,
+        }
+    }
+}
+
 /// The whole run configuration.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -263,6 +287,8 @@ pub struct RunConfig {
     pub il: Option<IlSection>,
     /// GRPO post-training from the IL policy, if any (needs `[il]`).
     pub rl: Option<crate::rl::RlSection>,
+    /// Greedy evaluation of saved checkpoints, if any (a run of its own: no other stage).
+    pub eval: Option<EvalSection>,
 }
 
 /// Splits the datasets know.
@@ -400,6 +426,20 @@ impl RunConfig {
                 ));
             }
         }
+        if let Some(e) = &self.eval {
+            if e.checkpoints.is_empty() {
+                p.push("eval.checkpoints must name at least one checkpoint directory".into());
+            }
+            if !SPLITS.contains(&e.split.as_str()) {
+                p.push(format!("eval.split {:?} is not one of {SPLITS:?}", e.split));
+            }
+            if self.collect.is_some() || self.il.is_some() || self.rl.is_some() {
+                p.push(
+                    "eval runs alone: a config with [eval] has no [collect], [il] or [rl] section"
+                        .into(),
+                );
+            }
+        }
         if let Err(e) = self.policy.validate() {
             p.push(format!("policy: {e}"));
         }
@@ -500,6 +540,25 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("run.spin_wait_us 20000"), "{e}");
+    }
+
+    #[test]
+    fn an_eval_run_names_its_checkpoints_and_runs_alone() {
+        let text = "[eval]\nsplit = \"nope\"\n[il]\n[rl]\nema_decay = 1.0\n";
+        let e = RunConfig::from_toml(text, "e.toml")
+            .unwrap_err()
+            .to_string();
+        for needle in [
+            "eval.checkpoints",
+            "eval.split \"nope\"",
+            "eval runs alone",
+            "rl.ema_decay 1",
+        ] {
+            assert!(e.contains(needle), "{needle} missing in {e}");
+        }
+        let ok = RunConfig::from_toml("[eval]\ncheckpoints = [\"a/b\"]\n", "ok.toml").unwrap();
+        let eval = ok.eval.unwrap();
+        assert_eq!((eval.split.as_str(), eval.episodes), ("val_unseen", 0));
     }
 
     #[test]

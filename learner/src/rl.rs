@@ -9,6 +9,7 @@
 //! curves go to PNG.
 
 mod batch;
+mod ema;
 mod resume;
 mod update;
 
@@ -69,6 +70,11 @@ pub struct RlSection {
     /// Freeze the image encoder for the RL stage only (default false): the update then trains
     /// the transformer and heads, and skips the CNN's backward pass.
     pub freeze_encoder: bool,
+    /// Keep an exponential moving average of the weights, updated after every iteration with
+    /// this decay (default 0: off; 0.95 averages over ~20 iterations). Every validation after
+    /// the start then also scores the averaged policy on `val_split`, and it is saved beside
+    /// each RL checkpoint as `checkpoints/rl_ema_<iteration>` (a policy checkpoint like any).
+    pub ema_decay: f64,
     /// GRPO numerics (group size, clip, loss aggregation, dynamic sampling, reward, lr).
     pub grpo: GrpoConfig,
 }
@@ -86,6 +92,7 @@ impl Default for RlSection {
             train_episodes: 0,
             init_checkpoint: None,
             freeze_encoder: false,
+            ema_decay: 0.0,
             grpo: GrpoConfig::default(),
         }
     }
@@ -108,6 +115,12 @@ impl RlSection {
             p.push(format!(
                 "rl.select_split {} is the validation split: choosing the policy on the split it is reported on would overstate it",
                 self.val_split
+            ));
+        }
+        if !(0.0..1.0).contains(&self.ema_decay) {
+            p.push(format!(
+                "rl.ema_decay {} is outside [0, 1) (0 turns the weight EMA off)",
+                self.ema_decay
             ));
         }
         if let Err(e) = self.grpo.validate() {
@@ -196,6 +209,8 @@ pub struct RlOutcome {
     pub first_val: CollectSummary,
     /// The policy `rl.select_split` chose, when set.
     pub selected: Option<Selected>,
+    /// The last validation of the weight EMA, when `rl.ema_decay` is set.
+    pub last_ema: Option<CollectSummary>,
 }
 
 /// The validated policy with the best SR on `rl.select_split`.
@@ -217,6 +232,11 @@ pub struct Selected {
 /// The RL checkpoint directory of iteration `it`, relative to the run directory.
 fn checkpoint_dir(it: u64) -> String {
     format!("checkpoints/rl_iter_{it:05}")
+}
+
+/// The weight EMA's checkpoint directory at iteration `it`, relative to the run directory.
+fn ema_dir(it: u64) -> String {
+    format!("checkpoints/rl_ema_{it:05}")
 }
 
 /// The validation with the best selection-split SR (the earliest of equals).
@@ -393,6 +413,7 @@ pub fn run_rl(
             dataset,
             rl,
             &policy,
+            None,
             0,
             &mut version,
             &mut src.next_task,
@@ -407,6 +428,15 @@ pub fn run_rl(
         vals.push(v);
         (done, optimizer_steps) = (0, 0);
     }
+    let mut ema = match rl.ema_decay {
+        d if d > 0.0 && done > 0 => Some(ema::WeightEma::resume(
+            &run_dir.join(ema_dir(done)),
+            d,
+            &policy,
+        )?),
+        d if d > 0.0 => Some(ema::WeightEma::new(&policy, d)),
+        _ => None,
+    };
     let mut collector = Collector::new(cfg, run_dir, EPISODES_LOG)?;
     let mut buffers: BTreeMap<u64, Rollout> = BTreeMap::new();
     let mut inflight: VecDeque<BatchGen> = VecDeque::new();
@@ -522,6 +552,9 @@ pub fn run_rl(
             &mut update_rng(cfg.run.seed, it),
         )?;
         policy = new_policy;
+        if let Some(e) = &mut ema {
+            e.update(&policy);
+        }
         optimizer_steps += st.steps as u64;
         let seconds_update = t_upd.elapsed().as_secs_f64();
         let recs: Vec<&EpisodeRecord> = groups
@@ -593,6 +626,7 @@ pub fn run_rl(
         if validating {
             debug_assert!(inflight.is_empty(), "no batch runs across a validation");
             collector.flush()?;
+            let ema_policy = ema.as_ref().map(|e| e.policy(&policy)).transpose()?;
             let v = validate_logged(
                 endpoint,
                 sched,
@@ -600,6 +634,7 @@ pub fn run_rl(
                 dataset,
                 rl,
                 &policy,
+                ema_policy.as_ref(),
                 it,
                 &mut version,
                 &mut src.next_task,
@@ -625,6 +660,14 @@ pub fn run_rl(
                 next_task: src.next_task,
                 metrics: v.summary.as_metrics(),
             };
+            // The EMA first: the checkpoint a resume starts from always has its EMA.
+            if let (Some(e), Some(m)) = (&ema, &v.ema) {
+                let state = RunState {
+                    metrics: m.as_metrics(),
+                    ..state.clone()
+                };
+                e.save(&run_dir.join(ema_dir(it)), &policy, &state)?;
+            }
             Checkpoint::save(
                 &run_dir.join(checkpoint_dir(it)),
                 &policy,
@@ -676,6 +719,7 @@ pub fn run_rl(
         last_val: summary(vals.last()),
         first_val: summary(vals.first()),
         selected,
+        last_ema: vals.last().and_then(|v| v.ema.clone()),
     })
 }
 
@@ -686,8 +730,9 @@ const FIRST_TASK: u64 = 10_000_000;
 const EPISODES_LOG: &str = "rl_episodes.jsonl";
 
 /// Greedy validation of `policy` as the next policy version after `*version` (advanced to it),
-/// and on `rl.select_split` when set (one more version), recorded in `rl_val.jsonl` as
-/// iteration `it` (0: the start policy).
+/// on `rl.select_split` when set (one more version) and of the weight EMA `ema` on the
+/// validation split when given (one more), recorded in `rl_val.jsonl` as iteration `it` (0: the
+/// start policy).
 #[allow(clippy::too_many_arguments)]
 fn validate_logged(
     endpoint: &mut dyn LearnerEndpoint,
@@ -696,6 +741,7 @@ fn validate_logged(
     dataset: &DatasetConfig,
     rl: &RlSection,
     policy: &Policy,
+    ema: Option<&Policy>,
     it: u64,
     version: &mut u64,
     next_task: &mut u64,
@@ -703,21 +749,32 @@ fn validate_logged(
     run_dir: &Path,
     stop: &dyn Fn() -> bool,
 ) -> Result<resume::ValLine> {
-    let mut greedy = |split: &str, episodes: usize, version: &mut u64| {
+    let mut greedy = |policy: &Policy, split: &str, episodes: usize, version: &mut u64| {
         *version += 1;
         validate(
             endpoint, sched, cfg, dataset, split, episodes, policy, *version, next_task, run_dir,
             stop,
         )
     };
-    let summary = greedy(&rl.val_split, rl.val_episodes, version)?;
+    let summary = greedy(policy, &rl.val_split, rl.val_episodes, version)?;
     let policy_version = *version;
     let select = match &rl.select_split {
         Some(split) => {
-            let s = greedy(split, rl.select_episodes, version)?;
+            let s = greedy(policy, split, rl.select_episodes, version)?;
             println!(
                 "RL it {it:>3}: select ({split}, greedy) SR {:.3} SPL {:.3}",
                 s.sr, s.spl
+            );
+            Some(s)
+        }
+        None => None,
+    };
+    let ema = match ema {
+        Some(p) => {
+            let s = greedy(p, &rl.val_split, rl.val_episodes, version)?;
+            println!(
+                "RL it {it:>3}: weight EMA val ({}, greedy) SR {:.3} SPL {:.3}",
+                rl.val_split, s.sr, s.spl
             );
             Some(s)
         }
@@ -728,6 +785,7 @@ fn validate_logged(
         policy_version,
         summary,
         select,
+        ema,
     };
     write_line(val_log, &line)?;
     Ok(line)

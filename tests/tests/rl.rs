@@ -5,7 +5,8 @@
 //! prompts from a pool of 16, `rl.train_episodes`). A second run exercises staleness 1 (batches
 //! generated while the previous one trains), the DAPO filter and the KL term to the IL policy.
 //! A third kills the learner after an RL checkpoint and resumes it: the rest of the run must
-//! repeat the uninterrupted one exactly.
+//! repeat the uninterrupted one exactly (weight EMA included), and an `[eval]` run of its saved
+//! policies must reproduce the stage's own validations of them.
 
 use std::collections::BTreeMap;
 
@@ -247,6 +248,8 @@ val_episodes = 6
 # Model selection on a split of its own (the CI dataset's other split is train).
 select_split = "train"
 select_episodes = 6
+# A weight EMA, scored at every validation and saved beside each checkpoint.
+ema_decay = 0.5
 
 [rl.grpo]
 lr = 1e-4
@@ -326,9 +329,39 @@ reward = { kind = "path_alignment", w_succ = 10.0, w_ndtw = 5.0 }
         v
     };
     assert_eq!(ids(&whole), ids(&cut), "each RL episode logged once");
-    e2e_tests::assert_same_weights(
-        &whole.path("run/checkpoints/rl_iter_00006"),
-        &cut.path("run/checkpoints/rl_iter_00006"),
-    );
+    for ckpt in ["rl_iter_00006", "rl_ema_00006"] {
+        e2e_tests::assert_same_weights(
+            &whole.path(&format!("run/checkpoints/{ckpt}")),
+            &cut.path(&format!("run/checkpoints/{ckpt}")),
+        );
+    }
+    // The weight EMA is scored at every validation but the start's, and reported.
+    let emas: Vec<bool> = vals.iter().map(|v| v.get("ema").is_some()).collect();
+    assert_eq!(emas, [false, true, true, true]);
+    assert_eq!(finals(&cut)["ema"], untimed(vals[3]["ema"].clone()));
     assert!(cut.stale_shm().is_empty(), "{:?}", cut.stale_shm());
+
+    // An [eval] run of the saved policies reproduces the stage's own validations of them.
+    let eval = Sandbox::new("rleval");
+    let body = format!(
+        "{}{}\n[eval]\nsplit = \"val_unseen\"\nepisodes = 6\ncheckpoints = [{:?}, {:?}]\n",
+        "[run]\nname = \"rl-eval\"\nactors = 2\n\n",
+        e2e_tests::TINY_POLICY,
+        whole.path("run/checkpoints/rl_iter_00006"),
+        whole.path("run/checkpoints/rl_ema_00006"),
+    );
+    let out = eval.launch(&eval.run_config(&body)).output().unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    let text = std::fs::read_to_string(eval.path("run/eval_metrics.json")).unwrap();
+    let rows: Vec<serde_json::Value> = serde_json::from_str(&text).unwrap();
+    let last = &vals[3];
+    assert_eq!(
+        untimed(rows[0]["summary"].clone()),
+        untimed(last["summary"].clone())
+    );
+    assert_eq!(
+        untimed(rows[1]["summary"].clone()),
+        untimed(last["ema"].clone())
+    );
+    assert_eq!(rows[1]["iteration"], 6);
 }

@@ -1,6 +1,6 @@
 //! Checkpoint tests: save → load gives identical log-probs, optimiser state round-trips,
 //! truncated, bit-flipped, newer-format and wrong-shape checkpoints are refused, and a crash
-//! mid-save leaves no visible partial checkpoint.
+//! mid-save leaves no visible partial checkpoint; averaging is the per-parameter mean.
 
 use super::*;
 use crate::actions::{END_OF_TURN, FORWARD_25, LEFT_30, STOP};
@@ -306,7 +306,7 @@ fn crash_mid_save_leaves_no_partial_checkpoint() {
     let ckpts = run.path().join(CHECKPOINTS_DIR);
     for (step, crash) in [(2, CrashPoint::AfterModel), (3, CrashPoint::BeforeRename)] {
         let target = Checkpoint::step_dir(run.path(), step);
-        let r = Checkpoint::save_inner(&target, &policy, None, &run_state(step), Some(crash));
+        let r = Checkpoint::save_inner(&target, &policy, None, &run_state(step), Some(crash), true);
         assert!(r.is_err());
         assert!(!target.exists(), "{crash:?}: partial checkpoint visible");
         assert_eq!(
@@ -342,6 +342,7 @@ fn crash_mid_save_leaves_no_partial_checkpoint() {
         None,
         &run_state(4),
         Some(CrashPoint::BeforeLatest),
+        true,
     );
     assert!(r.is_err());
     assert!(Checkpoint::load(&target, &device).is_ok());
@@ -440,4 +441,67 @@ fn each_stage_resumes_from_its_own_newest_checkpoint() {
         Checkpoint::latest_of_stage(run.path(), Stage::Rl).unwrap(),
         Some(rl_dir(4))
     );
+}
+
+#[test]
+fn average_is_the_per_parameter_mean_and_leaves_latest_alone() {
+    let device = Device::flex();
+    let run = tempfile::tempdir().unwrap();
+    let a = Policy::new(&tiny_config(), &device).unwrap();
+    let b = Policy::new(&tiny_config(), &device).unwrap();
+    let (dir_a, _) = Checkpoint::save_step(run.path(), &a, None, &run_state(1)).unwrap();
+    let (dir_b, _) = Checkpoint::save_step(run.path(), &b, None, &run_state(2)).unwrap();
+    let out = run.path().join("checkpoints").join("avg");
+    let meta = Checkpoint::average(&[dir_a.clone(), dir_b.clone()], &out, &device).unwrap();
+    assert_eq!(meta.run.step, 2);
+    assert_eq!(
+        meta.run.metrics,
+        BTreeMap::from([("averaged_checkpoints".to_owned(), 2.0)])
+    );
+    assert!(!meta.has_optimizer());
+    assert_eq!(
+        Checkpoint::latest(run.path()).unwrap().as_deref(),
+        Some(dir_b.as_path())
+    );
+    let (mean, _, _) = Checkpoint::load(&out, &device).unwrap();
+    let (wa, wb, wm) = (weights(&a), weights(&b), weights(&mean));
+    assert_eq!(wm.len(), wa.len());
+    let mut moved = 0.0f32;
+    for (((name, x), (_, y)), (name_m, m)) in wa.iter().zip(&wb).zip(&wm) {
+        assert_eq!(name, name_m);
+        for ((x, y), m) in x.iter().zip(y).zip(m) {
+            assert!((m - (x + y) / 2.0).abs() <= 1e-6, "{name}: {m} vs {x}, {y}");
+            moved = moved.max((x - y).abs());
+        }
+    }
+    assert!(
+        moved > 0.0,
+        "the two policies must differ for the test to mean anything"
+    );
+    // The mean of one checkpoint is that checkpoint, to the bit.
+    let one = run.path().join("one");
+    Checkpoint::average(std::slice::from_ref(&dir_a), &one, &device).unwrap();
+    let d = Checkpoint::diff(&dir_a, &one).unwrap();
+    assert!(
+        d.tensors
+            .iter()
+            .all(|t| matches!(t, TensorDiff::Values { max_abs, .. } if *max_abs == 0.0))
+    );
+    // Another shape is refused, naming the checkpoint and both shapes; none is refused too.
+    let wide_cfg = PolicyConfig {
+        d_model: 64,
+        ..tiny_config()
+    };
+    let wide = Policy::new(&wide_cfg, &device).unwrap();
+    let wide_dir = run.path().join("wide");
+    Checkpoint::save(&wide_dir, &wide, None, &run_state(3)).unwrap();
+    let msg = Checkpoint::average(&[wide_dir, dir_b], &run.path().join("x"), &device)
+        .unwrap_err()
+        .to_string();
+    assert!(msg.contains("wide"), "{msg}");
+    assert!(
+        msg.contains("blocks.0.qkv.weight: checkpoint [64, 192] vs model [32, 96]"),
+        "{msg}"
+    );
+    assert!(Checkpoint::average(&[], &run.path().join("y"), &device).is_err());
 }

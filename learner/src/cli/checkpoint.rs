@@ -1,4 +1,5 @@
-//! `learner checkpoint …`: list a run's checkpoints, inspect, verify, export and diff them.
+//! `learner checkpoint …`: list a run's checkpoints, inspect, verify, export, average and diff
+//! them.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -36,6 +37,16 @@ pub enum CheckpointCommand {
         #[arg(long, short)]
         out: PathBuf,
     },
+    /// Average checkpoints of one model shape parameter by parameter into a new checkpoint
+    /// (no optimiser state; `latest` files are left alone); score it with an `[eval]` run
+    Average {
+        /// Checkpoint directories (the run state is taken from the last)
+        #[arg(required = true)]
+        ckpt_dirs: Vec<PathBuf>,
+        /// Output checkpoint directory
+        #[arg(long, short)]
+        out: PathBuf,
+    },
     /// Compare two checkpoints: config, run state, per-tensor differences, metrics
     Diff {
         /// First checkpoint directory
@@ -55,6 +66,10 @@ pub fn run(cmd: CheckpointCommand, out: &mut dyn Write) -> Result<ExitCode> {
             ckpt_dir,
             out: file,
         } => export(out, &ckpt_dir, &file),
+        CheckpointCommand::Average {
+            ckpt_dirs,
+            out: dir,
+        } => average(out, &ckpt_dirs, &dir),
         CheckpointCommand::Diff { a, b } => diff(out, &a, &b),
     }
 }
@@ -182,6 +197,21 @@ fn export(out: &mut dyn Write, dir: &Path, file: &Path) -> Result<ExitCode> {
         out,
         "wrote {} ({} tensors, step {}, stage {})",
         file.display(),
+        meta.model_shape.len(),
+        meta.run.step,
+        meta.run.stage
+    )?;
+    Ok(ExitCode::SUCCESS)
+}
+
+fn average(out: &mut dyn Write, dirs: &[PathBuf], to: &Path) -> Result<ExitCode> {
+    let meta = Checkpoint::average(dirs, to, &Device::flex())
+        .with_context(|| format!("averaging {} checkpoints into {}", dirs.len(), to.display()))?;
+    writeln!(
+        out,
+        "wrote {}: the mean of {} checkpoints ({} tensors; run state of the last, step {}, stage {})",
+        to.display(),
+        dirs.len(),
         meta.model_shape.len(),
         meta.run.step,
         meta.run.stage

@@ -154,15 +154,8 @@ fn run_stages(
         Some((out.policy, out.version, ["IL", "IL+RL"]))
     } else if let Some(ckpt) = cfg.rl.as_ref().and_then(|rl| rl.init_checkpoint.as_ref()) {
         let device = cfg.run.device.device().autodiff();
-        // Built from the run's [policy] (as the actors build theirs), so a checkpoint of another
-        // architecture is refused with both shapes named instead of the section being ignored.
-        let (train, _) = simcore::datagen::split_files(&dataset.out_dir, "train");
-        let vocab = simcore::dataset::EpisodeDataset::read(&train)
-            .with_context(|| format!("reading {}", train.display()))?
-            .instruction_vocab
-            .len();
         let (policy, _, meta) =
-            learner::Checkpoint::load_with_config(ckpt, &cfg.policy_for_vocab(vocab), &device)
+            learner::Checkpoint::load_with_config(ckpt, &run_policy(cfg, dataset)?, &device)
                 .with_context(|| format!("loading rl.init_checkpoint {}", ckpt.display()))?;
         println!(
             "RL from {} (step {}, stage {:?})",
@@ -189,10 +182,21 @@ fn run_stages(
         let rnd = random.as_ref().map(|r| ("random", r));
         let chosen = format!("{to}*");
         let sel = r.selected.as_ref().map(|s| (chosen.as_str(), &s.val));
+        let averaged = format!("{to}-EMA");
+        let ema = r.last_ema.as_ref().map(|s| (averaged.as_str(), s));
         print_table(
             &title,
-            rnd.into_iter().chain([(from, a), (to, b)]).chain(sel),
+            rnd.into_iter()
+                .chain([(from, a), (to, b)])
+                .chain(ema)
+                .chain(sel),
         );
+        if r.last_ema.is_some() {
+            println!(
+                "  {averaged}: the exponential moving average of the weights (rl.ema_decay {}) at the last iteration",
+                rl.ema_decay
+            );
+        }
         if let Some(s) = &r.selected {
             println!(
                 "  {chosen}: the policy of RL iteration {} ({}), chosen by greedy SR {:.3} on {} among the stage's validations",
@@ -210,9 +214,81 @@ fn run_stages(
         if let Some(s) = &r.selected {
             summary["selected"] = serde_json::to_value(s)?;
         }
+        if let Some(s) = &r.last_ema {
+            summary["ema"] = serde_json::to_value(s)?;
+        }
         write_json(&p.run_dir, "final_metrics.json", &summary)?;
     }
+    if let Some(e) = &cfg.eval {
+        run_eval(endpoint, sched, cfg, dataset, e, &p.run_dir, stop)?;
+    }
     Ok(())
+}
+
+/// The run's `[policy]` with the dataset's vocabulary size: what the actors build, so a
+/// checkpoint of another architecture is refused with both shapes named instead of the section
+/// being ignored.
+fn run_policy(cfg: &RunConfig, dataset: &DatasetConfig) -> Result<learner::PolicyConfig> {
+    let (train, _) = simcore::datagen::split_files(&dataset.out_dir, "train");
+    let vocab = simcore::dataset::EpisodeDataset::read(&train)
+        .with_context(|| format!("reading {}", train.display()))?
+        .instruction_vocab
+        .len();
+    Ok(cfg.policy_for_vocab(vocab))
+}
+
+/// The `[eval]` stage: every checkpoint greedily on the split through the actors, one table
+/// row each, and `eval_metrics.json` (checkpoint, step, stage and metrics of each).
+fn run_eval(
+    endpoint: &mut dyn transport::LearnerEndpoint,
+    sched: &mut learner::scheduler::Scheduler,
+    cfg: &RunConfig,
+    dataset: &DatasetConfig,
+    e: &learner::config::EvalSection,
+    run_dir: &std::path::Path,
+    stop: &dyn Fn() -> bool,
+) -> Result<()> {
+    let device = cfg.run.device.device();
+    let config = run_policy(cfg, dataset)?;
+    let mut next_task = 0;
+    let mut rows = Vec::new();
+    let mut json = Vec::new();
+    for (i, ckpt) in e.checkpoints.iter().enumerate() {
+        let (policy, _, meta) = learner::Checkpoint::load_with_config(ckpt, &config, &device)
+            .with_context(|| format!("loading eval.checkpoints[{i}] {}", ckpt.display()))?;
+        let summary = learner::il::validate(
+            endpoint,
+            sched,
+            cfg,
+            dataset,
+            &e.split,
+            e.episodes,
+            &policy,
+            i as u64 + 1,
+            &mut next_task,
+            run_dir,
+            stop,
+        )?;
+        tracing::info!(checkpoint = %ckpt.display(), sr = summary.sr, "evaluated");
+        json.push(serde_json::json!({
+            "checkpoint": ckpt,
+            "step": meta.run.step,
+            "iteration": meta.run.iteration,
+            "stage": meta.run.stage,
+            "split": e.split,
+            "summary": summary,
+        }));
+        rows.push((format!("#{}", i + 1), summary));
+    }
+    let episodes = rows.first().map_or(0, |(_, s)| s.episodes);
+    print_table(
+        &format!("{} ({episodes} episodes, greedy)", e.split),
+        rows.iter().map(|(name, s)| (name.as_str(), s)),
+    );
+    for ((name, _), ckpt) in rows.iter().zip(&e.checkpoints) {
+        println!("  {name}: {}", ckpt.display());
+    }
+    write_json(run_dir, "eval_metrics.json", &json)
 }
 
 /// Writes `value` as pretty JSON to `<dir>/<name>`.
@@ -229,12 +305,12 @@ fn print_table<'a>(
 ) {
     println!("\n{title}:");
     println!(
-        "  {:<8} {:>6} {:>6} {:>6} {:>6} {:>6}",
+        "  {:<10} {:>6} {:>6} {:>6} {:>6} {:>6}",
         "policy", "NE", "OSR", "SR", "SPL", "nDTW"
     );
     for (name, s) in rows {
         println!(
-            "  {name:<8} {:>6.2} {:>6.3} {:>6.3} {:>6.3} {:>6.3}",
+            "  {name:<10} {:>6.2} {:>6.3} {:>6.3} {:>6.3} {:>6.3}",
             s.ne, s.osr, s.sr, s.spl, s.ndtw
         );
     }

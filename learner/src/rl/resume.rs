@@ -115,6 +115,9 @@ pub(super) struct ValLine {
     /// The same policy on `rl.select_split`, when set.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub select: Option<CollectSummary>,
+    /// The weight EMA on the validation split, when `rl.ema_decay` is set (not at the start).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ema: Option<CollectSummary>,
 }
 
 /// The fields of an `rl_log.jsonl` line that the curves plot.
