@@ -1,15 +1,28 @@
 //! Training curves as PNG (plotters, bitmap backend, DejaVu Sans from the system fonts): the
 //! paper's training-dynamics figure — training reward, validation SR, episode length and
-//! early-stop rate per RL iteration.
+//! early-stop rate per RL iteration (val SR with the weight EMA's beside it when kept).
 
 use std::path::Path;
 
 use plotters::prelude::*;
 
-/// One curve: name and `(x, y)` points.
+/// One panel: a title and `(x, y)` points, optionally with a second, labelled series (then
+/// both are in the legend, the first as `first_label`).
 pub struct Curve<'a> {
     /// Panel title.
     pub title: &'a str,
+    /// Points.
+    pub points: Vec<(f64, f64)>,
+    /// A second series drawn in red: its label, the first series' label and its points.
+    pub second: Option<Second<'a>>,
+}
+
+/// The second series of a [`Curve`].
+pub struct Second<'a> {
+    /// Its legend label.
+    pub label: &'a str,
+    /// The first series' legend label.
+    pub first_label: &'a str,
     /// Points.
     pub points: Vec<(f64, f64)>,
 }
@@ -46,18 +59,17 @@ pub fn save_panels(path: &Path, x_label: &str, curves: &[Curve<'_>]) -> anyhow::
     root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e}"))?;
     let panels = root.split_evenly((rows as usize, 2));
     for (panel, c) in panels.iter().zip(curves) {
-        let (x0, x1) = c
-            .points
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
-                (a.min(p.0), b.max(p.0))
-            });
-        let (y0, y1) = c
-            .points
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
-                (a.min(p.1), b.max(p.1))
-            });
+        let all = || {
+            c.points
+                .iter()
+                .chain(c.second.iter().flat_map(|s| s.points.iter()))
+        };
+        let (x0, x1) = all().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
+            (a.min(p.0), b.max(p.0))
+        });
+        let (y0, y1) = all().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
+            (a.min(p.1), b.max(p.1))
+        });
         let (x0, x1) = if x0.is_finite() {
             (x0, x1.max(x0 + 1.0))
         } else {
@@ -80,16 +92,83 @@ pub fn save_panels(path: &Path, x_label: &str, curves: &[Curve<'_>]) -> anyhow::
             .x_desc(x_label)
             .draw()
             .map_err(|e| anyhow::anyhow!("{e}"))?;
-        chart
+        let first = chart
             .draw_series(LineSeries::new(
                 c.points.iter().copied(),
                 BLUE.stroke_width(2),
             ))
             .map_err(|e| anyhow::anyhow!("{e}"))?;
+        if let Some(s) = &c.second {
+            first
+                .label(s.first_label)
+                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], BLUE.stroke_width(2)));
+        }
         chart
             .draw_series(c.points.iter().map(|&p| Circle::new(p, 3, BLUE.filled())))
             .map_err(|e| anyhow::anyhow!("{e}"))?;
+        if let Some(s) = &c.second {
+            chart
+                .draw_series(LineSeries::new(
+                    s.points.iter().copied(),
+                    RED.stroke_width(2),
+                ))
+                .map_err(|e| anyhow::anyhow!("{e}"))?
+                .label(s.label)
+                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], RED.stroke_width(2)));
+            chart
+                .draw_series(s.points.iter().map(|&p| Circle::new(p, 3, RED.filled())))
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::LowerRight)
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .label_font(("sans-serif", 14))
+                .draw()
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+        }
     }
     root.present().map_err(|e| anyhow::anyhow!("{e}"))?;
     Ok(true)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_second_series_is_drawn_in_red_beside_the_first() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("c.png");
+        let line = |k: f64| (0..5).map(|i| (i as f64, k * i as f64)).collect();
+        let panels = [
+            Curve {
+                title: "one",
+                points: line(1.0),
+                second: None,
+            },
+            Curve {
+                title: "two",
+                points: line(1.0),
+                second: Some(Second {
+                    label: "b",
+                    first_label: "a",
+                    points: line(2.0),
+                }),
+            },
+        ];
+        assert!(
+            save_panels(&path, "x", &panels).unwrap(),
+            "no DejaVu Sans font (Debian: fonts-dejavu-core)"
+        );
+        let img = image::open(&path).unwrap().to_rgb8();
+        let (w, _) = img.dimensions();
+        let red_in = |x0: u32, x1: u32| {
+            img.enumerate_pixels()
+                .filter(|(x, _, p)| (x0..x1).contains(x) && p.0 == [255, 0, 0])
+                .count()
+        };
+        assert_eq!(red_in(0, w / 2), 0, "the single-series panel has no red");
+        assert!(red_in(w / 2, w) > 100, "the second series is drawn");
+    }
 }

@@ -33,7 +33,7 @@ use crate::collect::{CollectSummary, Collector, EpisodeRecord, episode_tasks};
 use crate::config::RunConfig;
 use crate::grpo::{GrpoConfig, batch_advantages};
 use crate::il::{StageOptions, shape_hash, validate};
-use crate::plots::{Curve, save_panels};
+use crate::plots::{Curve, Second, save_panels};
 use crate::policy::Policy;
 use crate::reward::EpisodeOutcome;
 use crate::scheduler::Scheduler;
@@ -647,6 +647,12 @@ pub fn run_rl(
                 "RL it {it:>3}: val ({}, greedy) SR {:.3} OSR {:.3} SPL {:.3} nDTW {:.3} NE {:.2}",
                 rl.val_split, m.sr, m.osr, m.spl, m.ndtw, m.ne
             );
+            if let Some(m) = &v.ema {
+                println!(
+                    "RL it {it:>3}: weight EMA val ({}, greedy) SR {:.3} OSR {:.3} SPL {:.3} nDTW {:.3} NE {:.2}",
+                    rl.val_split, m.sr, m.osr, m.spl, m.ndtw, m.ne
+                );
+            }
             // No batch is in flight here: the checkpoint is all a resume needs.
             let state = RunState {
                 step: optimizer_steps,
@@ -678,10 +684,15 @@ pub fn run_rl(
             vals.push(v);
             opts.checkpoint_written(Stage::Rl, it);
         }
+        let ema_points: Vec<(f64, f64)> = vals
+            .iter()
+            .filter_map(|v| v.ema.as_ref().map(|e| (v.iteration as f64, e.sr)))
+            .collect();
         let panels = [
             Curve {
                 title: "training reward (mean)",
                 points: curves.iter().map(|c| (c.0, c.1)).collect(),
+                second: None,
             },
             Curve {
                 title: "val SR (greedy)",
@@ -689,14 +700,21 @@ pub fn run_rl(
                     .iter()
                     .map(|v| (v.iteration as f64, v.summary.sr))
                     .collect(),
+                second: (!ema_points.is_empty()).then(|| Second {
+                    label: "weight EMA",
+                    first_label: "policy",
+                    points: ema_points,
+                }),
             },
             Curve {
                 title: "episode length (primitive steps)",
                 points: curves.iter().map(|c| (c.0, c.2)).collect(),
+                second: None,
             },
             Curve {
                 title: "early-stop rate",
                 points: curves.iter().map(|c| (c.0, c.3)).collect(),
+                second: None,
             },
         ];
         save_panels(&run_dir.join("rl_curves.png"), "RL iteration", &panels)?;
@@ -770,14 +788,7 @@ fn validate_logged(
         None => None,
     };
     let ema = match ema {
-        Some(p) => {
-            let s = greedy(p, &rl.val_split, rl.val_episodes, version)?;
-            println!(
-                "RL it {it:>3}: weight EMA val ({}, greedy) SR {:.3} SPL {:.3}",
-                rl.val_split, s.sr, s.spl
-            );
-            Some(s)
-        }
+        Some(p) => Some(greedy(p, &rl.val_split, rl.val_episodes, version)?),
         None => None,
     };
     let line = resume::ValLine {

@@ -88,6 +88,16 @@ fn wait_hellos(l: &mut dyn LearnerEndpoint, n: usize) -> Res<()> {
     Ok(())
 }
 
+/// A sum over every byte of `frame`, taken as little-endian u64 words (which vectorises), so the
+/// learner reads each record in full as a consumer copying it out would, at memory speed.
+fn touch(frame: &[u8]) -> u64 {
+    let words = frame.chunks_exact(8);
+    let tail: u64 = words.remainder().iter().map(|&b| u64::from(b)).sum();
+    words
+        .map(|w| u64::from_le_bytes(w.try_into().expect("8-byte chunk")))
+        .fold(tail, u64::wrapping_add)
+}
+
 /// Returns (records/s, MB/s).
 fn throughput(kind: TransportKind, n: u32) -> Res<(f64, f64)> {
     let cfg = base_config(kind, "tp");
@@ -114,7 +124,7 @@ fn throughput(kind: TransportKind, n: u32) -> Res<(f64, f64)> {
         learner.poll_timeout(Duration::from_millis(100), &mut |e| {
             if let LearnerEvent::Turn(t) = e {
                 got += 1;
-                checksum = checksum.wrapping_add(t.frame.iter().map(|&b| b as u64).sum::<u64>());
+                checksum = checksum.wrapping_add(touch(t.frame));
             }
         })?;
     }
