@@ -245,13 +245,15 @@ impl IlSection {
     }
 }
 
-/// Greedy evaluation of saved checkpoints through the actors, with the VLN-CE metrics: the way
-/// to score a checkpoint (e.g. one made by `learner checkpoint average`) on any split.
+/// Greedy evaluation through the actors, with the VLN-CE metrics, on a split of its own. In a
+/// run that trains, it scores the run's results after the last stage (the IL policy or RL's
+/// start, the final RL policy, its weight EMA and the selected one); alone, it scores saved
+/// checkpoints (e.g. one made by `learner checkpoint average`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct EvalSection {
-    /// Checkpoint directories, evaluated in this order (required; relative to the working
-    /// directory, like `rl.init_checkpoint`).
+    /// Checkpoint directories, evaluated in this order (relative to the working directory, like
+    /// `rl.init_checkpoint`): required in a run without `[il]` / `[rl]`, empty in one with.
     pub checkpoints: Vec<PathBuf>,
     /// Split (default val_unseen).
     pub split: String,
@@ -427,17 +429,24 @@ impl RunConfig {
             }
         }
         if let Some(e) = &self.eval {
-            if e.checkpoints.is_empty() {
-                p.push("eval.checkpoints must name at least one checkpoint directory".into());
-            }
+            let trains = self.il.is_some() || self.rl.is_some();
             if !SPLITS.contains(&e.split.as_str()) {
                 p.push(format!("eval.split {:?} is not one of {SPLITS:?}", e.split));
             }
-            if self.collect.is_some() || self.il.is_some() || self.rl.is_some() {
+            if trains && !e.checkpoints.is_empty() {
                 p.push(
-                    "eval runs alone: a config with [eval] has no [collect], [il] or [rl] section"
+                    "eval.checkpoints must be empty in a run with [il] or [rl]: [eval] then scores the run's own policies"
                         .into(),
                 );
+            }
+            if !trains && e.checkpoints.is_empty() {
+                p.push(
+                    "eval.checkpoints must name at least one checkpoint directory (a run without [il] or [rl] has nothing else to score)"
+                        .into(),
+                );
+            }
+            if !trains && self.collect.is_some() {
+                p.push("an [eval] of checkpoints runs alone: no [collect] section".into());
             }
         }
         if let Err(e) = self.policy.validate() {
@@ -544,18 +553,24 @@ mod tests {
 
     #[test]
     fn an_eval_run_names_its_checkpoints_and_runs_alone() {
-        let text = "[eval]\nsplit = \"nope\"\n[il]\n[rl]\nema_decay = 1.0\n";
+        let text = "[eval]\nsplit = \"nope\"\ncheckpoints = [\"a\"]\n[il]\n[rl]\nema_decay = 1.0\n";
         let e = RunConfig::from_toml(text, "e.toml")
             .unwrap_err()
             .to_string();
         for needle in [
-            "eval.checkpoints",
+            "eval.checkpoints must be empty",
             "eval.split \"nope\"",
-            "eval runs alone",
             "rl.ema_decay 1",
         ] {
             assert!(e.contains(needle), "{needle} missing in {e}");
         }
+        let e = RunConfig::from_toml("[eval]\n[collect]\n", "c.toml")
+            .unwrap_err()
+            .to_string();
+        for needle in ["eval.checkpoints must name", "runs alone"] {
+            assert!(e.contains(needle), "{needle} missing in {e}");
+        }
+        RunConfig::from_toml("[eval]\nsplit = \"test\"\n[il]\n", "t.toml").unwrap();
         let ok = RunConfig::from_toml("[eval]\ncheckpoints = [\"a/b\"]\n", "ok.toml").unwrap();
         let eval = ok.eval.unwrap();
         assert_eq!((eval.split.as_str(), eval.episodes), ("val_unseen", 0));

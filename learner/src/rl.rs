@@ -211,6 +211,13 @@ pub struct RlOutcome {
     pub selected: Option<Selected>,
     /// The last validation of the weight EMA, when `rl.ema_decay` is set.
     pub last_ema: Option<CollectSummary>,
+    /// The last policy version published.
+    pub version: u64,
+    /// Checkpoint directories (relative to the run directory) of the final policy and, when
+    /// kept, of its weight EMA.
+    pub final_checkpoint: String,
+    /// See [`Self::final_checkpoint`].
+    pub final_ema_checkpoint: Option<String>,
 }
 
 /// The validated policy with the best SR on `rl.select_split`.
@@ -700,7 +707,7 @@ pub fn run_rl(
                     .iter()
                     .map(|v| (v.iteration as f64, v.summary.sr))
                     .collect(),
-                second: (!ema_points.is_empty()).then(|| Second {
+                second: (!ema_points.is_empty()).then_some(Second {
                     label: "weight EMA",
                     first_label: "policy",
                     points: ema_points,
@@ -738,6 +745,9 @@ pub fn run_rl(
         first_val: summary(vals.first()),
         selected,
         last_ema: vals.last().and_then(|v| v.ema.clone()),
+        version,
+        final_checkpoint: checkpoint_dir(rl.iterations),
+        final_ema_checkpoint: ema.is_some().then(|| ema_dir(rl.iterations)),
     })
 }
 

@@ -53,7 +53,8 @@ pub struct DatasetConfig {
     pub pad_len: usize,
     /// Words seen fewer times than this in train instructions become `<unk>` (default 1).
     pub min_word_count: usize,
-    /// The splits (default: 40 train scenes × 17 paths, 20 val_seen × 3, 30 val_unseen × 10).
+    /// The splits (default: 40 train scenes × 17 paths, 20 val_seen × 3, 30 val_unseen × 10,
+    /// 30 test × 10; a split appended to the list changes none before it).
     pub splits: Vec<SplitSpec>,
     /// Path sampling.
     pub sampler: SamplerConfig,
@@ -84,6 +85,7 @@ impl Default for DatasetConfig {
                 spec("train", 40, 17),
                 spec("val_seen", 20, 3),
                 spec("val_unseen", 30, 10),
+                spec("test", 30, 10),
             ],
             sampler: SamplerConfig::default(),
             motion: MotionConfig::default(),

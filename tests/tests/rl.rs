@@ -258,6 +258,11 @@ mini_batches = 2
 kl_coef = 0.01
 # The nDTW term gives every group reward variance, so every iteration updates.
 reward = { kind = "path_alignment", w_succ = 10.0, w_ndtw = 5.0 }
+
+# After RL, the run's policies on a split of their own (here the selection split's episodes).
+[eval]
+split = "train"
+episodes = 6
 "#
     );
     let whole = Sandbox::new("rlwhole");
@@ -339,6 +344,13 @@ reward = { kind = "path_alignment", w_succ = 10.0, w_ndtw = 5.0 }
     let emas: Vec<bool> = vals.iter().map(|v| v.get("ema").is_some()).collect();
     assert_eq!(emas, [false, true, true, true]);
     assert_eq!(finals(&cut)["ema"], untimed(vals[3]["ema"].clone()));
+    // The closing [eval] on the selection split's episodes repeats the stage's own scores there.
+    let evals = &finals(&cut)["eval"]["policies"];
+    let on_select = |v: &serde_json::Value| untimed(v["select"].clone());
+    assert_eq!(evals["IL"], on_select(&vals[0]), "{evals}");
+    assert_eq!(evals["IL+RL"], on_select(&vals[3]), "{evals}");
+    assert_eq!(evals["IL+RL*"], sel["select"], "{evals}");
+    assert!(evals["IL+RL-EMA"]["sr"].is_number(), "{evals}");
     assert!(cut.stale_shm().is_empty(), "{:?}", cut.stale_shm());
 
     // An [eval] run of the saved policies reproduces the stage's own validations of them.

@@ -409,8 +409,16 @@ fn rfc3339_formats_known_instants() {
 
 #[test]
 fn each_stage_resumes_from_its_own_newest_checkpoint() {
-    let device = Device::flex();
-    let policy = Policy::new(&tiny_config(), &device).unwrap();
+    let config = tiny_config();
+    let device = Device::flex().autodiff();
+    let (frames, seqs) = batch(&config, 4);
+    let mut optim = AdamWConfig::new().init();
+    let policy = train_step(
+        Policy::new(&config, &device).unwrap(),
+        &mut optim,
+        &frames,
+        &seqs,
+    );
     let run = tempfile::tempdir().unwrap();
     let none = Checkpoint::latest_of_stage(run.path(), Stage::Il).unwrap();
     assert!(none.is_none(), "no checkpoints directory yet");
@@ -419,19 +427,22 @@ fn each_stage_resumes_from_its_own_newest_checkpoint() {
         stage: Stage::Il,
         ..RunState::default()
     };
-    Checkpoint::save_step(run.path(), &policy, None, &il(20)).unwrap();
-    Checkpoint::save_step(run.path(), &policy, None, &il(10)).unwrap();
+    Checkpoint::save_step(run.path(), &policy, Some(&optim), &il(20)).unwrap();
+    Checkpoint::save_step(run.path(), &policy, Some(&optim), &il(10)).unwrap();
     let rl_dir = |it: u64| run.path().join(format!("checkpoints/rl_iter_{it:05}"));
+    let rl = |it: u64| RunState {
+        step: it,
+        iteration: it,
+        stage: Stage::Rl,
+        ..RunState::default()
+    };
     for it in [4, 2] {
-        let state = RunState {
-            step: it,
-            iteration: it,
-            stage: Stage::Rl,
-            ..RunState::default()
-        };
-        Checkpoint::save(&rl_dir(it), &policy, None, &state).unwrap();
+        Checkpoint::save(&rl_dir(it), &policy, Some(&optim), &rl(it)).unwrap();
     }
-    // `latest` names the last one written; each stage still finds its newest.
+    // Newer, but without optimiser state (a weight EMA, an average): nothing to resume from.
+    let ema = run.path().join("checkpoints/rl_ema_00006");
+    Checkpoint::save_detached(&ema, &policy, &rl(6)).unwrap();
+    // `latest` names the last resumable one written; each stage still finds its newest.
     assert_eq!(Checkpoint::latest(run.path()).unwrap(), Some(rl_dir(2)));
     assert_eq!(
         Checkpoint::latest_of_stage(run.path(), Stage::Il).unwrap(),

@@ -1,6 +1,7 @@
 //! `learner run`: the learner process of a run (started by `launch`). It connects the transport,
 //! runs the configured stages and tells the actors to shut down.
 
+use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -139,6 +140,10 @@ fn run_stages(
     }
     // Where RL starts: this run's IL policy, or a checkpoint (then the table says "start").
     let mut random = None;
+    // What a final [eval] scores (label, checkpoint directory) and the last policy version.
+    let mut results: Vec<(String, PathBuf)> = Vec::new();
+    let mut last_version = 0;
+    let mut final_metrics = None;
     let rl_start = if let Some(il) = &cfg.il {
         let out = learner::il::run_il(endpoint, sched, cfg, il, dataset, &p.run_dir, opts, stop)?;
         let v = &out.last_val;
@@ -151,6 +156,10 @@ fn run_stages(
             serde_json::json!({ "il": v, "random": out.random, "policy_version": out.version });
         write_json(&p.run_dir, "il_summary.json", &summary)?;
         random = out.random;
+        last_version = out.version;
+        let ckpt = learner::Checkpoint::latest_of_stage(&p.run_dir, Stage::Il)?
+            .context("IL finished without a checkpoint")?;
+        results.push(("IL".into(), ckpt));
         Some((out.policy, out.version, ["IL", "IL+RL"]))
     } else if let Some(ckpt) = cfg.rl.as_ref().and_then(|rl| rl.init_checkpoint.as_ref()) {
         let device = cfg.run.device.device().autodiff();
@@ -163,6 +172,7 @@ fn run_stages(
             meta.run.step,
             meta.run.stage
         );
+        results.push(("start".into(), ckpt.clone()));
         Some((policy, 0, ["start", "+RL"]))
     } else {
         None
@@ -217,10 +227,45 @@ fn run_stages(
         if let Some(s) = &r.last_ema {
             summary["ema"] = serde_json::to_value(s)?;
         }
-        write_json(&p.run_dir, "final_metrics.json", &summary)?;
+        last_version = r.version;
+        let start = results.first().map(|(_, c)| c.clone());
+        results.push((to.into(), p.run_dir.join(&r.final_checkpoint)));
+        if let Some(c) = &r.final_ema_checkpoint {
+            results.push((averaged, p.run_dir.join(c)));
+        }
+        if let Some(s) = &r.selected {
+            let c = s.checkpoint.as_ref().map(|c| p.run_dir.join(c)).or(start);
+            results.extend(c.map(|c| (chosen, c)));
+        }
+        final_metrics = Some(summary);
     }
     if let Some(e) = &cfg.eval {
-        run_eval(endpoint, sched, cfg, dataset, e, &p.run_dir, stop)?;
+        if !e.checkpoints.is_empty() {
+            results = (e.checkpoints.iter().enumerate())
+                .map(|(i, c)| (format!("#{}", i + 1), c.clone()))
+                .collect();
+        }
+        let rows = run_eval(
+            endpoint,
+            sched,
+            cfg,
+            dataset,
+            e,
+            &results,
+            last_version,
+            &p.run_dir,
+            stop,
+        )?;
+        if let Some(m) = &mut final_metrics {
+            let by_label: serde_json::Map<String, serde_json::Value> = rows
+                .iter()
+                .map(|(label, s)| Ok((label.clone(), serde_json::to_value(s)?)))
+                .collect::<Result<_>>()?;
+            m["eval"] = serde_json::json!({ "split": e.split, "policies": by_label });
+        }
+    }
+    if let Some(m) = &final_metrics {
+        write_json(&p.run_dir, "final_metrics.json", m)?;
     }
     Ok(())
 }
@@ -237,25 +282,31 @@ fn run_policy(cfg: &RunConfig, dataset: &DatasetConfig) -> Result<learner::Polic
     Ok(cfg.policy_for_vocab(vocab))
 }
 
-/// The `[eval]` stage: every checkpoint greedily on the split through the actors, one table
-/// row each, and `eval_metrics.json` (checkpoint, step, stage and metrics of each).
+/// The `[eval]` stage: each `(label, checkpoint)` greedily on the split through the actors as
+/// policy versions after `version`, one table row each, and `eval_metrics.json` (label,
+/// checkpoint, step, stage and metrics of each). Returns the labelled metrics.
+#[allow(clippy::too_many_arguments)]
 fn run_eval(
     endpoint: &mut dyn transport::LearnerEndpoint,
     sched: &mut learner::scheduler::Scheduler,
     cfg: &RunConfig,
     dataset: &DatasetConfig,
     e: &learner::config::EvalSection,
+    policies: &[(String, PathBuf)],
+    mut version: u64,
     run_dir: &std::path::Path,
     stop: &dyn Fn() -> bool,
-) -> Result<()> {
+) -> Result<Vec<(String, learner::collect::CollectSummary)>> {
     let device = cfg.run.device.device();
     let config = run_policy(cfg, dataset)?;
-    let mut next_task = 0;
+    // Task ids of their own (IL's start at 1,000,000, RL's at 10,000,000).
+    let mut next_task = 100_000_000;
     let mut rows = Vec::new();
     let mut json = Vec::new();
-    for (i, ckpt) in e.checkpoints.iter().enumerate() {
+    for (label, ckpt) in policies {
         let (policy, _, meta) = learner::Checkpoint::load_with_config(ckpt, &config, &device)
-            .with_context(|| format!("loading eval.checkpoints[{i}] {}", ckpt.display()))?;
+            .with_context(|| format!("loading {label} for [eval]: {}", ckpt.display()))?;
+        version += 1;
         let summary = learner::il::validate(
             endpoint,
             sched,
@@ -264,13 +315,14 @@ fn run_eval(
             &e.split,
             e.episodes,
             &policy,
-            i as u64 + 1,
+            version,
             &mut next_task,
             run_dir,
             stop,
         )?;
-        tracing::info!(checkpoint = %ckpt.display(), sr = summary.sr, "evaluated");
+        tracing::info!(%label, checkpoint = %ckpt.display(), sr = summary.sr, "evaluated");
         json.push(serde_json::json!({
+            "label": label,
             "checkpoint": ckpt,
             "step": meta.run.step,
             "iteration": meta.run.iteration,
@@ -278,17 +330,18 @@ fn run_eval(
             "split": e.split,
             "summary": summary,
         }));
-        rows.push((format!("#{}", i + 1), summary));
+        rows.push((label.clone(), summary));
     }
     let episodes = rows.first().map_or(0, |(_, s)| s.episodes);
     print_table(
-        &format!("{} ({episodes} episodes, greedy)", e.split),
-        rows.iter().map(|(name, s)| (name.as_str(), s)),
+        &format!("eval on {} ({episodes} episodes, greedy)", e.split),
+        rows.iter().map(|(label, s)| (label.as_str(), s)),
     );
-    for ((name, _), ckpt) in rows.iter().zip(&e.checkpoints) {
-        println!("  {name}: {}", ckpt.display());
+    for (label, ckpt) in policies {
+        println!("  {label}: {}", ckpt.display());
     }
-    write_json(run_dir, "eval_metrics.json", &json)
+    write_json(run_dir, "eval_metrics.json", &json)?;
+    Ok(rows)
 }
 
 /// Writes `value` as pretty JSON to `<dir>/<name>`.
