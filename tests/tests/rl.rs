@@ -353,14 +353,25 @@ episodes = 6
     assert!(evals["IL+RL-EMA"]["sr"].is_number(), "{evals}");
     assert!(cut.stale_shm().is_empty(), "{:?}", cut.stale_shm());
 
-    // An [eval] run of the saved policies reproduces the stage's own validations of them.
+    // An [eval] run of the saved policies reproduces the stage's own validations of them; the
+    // mean of one checkpoint (`learner checkpoint average`) scores as that checkpoint.
     let eval = Sandbox::new("rleval");
+    let mean_of_one = eval.path("avg");
+    let avg = std::process::Command::new(e2e_tests::bin_dir().join("learner"))
+        .args(["checkpoint", "average"])
+        .arg(whole.path("run/checkpoints/rl_iter_00006"))
+        .arg("-o")
+        .arg(&mean_of_one)
+        .output()
+        .unwrap();
+    assert!(avg.status.success(), "{}", text(&avg));
     let body = format!(
-        "{}{}\n[eval]\nsplit = \"val_unseen\"\nepisodes = 6\ncheckpoints = [{:?}, {:?}]\n",
+        "{}{}\n[eval]\nsplit = \"val_unseen\"\nepisodes = 6\ncheckpoints = [{:?}, {:?}, {:?}]\n",
         "[run]\nname = \"rl-eval\"\nactors = 2\n\n",
         e2e_tests::TINY_POLICY,
         whole.path("run/checkpoints/rl_iter_00006"),
         whole.path("run/checkpoints/rl_ema_00006"),
+        mean_of_one,
     );
     let out = eval.launch(&eval.run_config(&body)).output().unwrap();
     assert!(out.status.success(), "{}", text(&out));
@@ -376,4 +387,8 @@ episodes = 6
         untimed(last["ema"].clone())
     );
     assert_eq!(rows[1]["iteration"], 6);
+    assert_eq!(
+        untimed(rows[2]["summary"].clone()),
+        untimed(last["summary"].clone())
+    );
 }
