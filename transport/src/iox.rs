@@ -486,6 +486,18 @@ impl LearnerEndpoint for IoxLearner {
                 Err(error) => on_event(LearnerEvent::HelloRefused { hello, error }),
             }
         }
+        // Episode ends are taken before the turn records and handed on after them. An actor
+        // publishes an episode's turns before its end, but the two streams have no order
+        // between them: draining turns first let an end published meanwhile overtake its last
+        // turns. Every turn published before an end taken here is in the turn queue now.
+        let mut ends = Vec::new();
+        while let Some(s) = self
+            .ends
+            .receive()
+            .map_err(iox_err("receive episode end"))?
+        {
+            ends.push(*s.payload());
+        }
         while let Some(s) = self.turns.receive().map_err(iox_err("receive turn"))? {
             n += 1;
             let header = s.user_header();
@@ -493,13 +505,9 @@ impl LearnerEndpoint for IoxLearner {
             header.check_frame(frame)?;
             on_event(LearnerEvent::Turn(TurnRef { header, frame }));
         }
-        while let Some(s) = self
-            .ends
-            .receive()
-            .map_err(iox_err("receive episode end"))?
-        {
+        for end in ends {
             n += 1;
-            on_event(LearnerEvent::EpisodeEnd(*s.payload()));
+            on_event(LearnerEvent::EpisodeEnd(end));
         }
         while let Some(s) = self
             .heartbeats

@@ -483,6 +483,74 @@ fn no_stale_shared_memory_after_drop(kind: TransportKind) {
     );
 }
 
+/// An episode's end is never handed on before its turns. Actors publish an episode's turn
+/// records and then its end, but the two travel on separate streams with no order between
+/// them, so the learner side must keep it: two actors stream short episodes flat out while the
+/// learner polls, and every end must find all of its episode's turns already delivered.
+fn episode_ends_never_overtake_their_turns(kind: TransportKind) {
+    let fx = fixture(kind);
+    let mut learner = connect_learner(&fx.cfg).unwrap();
+    let (episodes, turns): (u64, u32) = match kind {
+        TransportKind::Iceoryx2 => (1500, 3),
+        TransportKind::Http => (100, 3),
+    };
+    let (done_tx, done_rx) = std::sync::mpsc::channel::<()>();
+    let done_rx = std::sync::Arc::new(std::sync::Mutex::new(done_rx));
+    let actors: Vec<_> = (0..2u32)
+        .map(|a| {
+            let (acfg, done_rx) = (learner.actor_config(), done_rx.clone());
+            std::thread::spawn(move || {
+                let mut actor = connect_actor(&acfg, a).unwrap();
+                for e in 0..episodes {
+                    let id = u64::from(a) * 1_000_000 + e;
+                    for i in 0..turns {
+                        actor.send_turn(&turn(id, i, 4, 4), &frame(id, 48)).unwrap();
+                    }
+                    actor.send_episode_end(&episode_end(id)).unwrap();
+                }
+                // Keep the ports (and the samples they own) until the learner has drained them.
+                let _ = done_rx.lock().unwrap().recv();
+            })
+        })
+        .collect();
+    let mut delivered: std::collections::HashMap<u64, u32> = Default::default();
+    let (mut ends, mut early) = (0, Vec::new());
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while ends < 2 * episodes {
+        assert!(
+            Instant::now() < deadline,
+            "timed out after {ends} episode ends"
+        );
+        learner
+            .poll_timeout(Duration::from_millis(10), &mut |e| match e {
+                transport::LearnerEvent::Turn(t) => {
+                    *delivered.entry(t.header.task_id).or_default() += 1;
+                }
+                transport::LearnerEvent::EpisodeEnd(end) => {
+                    ends += 1;
+                    let got = delivered.get(&end.task_id).copied().unwrap_or(0);
+                    if got != turns {
+                        early.push((end.task_id, got));
+                    }
+                }
+                _ => {}
+            })
+            .unwrap();
+    }
+    for _ in &actors {
+        done_tx.send(()).unwrap();
+    }
+    for a in actors {
+        a.join().unwrap();
+    }
+    assert!(
+        early.is_empty(),
+        "{} of {ends} episode ends came before all {turns} of their turns (task, turns seen): {:?}",
+        early.len(),
+        &early[..early.len().min(10)]
+    );
+}
+
 macro_rules! conformance {
     ($($test:ident),* $(,)?) => {
         mod iceoryx2 {
@@ -497,6 +565,7 @@ macro_rules! conformance {
 conformance!(
     tasks_reach_one_actor_exactly_once,
     turns_and_episode_ends_round_trip,
+    episode_ends_never_overtake_their_turns,
     late_joiner_gets_newest_snapshot_only,
     corrupted_snapshot_is_refused,
     schema_mismatch_in_hello_is_refused,
