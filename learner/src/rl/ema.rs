@@ -1,7 +1,8 @@
 //! An exponential moving average of the policy's weights over RL iterations (`rl.ema_decay`).
 //! Validations also score the averaged policy: GRPO's greedy SR moves by a few points from one
-//! validation to the next, and the mean of the recent weights is steadier (and, measured on
-//! the quickstart, better) than the last of them.
+//! validation to the next, and the mean of the recent weights is steadier than the last of
+//! them (on the quickstart's three seeds: +4.2 val_unseen SR points on average against the
+//! policy's +3.3, on test +4.9 against +5.0).
 
 use std::path::Path;
 
