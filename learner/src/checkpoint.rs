@@ -758,7 +758,9 @@ impl Checkpoint {
                 "averaging needs at least one checkpoint".to_owned(),
             ));
         };
-        let (policy, _, meta) = Self::load(last, device)?;
+        // Every weight is replaced below, and every input (this one too) is verified there.
+        let meta = Self::read_meta(last)?;
+        let policy = Policy::new(&meta.config, device)?;
         let expected: Vec<(String, Vec<usize>)> = meta
             .model_shape
             .iter()

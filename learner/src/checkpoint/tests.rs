@@ -178,10 +178,11 @@ fn optimizer_state_round_trips() {
     assert_ne!(weights(&continued), weights(&fresh));
 }
 
-fn saved_checkpoint() -> (tempfile::TempDir, PathBuf) {
+/// A tiny policy after one AdamW step on batch `seed`, with its optimiser.
+fn trained(seed: u64) -> (Policy, ModuleOptimizer) {
     let config = tiny_config();
     let device = Device::flex().autodiff();
-    let (frames, seqs) = batch(&config, 3);
+    let (frames, seqs) = batch(&config, seed);
     let mut optim = AdamWConfig::new().init();
     let policy = train_step(
         Policy::new(&config, &device).unwrap(),
@@ -189,6 +190,11 @@ fn saved_checkpoint() -> (tempfile::TempDir, PathBuf) {
         &frames,
         &seqs,
     );
+    (policy, optim)
+}
+
+fn saved_checkpoint() -> (tempfile::TempDir, PathBuf) {
+    let (policy, optim) = trained(3);
     let run = tempfile::tempdir().unwrap();
     let (dir, _) =
         Checkpoint::save_step(run.path(), &policy, Some(&optim), &run_state(10)).unwrap();
@@ -409,16 +415,7 @@ fn rfc3339_formats_known_instants() {
 
 #[test]
 fn each_stage_resumes_from_its_own_newest_checkpoint() {
-    let config = tiny_config();
-    let device = Device::flex().autodiff();
-    let (frames, seqs) = batch(&config, 4);
-    let mut optim = AdamWConfig::new().init();
-    let policy = train_step(
-        Policy::new(&config, &device).unwrap(),
-        &mut optim,
-        &frames,
-        &seqs,
-    );
+    let (policy, optim) = trained(4);
     let run = tempfile::tempdir().unwrap();
     let none = Checkpoint::latest_of_stage(run.path(), Stage::Il).unwrap();
     assert!(none.is_none(), "no checkpoints directory yet");
