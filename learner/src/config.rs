@@ -56,6 +56,11 @@ pub struct RunSection {
     /// has a core for each actor and the learner, else 0, which leaves that CPU to the actors
     /// (2 actors on 2 cores: 1.27-1.32x one actor's env steps/s with 50, 1.39-1.42x with 0).
     pub spin_wait_us: Option<u64>,
+    /// The learner cuts every training batch into this many shards and back-propagates them
+    /// on as many threads, one autodiff graph each, summing the gradients in order (1: the
+    /// whole batch on one thread). Results depend on this number (float summation order), not
+    /// on the machine's cores. Default 1.
+    pub grad_shards: usize,
 }
 
 impl RunSection {
@@ -82,6 +87,7 @@ impl Default for RunSection {
             tasks_per_actor: 2,
             device: crate::device::DeviceChoice::Flex,
             spin_wait_us: None,
+            grad_shards: 1,
         }
     }
 }
@@ -294,6 +300,9 @@ pub struct RunConfig {
 }
 
 /// Splits the datasets know.
+/// Most gradient shards (threads) a learner step may use.
+const MAX_GRAD_SHARDS: usize = 64;
+
 const SPLITS: [&str; 4] = ["train", "val_seen", "val_unseen", "test"];
 
 impl RunConfig {
@@ -347,6 +356,12 @@ impl RunConfig {
         if let Some(us) = r.spin_wait_us.filter(|&us| us > 10_000) {
             p.push(format!(
                 "run.spin_wait_us {us} is over 10000 (10 ms of busy polling per wait)"
+            ));
+        }
+        if r.grad_shards == 0 || r.grad_shards > MAX_GRAD_SHARDS {
+            p.push(format!(
+                "run.grad_shards {} must be between 1 and {MAX_GRAD_SHARDS}",
+                r.grad_shards
             ));
         }
         if r.tasks_per_actor == 0 {

@@ -10,7 +10,7 @@ use std::path::Path;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use burn::optim::{AdamWConfig, GradientsParams};
+use burn::optim::AdamWConfig;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use serde::Serialize;
@@ -24,6 +24,7 @@ use crate::collect::{CollectSummary, episode_tasks, run_tasks};
 use crate::config::{IlSection, RunConfig};
 use crate::policy::{Policy, Sequence, episode_sequences};
 use crate::scheduler::Scheduler;
+use crate::shards::{shard_ranges, sharded_gradients};
 
 /// One expert episode as the learner received it.
 #[derive(Clone, Debug)]
@@ -34,6 +35,13 @@ pub struct Demo {
     pub turns: Vec<Vec<u32>>,
     /// The frame each turn observed.
     pub frames: Vec<Vec<u8>>,
+}
+
+impl Demo {
+    /// Action tokens the loss predicts: every token of every turn, in either paradigm.
+    pub fn target_tokens(&self) -> usize {
+        self.turns.iter().map(Vec::len).sum()
+    }
 }
 
 /// One received turn: action tokens and the frame.
@@ -368,22 +376,34 @@ pub fn run_il(
             .map(|_| &demos[rng.random_range(0..demos.len())])
             .collect();
         let (loss, acc, n_tok, grads) = {
-            let mut frames: Vec<&[u8]> = Vec::new();
-            let mut seqs: Vec<Sequence> = Vec::new();
-            for d in &batch {
-                let base = frames.len();
-                frames.extend(d.frames.iter().map(|f| f.as_slice()));
-                for mut s in episode_sequences(&pcfg, &d.instruction, &d.turns) {
-                    s.shift_frames(base);
-                    seqs.push(s);
-                }
-            }
-            let out = policy.forward_sequence(&seqs, &frames)?;
-            let n = out.mask.clone().sum().into_scalar::<f32>().max(1.0);
-            let loss = out.target_log_probs(1.0).sum().neg().div_scalar(n);
-            let acc = token_accuracy(&out);
-            let value = loss.clone().into_scalar::<f32>() as f64;
-            let mut grads = GradientsParams::from_grads(loss.backward(), &policy);
+            // Every action token is a target; the loss is their mean over the whole batch.
+            let targets: Vec<usize> = batch.iter().map(|d| d.target_tokens()).collect();
+            let n = (targets.iter().sum::<usize>() as f32).max(1.0);
+            let parts: Vec<(Vec<Sequence>, Vec<&[u8]>)> =
+                shard_ranges(&targets, cfg.run.grad_shards)
+                    .into_iter()
+                    .map(|r| {
+                        let (mut seqs, mut frames) = (Vec::new(), Vec::<&[u8]>::new());
+                        for d in &batch[r] {
+                            let base = frames.len();
+                            frames.extend(d.frames.iter().map(|f| f.as_slice()));
+                            for mut s in episode_sequences(&pcfg, &d.instruction, &d.turns) {
+                                s.shift_frames(base);
+                                seqs.push(s);
+                            }
+                        }
+                        (seqs, frames)
+                    })
+                    .collect();
+            let (mut grads, shards) = sharded_gradients(&policy, parts, |p, (seqs, frames)| {
+                let out = p.forward_sequence(&seqs, &frames)?;
+                let loss = out.target_log_probs(1.0).sum().neg().div_scalar(n);
+                let hits = token_hits(&out);
+                let value = f64::from(loss.clone().into_scalar::<f32>());
+                Ok((loss, (value, hits)))
+            })?;
+            let value: f64 = shards.iter().map(|s| s.0).sum();
+            let acc = shards.iter().map(|s| s.1).sum::<f64>() / f64::from(n);
             let norm = crate::grpo::clip_global_norm(&policy, &mut grads, il.max_grad_norm);
             ((value, norm), acc, n as usize, grads)
         };
@@ -477,9 +497,8 @@ pub fn run_il(
 }
 
 /// Fraction of target positions whose argmax is the target.
-fn token_accuracy(out: &crate::policy::SequenceOutput) -> f64 {
+fn token_hits(out: &crate::policy::SequenceOutput) -> f64 {
     let pred = out.logits.clone().argmax(2).squeeze_dim::<2>(2);
     let hit = pred.equal(out.targets.clone()).float() * out.mask.clone();
-    let n = out.mask.clone().sum().into_scalar::<f32>().max(1.0);
-    (hit.sum().into_scalar::<f32>() / n) as f64
+    f64::from(hit.sum().into_scalar::<f32>())
 }

@@ -11,6 +11,7 @@
 //!   gradient clipping and [`GrpoConfig`].
 //! - [`checkpoint`]: atomic, hash-verified checkpoint directories (safetensors weights,
 //!   optimiser state, metadata) for resuming and exporting runs.
+//! - [`shards`]: data-parallel gradients, one thread and one autodiff graph per batch shard.
 //!
 //! The model lives here so that the actor binary can depend on this library for inference
 //! (`Device::flex()`) while the learner trains the same type on `Device::flex().autodiff()`
@@ -31,6 +32,7 @@ pub mod process;
 pub mod reward;
 pub mod rl;
 pub mod scheduler;
+pub mod shards;
 
 pub use checkpoint::{Checkpoint, Meta, OptimizerState, RunState, Stage};
 pub use error::{Error, Result};

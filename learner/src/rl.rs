@@ -556,6 +556,7 @@ pub fn run_rl(
             lr,
             rl.temperature,
             reference.as_ref(),
+            cfg.run.grad_shards,
             &mut update_rng(cfg.run.seed, it),
         )?;
         policy = new_policy;

@@ -5,7 +5,7 @@
 //! prompts from a pool of 16, `rl.train_episodes`). A second run exercises staleness 1 (batches
 //! generated while the previous one trains), the DAPO filter and the KL term to the IL policy.
 //! A third kills the learner after an RL checkpoint and resumes it: the rest of the run must
-//! repeat the uninterrupted one exactly (weight EMA included), and an `[eval]` run of its saved
+//! repeat the uninterrupted one exactly (weight EMA and gradient shards included), and an `[eval]` run of its saved
 //! policies must reproduce the stage's own validations of them.
 
 use std::collections::BTreeMap;
@@ -227,6 +227,8 @@ fn an_interrupted_rl_run_resumes_to_the_same_weights_and_logs() {
 [run]
 name = "rl-resume"
 actors = 2
+# IL steps and RL mini-batches in three gradient shards (threads): the resume must still be exact.
+grad_shards = 3
 
 "#,
         e2e_tests::TINY_POLICY,

@@ -2,6 +2,8 @@
 //! backward, and with an AdamW step) and inference turns/s with the KV cache against full
 //! recomputation.
 //!
+//! Also the training step in 2 and 4 gradient shards on their own threads (`run.grad_shards`).
+//!
 //! Usage: `policy_bench [STEPS] [--wgpu]` (default 10 timed training steps after 2 warm-up
 //! steps; `--wgpu` trains on burn-wgpu, in a build with `--features wgpu`; inference stays on
 //! flex, as in the actors).
@@ -16,7 +18,8 @@ use burn::module::Module;
 use burn::optim::{AdamWConfig, GradientsParams};
 use burn::tensor::Device;
 use learner::actions::{END_OF_TURN, MAX_MERGE};
-use learner::{Policy, PolicyConfig, Sampling, Sequence};
+use learner::shards::{shard_ranges, sharded_gradients};
+use learner::{Policy, PolicyConfig, Sampling, SeqItem, Sequence};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
@@ -92,6 +95,23 @@ fn main() {
     }
     report("forward+backward", &times, positions);
 
+    // Forward + backward in gradient shards on their own threads (`run.grad_shards`).
+    for shards in [2, 4] {
+        let mut times = Vec::new();
+        for i in 0..steps + 2 {
+            let t0 = Instant::now();
+            drop(sharded_step(&policy, &seqs, &frame_refs, shards));
+            if i >= 2 {
+                times.push(t0.elapsed().as_secs_f64());
+            }
+        }
+        report(
+            &format!("forward+backward, {shards} gradient shards"),
+            &times,
+            positions,
+        );
+    }
+
     // The same with the CNN frozen (no encoder backward).
     let frozen_config = PolicyConfig {
         freeze_encoder: true,
@@ -128,6 +148,22 @@ fn main() {
         }
     }
     report("forward+backward+AdamW", &times, positions);
+
+    let mut optim = AdamWConfig::new().init();
+    let mut times = Vec::new();
+    for i in 0..steps + 2 {
+        let t0 = Instant::now();
+        let grads = sharded_step(&policy, &seqs, &frame_refs, 2);
+        policy = optim.step(1e-4, policy, grads);
+        if i >= 2 {
+            times.push(t0.elapsed().as_secs_f64());
+        }
+    }
+    report(
+        "forward+backward+AdamW, 2 gradient shards",
+        &times,
+        positions,
+    );
 
     // Inference on a plain flex device, as the actor runs it.
     let actor = Policy::from_bytes(&config, &policy.to_bytes().expect("bytes"), &Device::flex())
@@ -194,6 +230,42 @@ fn main() {
         config.max_chunk + 1,
         turns as f64 / s
     );
+}
+
+/// One teacher-forced step's gradients over `shards` shards of the batch (sequence `b` uses
+/// frames `b * TURNS..`), the loss being the whole batch's summed negative log-likelihood.
+fn sharded_step(
+    policy: &Policy,
+    seqs: &[Sequence],
+    frames: &[&[u8]],
+    shards: usize,
+) -> GradientsParams {
+    let parts: Vec<_> = shard_ranges(&vec![1; seqs.len()], shards)
+        .into_iter()
+        .map(|r| {
+            let base = r.start * TURNS;
+            let fr = &frames[base..r.end * TURNS];
+            let shifted: Vec<Sequence> = seqs[r]
+                .iter()
+                .map(|s| {
+                    let mut s = s.clone();
+                    for item in &mut s.items {
+                        if let SeqItem::Frame(f) = item {
+                            *f -= base;
+                        }
+                    }
+                    s
+                })
+                .collect();
+            (shifted, fr)
+        })
+        .collect();
+    sharded_gradients(policy, parts, |p, (seqs, fr)| {
+        let out = p.forward_sequence(&seqs, fr)?;
+        Ok((out.target_log_probs(1.0).sum().neg(), ()))
+    })
+    .expect("sharded step")
+    .0
 }
 
 fn report(what: &str, times: &[f64], positions: usize) {

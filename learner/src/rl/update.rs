@@ -6,13 +6,16 @@
 //! gradient); later mini-batches see a moved policy, and the clip bounds how far.
 
 use anyhow::Result;
-use burn::optim::{GradientsParams, ModuleOptimizer};
+use burn::optim::ModuleOptimizer;
 use rand::seq::SliceRandom;
 use rand_pcg::Pcg64Mcg;
 
 use super::RolloutTurn;
-use crate::grpo::{GrpoConfig, LossBatch, clip_global_norm, per_token_tensor, policy_loss};
+use crate::grpo::{
+    GrpoConfig, LossAgg, LossBatch, LossStats, clip_global_norm, per_token_tensor, policy_loss,
+};
 use crate::policy::{Paradigm, Policy, PolicyConfig, Sequence, episode_sequences};
+use crate::shards::{shard_ranges, sharded_gradients};
 
 /// One trajectory ready for the loss: its sequences (frame indices into `frames`), and per
 /// sequence its behaviour log-probs and loss weights (0 for forced tokens), one per action
@@ -66,6 +69,21 @@ impl TrainItem {
     }
 }
 
+impl TrainItem {
+    /// Action tokens that carry loss (the policy's own choices).
+    pub fn valid_tokens(&self) -> usize {
+        self.keep.iter().flatten().filter(|&&w| w > 0.0).count()
+    }
+
+    /// Sequences with at least one token that carries loss.
+    pub fn valid_sequences(&self) -> usize {
+        self.keep
+            .iter()
+            .filter(|k| k.iter().any(|&w| w > 0.0))
+            .count()
+    }
+}
+
 /// Means over the update's optimiser steps.
 #[derive(Clone, Copy, Debug, Default)]
 pub(super) struct UpdateStats {
@@ -84,6 +102,8 @@ pub(super) struct UpdateStats {
 /// Runs the update; returns the new policy. Skips it (0 steps) when no trajectory carries a
 /// non-zero advantage: such a batch has no policy gradient, only weight decay. With
 /// `kl_coef` > 0, `reference` (the frozen IL policy) gives the log-probs of the k3 KL term.
+/// Each mini-batch's gradient is computed over `shards` shards of its trajectories
+/// ([`crate::shards`]).
 #[allow(clippy::too_many_arguments)]
 pub(super) fn update(
     mut policy: Policy,
@@ -93,6 +113,7 @@ pub(super) fn update(
     lr: f64,
     temperature: f32,
     reference: Option<&Policy>,
+    shards: usize,
     rng: &mut Pcg64Mcg,
 ) -> Result<(Policy, UpdateStats)> {
     let mut st = UpdateStats::default();
@@ -109,53 +130,96 @@ pub(super) fn update(
         for c in 0..chunks {
             // Near-equal contiguous shares of the shuffled order.
             let part = &order[c * order.len() / chunks..(c + 1) * order.len() / chunks];
-            let (mut seqs, mut frames, mut old, mut keep, mut adv) =
-                (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
-            for &i in part {
-                let it = &items[i];
-                let base = frames.len();
-                frames.extend(it.frames.iter().map(|f| f.as_slice()));
-                for s in &it.seqs {
-                    let mut s = s.clone();
-                    s.shift_frames(base);
-                    seqs.push(s);
-                    adv.push(it.advantage);
+            // The loss's denominators over the whole mini-batch, so that shards add up to it.
+            let valid: Vec<usize> = part.iter().map(|&i| items[i].valid_tokens()).collect();
+            let total_tokens: usize = valid.iter().sum();
+            let total_seqs: usize = part.iter().map(|&i| items[i].valid_sequences()).sum();
+            let ranges = shard_ranges(&valid, shards);
+            if ranges.is_empty() {
+                return Err(crate::error::Error::NoValidTokens.into());
+            }
+            let single = ranges.len() == 1;
+            let first = st.steps == 0;
+            let parts: Vec<&[usize]> = ranges.into_iter().map(|r| &part[r]).collect();
+            let (mut grads, shard_stats) = sharded_gradients(&policy, parts, |p, idx| {
+                let (mut seqs, mut frames, mut old, mut keep, mut adv) =
+                    (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+                for &i in idx {
+                    let it = &items[i];
+                    let base = frames.len();
+                    frames.extend(it.frames.iter().map(|f| f.as_slice()));
+                    for s in &it.seqs {
+                        let mut s = s.clone();
+                        s.shift_frames(base);
+                        seqs.push(s);
+                        adv.push(it.advantage);
+                    }
+                    old.extend(it.old.iter().cloned());
+                    keep.extend(it.keep.iter().cloned());
                 }
-                old.extend(it.old.iter().cloned());
-                keep.extend(it.keep.iter().cloned());
-            }
-            let out = policy.forward_sequence(&seqs, &frames)?;
-            if st.steps == 0 {
-                st.entropy = crate::grpo::mean_entropy(&out, temperature);
-            }
-            let ref_logp = match reference {
-                Some(r) if g.kl_coef > 0.0 => Some(
-                    r.forward_sequence(&seqs, &frames)?
-                        .per_sequence_log_probs(temperature),
-                ),
-                _ => None,
-            };
-            let mut batch =
-                LossBatch::from_output(&out, temperature, &old, adv, ref_logp.as_deref())?;
-            // Forced END_OF_TURN tokens were not the policy's choice: no loss on them.
-            batch.mask = batch.mask * per_token_tensor(&out, &keep)?;
-            let pl = policy_loss(&lcfg, batch)?;
-            let loss = pl.loss.clone().into_scalar::<f32>();
-            let mut grads = GradientsParams::from_grads(pl.loss.backward(), &policy);
+                let out = p.forward_sequence(&seqs, &frames)?;
+                let entropy = first.then(|| {
+                    let targets: usize = out.target_positions.iter().map(Vec::len).sum();
+                    (crate::grpo::mean_entropy(&out, temperature), targets)
+                });
+                let ref_logp = match reference {
+                    Some(r) if g.kl_coef > 0.0 => Some(
+                        r.forward_sequence(&seqs, &frames)?
+                            .per_sequence_log_probs(temperature),
+                    ),
+                    _ => None,
+                };
+                let mut batch =
+                    LossBatch::from_output(&out, temperature, &old, adv, ref_logp.as_deref())?;
+                // Forced END_OF_TURN tokens were not the policy's choice: no loss on them.
+                batch.mask = batch.mask * per_token_tensor(&out, &keep)?;
+                let pl = policy_loss(&lcfg, batch)?;
+                // This shard's share of the mini-batch's aggregation (policy_loss's docs).
+                let loss = if single {
+                    pl.loss
+                } else {
+                    let share = match lcfg.agg {
+                        LossAgg::TokenMean => pl.stats.valid_tokens as f32 / total_tokens as f32,
+                        LossAgg::SeqMeanTokenMean => {
+                            pl.stats.sequences as f32 / total_seqs.max(1) as f32
+                        }
+                    };
+                    pl.loss.mul_scalar(share)
+                };
+                let value = loss.clone().into_scalar::<f32>();
+                Ok((loss, (value, pl.stats, entropy)))
+            })?;
             let norm = clip_global_norm(&policy, &mut grads, g.max_grad_norm);
             if norm.is_finite() {
                 policy = optim.step(lr, policy, grads);
             } else {
                 tracing::warn!("non-finite gradient norm; step skipped");
             }
+            // Token-weighted means of the shards' diagnostics.
+            let per_token = |f: &dyn Fn(&LossStats) -> f32| -> f32 {
+                let sum: f64 = shard_stats
+                    .iter()
+                    .map(|(_, s, _)| f64::from(f(s)) * s.valid_tokens as f64)
+                    .sum();
+                (sum / total_tokens as f64) as f32
+            };
+            if first {
+                let (sum, n) = shard_stats
+                    .iter()
+                    .filter_map(|(_, _, e)| *e)
+                    .fold((0f64, 0usize), |(s, n), (e, k)| {
+                        (s + f64::from(e) * k as f64, n + k)
+                    });
+                st.entropy = if n == 0 { 0.0 } else { (sum / n as f64) as f32 };
+            }
             st.steps += 1;
-            st.loss += loss;
-            st.clip_frac_low += pl.stats.clip_frac_low;
-            st.clip_frac_high += pl.stats.clip_frac_high;
-            st.approx_kl += pl.stats.approx_kl;
+            st.loss += shard_stats.iter().map(|(v, _, _)| v).sum::<f32>();
+            st.clip_frac_low += per_token(&|s| s.clip_frac_low);
+            st.clip_frac_high += per_token(&|s| s.clip_frac_high);
+            st.approx_kl += per_token(&|s| s.approx_kl);
             st.grad_norm += norm;
-            if let Some(k) = pl.stats.ref_kl {
-                *st.ref_kl.get_or_insert(0.0) += k;
+            if shard_stats.iter().any(|(_, s, _)| s.ref_kl.is_some()) {
+                *st.ref_kl.get_or_insert(0.0) += per_token(&|s| s.ref_kl.unwrap_or(0.0));
             }
         }
     }
@@ -169,4 +233,169 @@ pub(super) fn update(
         *k /= n;
     }
     Ok((policy, st))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::module::{Module, ModuleVisitor, Param};
+    use burn::optim::SgdConfig;
+    use burn::tensor::{Device, Tensor};
+    use rand::SeedableRng;
+
+    use crate::actions::{END_OF_TURN, STOP};
+
+    fn config() -> PolicyConfig {
+        PolicyConfig {
+            d_model: 32,
+            n_heads: 2,
+            n_layers: 2,
+            d_ff: 64,
+            image_size: 16,
+            encoder_channels: vec![8, 8],
+            vocab_size: 40,
+            max_instruction_len: 10,
+            max_seq_len: 96,
+            ..PolicyConfig::default()
+        }
+    }
+
+    /// Six trajectories of 2-3 turns with mixed advantages, some forced END_OF_TURN tokens.
+    fn items(pcfg: &PolicyConfig) -> Vec<TrainItem> {
+        (0..6)
+            .map(|e| {
+                let turns: Vec<Vec<u32>> = (0..2 + e % 2)
+                    .map(|t| {
+                        if t == 1 + e % 2 {
+                            vec![STOP]
+                        } else {
+                            vec![(e + t) as u32 % 6, (e * 3 + t) as u32 % 6, END_OF_TURN]
+                        }
+                    })
+                    .collect();
+                let instruction: Vec<u32> = (1..3 + e as u32).collect();
+                let seqs = episode_sequences(pcfg, &instruction, &turns);
+                let flat: Vec<u32> = turns.concat();
+                let old = vec![
+                    flat.iter()
+                        .enumerate()
+                        .map(|(i, _)| -0.5 - 0.1 * i as f32)
+                        .collect(),
+                ];
+                let keep = vec![
+                    flat.iter()
+                        .map(|&t| {
+                            if t == END_OF_TURN && e % 2 == 0 {
+                                0.0
+                            } else {
+                                1.0
+                            }
+                        })
+                        .collect(),
+                ];
+                let frames = (0..turns.len())
+                    .map(|t| {
+                        (0..pcfg.frame_bytes())
+                            .map(|p| (p * 13 + e * 7 + t * 29) as u8)
+                            .collect()
+                    })
+                    .collect();
+                TrainItem {
+                    seqs,
+                    frames,
+                    old,
+                    keep,
+                    advantage: [1.2, -0.7, 0.4, -1.1, 0.9, -0.3][e],
+                }
+            })
+            .collect()
+    }
+
+    struct Flat(Vec<f32>);
+
+    impl ModuleVisitor for Flat {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            let v = param
+                .val()
+                .into_data()
+                .try_into_vec_as::<f32>()
+                .expect("f32");
+            self.0.extend(v);
+        }
+    }
+
+    fn weights(p: &Policy) -> Vec<f32> {
+        let mut f = Flat(Vec::new());
+        p.visit(&mut f);
+        f.0
+    }
+
+    #[test]
+    fn sharded_update_matches_the_whole_batch() {
+        let pcfg = config();
+        let device = Device::flex().autodiff();
+        device.seed(3);
+        let start = Policy::new(&pcfg, &device).expect("policy");
+        let reference = start.valid();
+        let items = items(&pcfg);
+        for agg in [LossAgg::TokenMean, LossAgg::SeqMeanTokenMean] {
+            let g = GrpoConfig {
+                loss_agg: agg,
+                kl_coef: 0.1,
+                mini_batches: 2,
+                ppo_epochs: 1,
+                max_grad_norm: 1e9,
+                ..GrpoConfig::default()
+            };
+            let run = |shards: usize| {
+                let mut optim = SgdConfig::new().init();
+                let mut rng = Pcg64Mcg::seed_from_u64(7);
+                let (p, st) = update(
+                    start.clone(),
+                    &mut optim,
+                    &items,
+                    &g,
+                    0.5,
+                    1.0,
+                    Some(&reference),
+                    shards,
+                    &mut rng,
+                )
+                .expect("update");
+                (weights(&p), st)
+            };
+            let (w1, s1) = run(1);
+            let moved = weights(&start)
+                .iter()
+                .zip(&w1)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0f32, f32::max);
+            assert!(
+                moved > 1e-3,
+                "{agg:?}: the update moves the weights ({moved})"
+            );
+            for shards in [2, 3] {
+                let (w, s) = run(shards);
+                let dw = w1
+                    .iter()
+                    .zip(&w)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0f32, f32::max);
+                assert!(dw < 1e-5, "{agg:?}, {shards} shards: max |Δw| {dw}");
+                let close = |a: f32, b: f32| (a - b).abs() <= 1e-5 * (1.0 + a.abs());
+                for (name, a, b) in [
+                    ("loss", s1.loss, s.loss),
+                    ("grad_norm", s1.grad_norm, s.grad_norm),
+                    ("entropy", s1.entropy, s.entropy),
+                    ("approx_kl", s1.approx_kl, s.approx_kl),
+                    ("clip_frac_low", s1.clip_frac_low, s.clip_frac_low),
+                    ("clip_frac_high", s1.clip_frac_high, s.clip_frac_high),
+                    ("ref_kl", s1.ref_kl.expect("kl"), s.ref_kl.expect("kl")),
+                ] {
+                    assert!(close(a, b), "{agg:?}, {shards} shards: {name} {b} vs {a}");
+                }
+                assert_eq!(s.steps, s1.steps);
+            }
+        }
+    }
 }
