@@ -511,7 +511,7 @@ mod tests {
 
     #[test]
     fn every_problem_is_listed_with_its_field() {
-        let text = "[run]\nactors = 0\nname = \"bad name\"\n[actor]\nmax_chunk = 9\n[actor.camera]\nwidth = 0\n[collect]\nsplit = \"nope\"\nepisodes = 0\n";
+        let text = "[run]\nactors = 0\nname = \"bad name\"\ngrad_shards = 0\n[actor]\nmax_chunk = 9\n[actor.camera]\nwidth = 0\n[collect]\nsplit = \"nope\"\nepisodes = 0\n";
         let e = RunConfig::from_toml(text, "x.toml")
             .unwrap_err()
             .to_string();
@@ -519,6 +519,7 @@ mod tests {
             "x.toml",
             "run.actors",
             "run.name",
+            "run.grad_shards 0 must be between 1 and 64",
             "actor.max_chunk",
             "actor.camera.width",
             "collect.split",
