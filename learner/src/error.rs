@@ -126,6 +126,30 @@ pub enum Error {
         /// The underlying error (shown in the message, so not a `source`).
         error: std::io::Error,
     },
+    /// A line of an episode-record file cannot be compared.
+    #[error("{file}: line {line}: {what}")]
+    EpisodeRecord {
+        /// The file.
+        file: String,
+        /// 1-based line (0: the file as a whole).
+        line: usize,
+        /// What is wrong.
+        what: String,
+    },
+    /// Two evaluations to compare did not run the same episodes.
+    #[error(
+        "{a} and {b} do not hold the same episodes ({only_a} only in the first, {only_b} only in the second)"
+    )]
+    EpisodeSets {
+        /// The first evaluation.
+        a: String,
+        /// The second evaluation.
+        b: String,
+        /// Episodes only the first holds.
+        only_a: usize,
+        /// Episodes only the second holds.
+        only_b: usize,
+    },
     /// A checkpoint file is truncated, altered or unparseable.
     #[error("checkpoint file {} is corrupt: {reason}", path.display())]
     CorruptFile {

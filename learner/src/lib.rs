@@ -11,6 +11,7 @@
 //!   gradient clipping and [`GrpoConfig`].
 //! - [`checkpoint`]: atomic, hash-verified checkpoint directories (safetensors weights,
 //!   optimiser state, metadata) for resuming and exporting runs.
+//! - [`compare`]: paired bootstrap comparison of two evaluations on the same episodes.
 //! - [`shards`]: data-parallel gradients, one thread and one autodiff graph per batch shard.
 //!
 //! The model lives here so that the actor binary can depend on this library for inference
@@ -20,6 +21,7 @@
 pub mod actions;
 pub mod checkpoint;
 pub mod collect;
+pub mod compare;
 pub mod config;
 pub mod device;
 pub mod error;

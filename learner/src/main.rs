@@ -7,6 +7,7 @@
 //! learner checkpoint verify <ckpt-dir>
 //! learner checkpoint export <ckpt-dir> --out model.safetensors
 //! learner checkpoint diff <ckpt-a> <ckpt-b>
+//! learner compare <run>/val_0005.jsonl <run>/val_0116.jsonl   # paired bootstrap of metrics
 //! learner run --config <run>/config.toml --run-dir <run> --run-id <id>   # started by launch
 //! ```
 
@@ -23,6 +24,7 @@ use clap::{Parser, Subcommand};
 mod cli {
     //! Subcommand implementations of the `learner` binary.
     pub mod checkpoint;
+    pub mod compare;
     pub mod run;
 }
 
@@ -40,6 +42,9 @@ enum Command {
     /// List, inspect, verify, export and compare checkpoints
     #[command(subcommand)]
     Checkpoint(cli::checkpoint::CheckpointCommand),
+    /// Compare two evaluations of the same episodes: each metric's difference with its paired
+    /// bootstrap standard error and 95% interval
+    Compare(cli::compare::CompareArgs),
     /// Run the learner process of a run (started by `launch`)
     Run(cli::run::RunArgs),
 }
@@ -50,6 +55,7 @@ fn main() -> ExitCode {
     let mut out = std::io::BufWriter::new(stdout.lock());
     let result = match cli.command {
         Command::Checkpoint(cmd) => cli::checkpoint::run(cmd, &mut out),
+        Command::Compare(args) => cli::compare::run(args, &mut out),
         Command::Run(args) => {
             learner::process::init_tracing();
             cli::run::run(args)
