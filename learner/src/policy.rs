@@ -163,6 +163,26 @@ impl PolicyConfig {
     }
 }
 
+#[cfg(test)]
+impl PolicyConfig {
+    /// A policy small enough for unit tests of the training code: two layers of width 32,
+    /// 16×16 frames, a 40-word vocabulary and 12 instruction positions.
+    pub(crate) fn tiny_for_tests() -> Self {
+        Self {
+            d_model: 32,
+            n_heads: 2,
+            n_layers: 2,
+            d_ff: 64,
+            image_size: 16,
+            encoder_channels: vec![8, 8],
+            vocab_size: 40,
+            max_instruction_len: 12,
+            max_seq_len: 96,
+            ..Self::default()
+        }
+    }
+}
+
 /// The CNN frame encoder: stride-2 3×3 convolutions with GELU, then a linear map of the
 /// flattened feature map to K visual tokens.
 #[derive(Module, Debug)]

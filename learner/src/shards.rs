@@ -155,18 +155,7 @@ mod tests {
 
     #[test]
     fn shards_sum_to_the_whole_batch_gradient() {
-        let config = PolicyConfig {
-            d_model: 32,
-            n_heads: 2,
-            n_layers: 2,
-            d_ff: 64,
-            image_size: 16,
-            encoder_channels: vec![8, 8],
-            vocab_size: 50,
-            max_instruction_len: 12,
-            max_seq_len: 96,
-            ..PolicyConfig::default()
-        };
+        let config = PolicyConfig::tiny_for_tests();
         let policy = Policy::new(&config, &Device::flex().autodiff()).expect("policy");
         let frames: Vec<Vec<u8>> = (0..10)
             .map(|i| {

@@ -245,21 +245,6 @@ mod tests {
 
     use crate::actions::{END_OF_TURN, STOP};
 
-    fn config() -> PolicyConfig {
-        PolicyConfig {
-            d_model: 32,
-            n_heads: 2,
-            n_layers: 2,
-            d_ff: 64,
-            image_size: 16,
-            encoder_channels: vec![8, 8],
-            vocab_size: 40,
-            max_instruction_len: 10,
-            max_seq_len: 96,
-            ..PolicyConfig::default()
-        }
-    }
-
     /// Six trajectories of 2-3 turns with mixed advantages, some forced END_OF_TURN tokens.
     fn items(pcfg: &PolicyConfig) -> Vec<TrainItem> {
         (0..6)
@@ -332,7 +317,7 @@ mod tests {
 
     #[test]
     fn sharded_update_matches_the_whole_batch() {
-        let pcfg = config();
+        let pcfg = PolicyConfig::tiny_for_tests();
         let device = Device::flex().autodiff();
         device.seed(3);
         let start = Policy::new(&pcfg, &device).expect("policy");
