@@ -299,10 +299,10 @@ pub struct RunConfig {
     pub eval: Option<EvalSection>,
 }
 
-/// Splits the datasets know.
 /// Most gradient shards (threads) a learner step may use.
 const MAX_GRAD_SHARDS: usize = 64;
 
+/// Splits the datasets know.
 const SPLITS: [&str; 4] = ["train", "val_seen", "val_unseen", "test"];
 
 impl RunConfig {

@@ -28,24 +28,16 @@ pub fn shard_ranges(weights: &[usize], shards: usize) -> Vec<Range<usize>> {
     let n = weights.len();
     let k = shards.clamp(1, n.max(1));
     let mut out: Vec<Range<usize>> = Vec::with_capacity(k);
+    // Where the next range starts: past the last range, or at a weightless head it absorbs.
+    let mut start = 0;
     for i in 0..k {
-        let r = i * n / k..(i + 1) * n / k;
-        let w: usize = weights[r.clone()].iter().sum();
-        match out.last_mut() {
-            // A weightless range extends the previous one.
-            Some(last) if w == 0 => last.end = r.end,
-            _ if w == 0 && r.is_empty() => {}
-            _ => out.push(r),
-        }
-    }
-    // A weightless head (no previous range to join) joins the next range.
-    if let Some(first) = out.first()
-        && weights[first.clone()].iter().sum::<usize>() == 0
-    {
-        let head = out.remove(0);
-        match out.first_mut() {
-            Some(next) => next.start = head.start,
-            None => return Vec::new(),
+        let end = (i + 1) * n / k;
+        if weights[i * n / k..end].iter().any(|&w| w > 0) {
+            out.push(start..end);
+            start = end;
+        } else if let Some(last) = out.last_mut() {
+            last.end = end;
+            start = end;
         }
     }
     out
@@ -67,14 +59,11 @@ where
     F: Fn(&Policy, T) -> Result<(Tensor<1>, R)> + Sync,
 {
     if parts.len() <= 1 {
-        let mut side = Vec::with_capacity(1);
-        let mut grads = GradientsParams::new();
-        for part in parts {
-            let (l, r) = loss(policy, part)?;
-            grads = GradientsParams::from_grads(l.backward(), policy);
-            side.push(r);
-        }
-        return Ok((grads, side));
+        let Some(part) = parts.into_iter().next() else {
+            return Ok((GradientsParams::new(), Vec::new()));
+        };
+        let (l, r) = loss(policy, part)?;
+        return Ok((GradientsParams::from_grads(l.backward(), policy), vec![r]));
     }
     let device = policy.device();
     let results: Vec<Result<(GradientsParams, R)>> = std::thread::scope(|scope| {

@@ -19,7 +19,7 @@ use burn::optim::{AdamWConfig, GradientsParams};
 use burn::tensor::Device;
 use learner::actions::{END_OF_TURN, MAX_MERGE};
 use learner::shards::{shard_ranges, sharded_gradients};
-use learner::{Policy, PolicyConfig, Sampling, SeqItem, Sequence};
+use learner::{Policy, PolicyConfig, Sampling, Sequence};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
@@ -47,8 +47,10 @@ fn main() {
         .map(|_| (0..frame_bytes).map(|_| rng.random()).collect())
         .collect();
     let frame_refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
-    let seqs: Vec<Sequence> = (0..BATCH)
-        .map(|b| {
+    // Each sequence numbers its own frames 0..TURNS; in the whole batch, sequence b's are
+    // frames b * TURNS.. .
+    let local: Vec<Sequence> = (0..BATCH)
+        .map(|_| {
             let instruction: Vec<u32> = (0..rng.random_range(20..40))
                 .map(|_| rng.random_range(1..config.vocab_size as u32))
                 .collect();
@@ -62,10 +64,11 @@ fn main() {
                     t
                 })
                 .collect();
-            let ids: Vec<usize> = (b * TURNS..(b + 1) * TURNS).collect();
+            let ids: Vec<usize> = (0..TURNS).collect();
             Sequence::multi_turn(&instruction, &ids, &turns)
         })
         .collect();
+    let seqs = batch_of(&local);
     let l = config.max_instruction_len;
     let k = config.visual_tokens;
     let positions: usize = seqs.iter().map(|s| s.len_with(l, k)).sum();
@@ -100,7 +103,7 @@ fn main() {
         let mut times = Vec::new();
         for i in 0..steps + 2 {
             let t0 = Instant::now();
-            drop(sharded_step(&policy, &seqs, &frame_refs, shards));
+            drop(sharded_step(&policy, &local, &frame_refs, shards));
             if i >= 2 {
                 times.push(t0.elapsed().as_secs_f64());
             }
@@ -153,7 +156,7 @@ fn main() {
     let mut times = Vec::new();
     for i in 0..steps + 2 {
         let t0 = Instant::now();
-        let grads = sharded_step(&policy, &seqs, &frame_refs, 2);
+        let grads = sharded_step(&policy, &local, &frame_refs, 2);
         policy = optim.step(1e-4, policy, grads);
         if i >= 2 {
             times.push(t0.elapsed().as_secs_f64());
@@ -232,32 +235,35 @@ fn main() {
     );
 }
 
-/// One teacher-forced step's gradients over `shards` shards of the batch (sequence `b` uses
-/// frames `b * TURNS..`), the loss being the whole batch's summed negative log-likelihood.
+/// Sequences that each number their frames 0..TURNS as one batch: sequence j's frames are
+/// frames j * TURNS.. of the batch's frame list.
+fn batch_of(local: &[Sequence]) -> Vec<Sequence> {
+    local
+        .iter()
+        .enumerate()
+        .map(|(j, s)| {
+            let mut s = s.clone();
+            s.shift_frames(j * TURNS);
+            s
+        })
+        .collect()
+}
+
+/// One teacher-forced step's gradients over `shards` shards of the batch, the loss being the
+/// whole batch's summed negative log-likelihood.
 fn sharded_step(
     policy: &Policy,
-    seqs: &[Sequence],
+    local: &[Sequence],
     frames: &[&[u8]],
     shards: usize,
 ) -> GradientsParams {
-    let parts: Vec<_> = shard_ranges(&vec![1; seqs.len()], shards)
+    let parts: Vec<_> = shard_ranges(&vec![1; local.len()], shards)
         .into_iter()
         .map(|r| {
-            let base = r.start * TURNS;
-            let fr = &frames[base..r.end * TURNS];
-            let shifted: Vec<Sequence> = seqs[r]
-                .iter()
-                .map(|s| {
-                    let mut s = s.clone();
-                    for item in &mut s.items {
-                        if let SeqItem::Frame(f) = item {
-                            *f -= base;
-                        }
-                    }
-                    s
-                })
-                .collect();
-            (shifted, fr)
+            (
+                batch_of(&local[r.clone()]),
+                &frames[r.start * TURNS..r.end * TURNS],
+            )
         })
         .collect();
     sharded_gradients(policy, parts, |p, (seqs, fr)| {

@@ -67,9 +67,7 @@ impl TrainItem {
             advantage,
         }
     }
-}
 
-impl TrainItem {
     /// Action tokens that carry loss (the policy's own choices).
     pub fn valid_tokens(&self) -> usize {
         self.keep.iter().flatten().filter(|&&w| w > 0.0).count()
@@ -138,7 +136,6 @@ pub(super) fn update(
             if ranges.is_empty() {
                 return Err(crate::error::Error::NoValidTokens.into());
             }
-            let single = ranges.len() == 1;
             let first = st.steps == 0;
             let parts: Vec<&[usize]> = ranges.into_iter().map(|r| &part[r]).collect();
             let (mut grads, shard_stats) = sharded_gradients(&policy, parts, |p, idx| {
@@ -174,18 +171,13 @@ pub(super) fn update(
                 // Forced END_OF_TURN tokens were not the policy's choice: no loss on them.
                 batch.mask = batch.mask * per_token_tensor(&out, &keep)?;
                 let pl = policy_loss(&lcfg, batch)?;
-                // This shard's share of the mini-batch's aggregation (policy_loss's docs).
-                let loss = if single {
-                    pl.loss
-                } else {
-                    let share = match lcfg.agg {
-                        LossAgg::TokenMean => pl.stats.valid_tokens as f32 / total_tokens as f32,
-                        LossAgg::SeqMeanTokenMean => {
-                            pl.stats.sequences as f32 / total_seqs.max(1) as f32
-                        }
-                    };
-                    pl.loss.mul_scalar(share)
+                // This shard's share of the mini-batch's aggregation (policy_loss's docs); 1
+                // exactly for a single shard, where the product is the loss itself.
+                let share = match lcfg.agg {
+                    LossAgg::TokenMean => pl.stats.valid_tokens as f32 / total_tokens as f32,
+                    LossAgg::SeqMeanTokenMean => pl.stats.sequences as f32 / total_seqs as f32,
                 };
+                let loss = pl.loss.mul_scalar(share);
                 let value = loss.clone().into_scalar::<f32>();
                 Ok((loss, (value, pl.stats, entropy)))
             })?;
@@ -196,7 +188,7 @@ pub(super) fn update(
                 tracing::warn!("non-finite gradient norm; step skipped");
             }
             // Token-weighted means of the shards' diagnostics.
-            let per_token = |f: &dyn Fn(&LossStats) -> f32| -> f32 {
+            let per_token = |f: fn(&LossStats) -> f32| -> f32 {
                 let sum: f64 = shard_stats
                     .iter()
                     .map(|(_, s, _)| f64::from(f(s)) * s.valid_tokens as f64)
@@ -214,12 +206,12 @@ pub(super) fn update(
             }
             st.steps += 1;
             st.loss += shard_stats.iter().map(|(v, _, _)| v).sum::<f32>();
-            st.clip_frac_low += per_token(&|s| s.clip_frac_low);
-            st.clip_frac_high += per_token(&|s| s.clip_frac_high);
-            st.approx_kl += per_token(&|s| s.approx_kl);
+            st.clip_frac_low += per_token(|s| s.clip_frac_low);
+            st.clip_frac_high += per_token(|s| s.clip_frac_high);
+            st.approx_kl += per_token(|s| s.approx_kl);
             st.grad_norm += norm;
             if shard_stats.iter().any(|(_, s, _)| s.ref_kl.is_some()) {
-                *st.ref_kl.get_or_insert(0.0) += per_token(&|s| s.ref_kl.unwrap_or(0.0));
+                *st.ref_kl.get_or_insert(0.0) += per_token(|s| s.ref_kl.unwrap_or(0.0));
             }
         }
     }
