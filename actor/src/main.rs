@@ -386,6 +386,12 @@ impl Actor {
                     frame_width: turn.frame.width,
                     frame_height: turn.frame.height,
                     frame_channels: 3,
+                    // The wire's "unknown" is −1: an infinite float does not survive JSON.
+                    distance_to_goal: if turn.distance_to_goal.is_finite() {
+                        turn.distance_to_goal
+                    } else {
+                        -1.0
+                    },
                     ..Default::default()
                 };
                 for (k, (&t, &lp)) in turn

@@ -45,6 +45,8 @@ pub struct TurnEvent<'a> {
     pub index: u32,
     /// The pose the frame was taken from.
     pub pose: Pose,
+    /// Geodesic distance from `pose` to the nearest goal (metres; infinite when unreachable).
+    pub distance_to_goal: f32,
     /// The frame the policy saw.
     pub frame: &'a Frame,
     /// What it decided.
@@ -73,6 +75,7 @@ pub fn run_episode(
     }];
     let (mut prims, mut turns, mut collisions) = (0u32, 0u32, 0u32);
     let mut target = RenderTarget::default();
+    let goals: Vec<_> = episode.goals.iter().map(|g| g.position).collect();
     let end = 'episode: loop {
         if prims >= budget {
             break EndReason::EarlyStopped;
@@ -82,6 +85,7 @@ pub fn run_episode(
         on_turn(TurnEvent {
             index: turns,
             pose,
+            distance_to_goal: world.paths.geodesic_distance_multi(pose.position, &goals),
             frame: &frame,
             decision: &decision,
         });

@@ -10,11 +10,13 @@
 //! 1. Roll out `group_size` trajectories per prompt; drive re-rolls with [`GroupSampler`]
 //!    (and optionally [`DapoFilter`]).
 //! 2. Score each trajectory with [`crate::reward::RewardKind::reward`] and turn the scores into
-//!    advantages with [`group_advantages`] (one scalar per trajectory).
+//!    advantages with [`group_advantages`] (one scalar per trajectory); optionally add a
+//!    turn-level progress credit ([`progress`]), off by default.
 //! 3. Teacher-force the batch with [`crate::Policy::forward_sequence`], build a [`LossBatch`]
 //!    (behaviour log-probs recorded by the actor, at the same sampling temperature) and call
-//!    [`policy_loss`]; the scalar advantage is broadcast to every action token, and observation
-//!    and instruction positions carry no loss (mask 0).
+//!    [`policy_loss`]; the trajectory's advantage is broadcast to every action token (plus its
+//!    turn's credit, when on), and observation and instruction positions carry no loss
+//!    (mask 0).
 //! 4. `backward`, [`clip_global_norm`], optimiser step.
 
 use burn::module::{Module, ModuleVisitor, Param};
@@ -418,7 +420,7 @@ impl Default for LossConfig {
     }
 }
 
-/// One batch's inputs to [`policy_loss`], all `[batch, positions]` except `advantages`.
+/// One batch's inputs to [`policy_loss`], all `[batch, positions]`.
 #[derive(Clone, Debug)]
 pub struct LossBatch {
     /// Current log-probs of the taken tokens (carries the gradient), e.g.
@@ -426,8 +428,9 @@ pub struct LossBatch {
     pub logp: Tensor<2>,
     /// Behaviour log-probs recorded by the actor; treated as constants.
     pub old_logp: Tensor<2>,
-    /// One advantage per sequence, broadcast to its action tokens.
-    pub advantages: Vec<f32>,
+    /// The advantage of every action token (its trajectory's, broadcast, plus its turn's
+    /// progress credit when that is on); constants, ignored where the mask is 0.
+    pub advantages: Tensor<2>,
     /// 1 on action-token positions, 0 elsewhere (observation, instruction, padding).
     pub mask: Tensor<2>,
     /// Reference-policy log-probs for the KL term; constants. Ignored when `kl_coef` is 0.
@@ -437,19 +440,19 @@ pub struct LossBatch {
 impl LossBatch {
     /// Builds a batch from a forward pass: current log-probs at `temperature` (must match
     /// the actor's sampling temperature, as the behaviour log-probs were recorded there),
-    /// and per-sequence, per-action-token `old_logp` / `ref_logp` in
+    /// and per-sequence, per-action-token `old_logp` / `advantages` / `ref_logp` in
     /// [`SequenceOutput::per_sequence_log_probs`] order.
     pub fn from_output(
         out: &SequenceOutput,
         temperature: f32,
         old_logp: &[Vec<f32>],
-        advantages: Vec<f32>,
+        advantages: &[Vec<f32>],
         ref_logp: Option<&[Vec<f32>]>,
     ) -> Result<Self> {
         Ok(Self {
             logp: out.target_log_probs(temperature),
             old_logp: per_token_tensor(out, old_logp)?,
-            advantages,
+            advantages: per_token_tensor(out, advantages)?,
             mask: out.mask.clone(),
             ref_logp: ref_logp.map(|r| per_token_tensor(out, r)).transpose()?,
         })
@@ -536,6 +539,7 @@ pub fn policy_loss(cfg: &LossConfig, batch: LossBatch) -> Result<PolicyLoss> {
     let [b, t] = batch.logp.dims();
     for (name, dims) in [
         ("old_logp", batch.old_logp.dims()),
+        ("advantages", batch.advantages.dims()),
         ("mask", batch.mask.dims()),
     ]
     .into_iter()
@@ -548,12 +552,6 @@ pub fn policy_loss(cfg: &LossConfig, batch: LossBatch) -> Result<PolicyLoss> {
                 expected: vec![b, t],
             });
         }
-    }
-    if batch.advantages.len() != b {
-        return Err(Error::BatchSize {
-            got: batch.advantages.len(),
-            expected: b,
-        });
     }
     let device = batch.logp.device();
     let mask_host = read(batch.mask.clone());
@@ -587,9 +585,8 @@ pub fn policy_loss(cfg: &LossConfig, batch: LossBatch) -> Result<PolicyLoss> {
         }
     }
     let weights = Tensor::<2>::from_data(TensorData::new(weights, [b, t]), &device);
-    let adv = Tensor::<1>::from_data(TensorData::new(batch.advantages.clone(), [b]), &device)
-        .reshape([b, 1])
-        .expand([b, t]);
+    let adv_host = read(batch.advantages.clone());
+    let adv = batch.advantages.detach();
 
     let logp = batch.logp;
     let old = batch.old_logp.detach();
@@ -622,13 +619,12 @@ pub fn policy_loss(cfg: &LossConfig, batch: LossBatch) -> Result<PolicyLoss> {
     let old_h = read(old);
     let (mut low, mut high, mut kl1, mut rsum) = (0usize, 0usize, 0f64, 0f64);
     for bi in 0..b {
-        let a = batch.advantages[bi];
         for p in 0..t {
             let i = bi * t + p;
             if mask_host[i] <= 0.0 {
                 continue;
             }
-            let r = ratio_h[i];
+            let (a, r) = (adv_host[i], ratio_h[i]);
             if a < 0.0 && r < 1.0 - cfg.clip_low {
                 low += 1;
             }
@@ -795,6 +791,12 @@ pub struct GrpoConfig {
     pub mini_batches: usize,
     /// Reward design. Default soft success.
     pub reward: RewardKind,
+    /// Weight β of the turn-level progress credit added to every token's advantage
+    /// ([`progress`]). Default 0: the paper's trajectory-level advantage alone.
+    pub progress_weight: f64,
+    /// Discount γ of the progress-to-go behind that credit, in `[0, 1]`. Default 0.7 (about
+    /// three turns ahead count: a turn that only rotates is credited for the walk it sets up).
+    pub progress_discount: f64,
 }
 
 impl Default for GrpoConfig {
@@ -818,6 +820,8 @@ impl Default for GrpoConfig {
             ppo_epochs: 1,
             mini_batches: 1,
             reward: RewardKind::SoftSuccess,
+            progress_weight: 0.0,
+            progress_discount: 0.7,
         }
     }
 }
@@ -880,6 +884,18 @@ impl GrpoConfig {
                 self.staleness
             ));
         }
+        if !(self.progress_weight >= 0.0 && self.progress_weight.is_finite()) {
+            problems.push(format!(
+                "progress_weight must be non-negative and finite, got {}",
+                self.progress_weight
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.progress_discount) {
+            problems.push(format!(
+                "progress_discount must be in [0, 1], got {}",
+                self.progress_discount
+            ));
+        }
         problems.extend(self.reward.problems());
         if problems.is_empty() {
             Ok(())
@@ -927,6 +943,8 @@ impl GrpoConfig {
         }
     }
 }
+
+pub mod progress;
 
 #[cfg(test)]
 mod tests;

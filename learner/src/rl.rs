@@ -31,6 +31,7 @@ use transport::LearnerEndpoint;
 use crate::checkpoint::{Checkpoint, RunState, Stage};
 use crate::collect::{CollectSummary, Collector, EpisodeRecord, episode_tasks};
 use crate::config::RunConfig;
+use crate::grpo::progress::{TurnDistances, turn_advantages, turn_progress};
 use crate::grpo::{GrpoConfig, batch_advantages};
 use crate::il::{StageOptions, shape_hash, validate};
 use crate::plots::{Curve, Second, save_panels};
@@ -141,6 +142,8 @@ struct RolloutTurn {
     frame: Vec<u8>,
     /// The position it was taken from.
     position: glam::Vec3,
+    /// Geodesic distance from there to the goal (negative when the actor did not know it).
+    distance: f32,
     /// Per token, whether it was forced (no loss) rather than sampled.
     forced: Vec<bool>,
     /// The policy version that acted.
@@ -163,6 +166,9 @@ struct IterationLog {
     success_rate: f64,
     mean_steps: f64,
     early_stop_rate: f64,
+    /// Mean geodesic metres gained per turn over the batch's trajectories (whatever
+    /// `progress_weight` is).
+    progress_per_turn: f64,
     groups_rerolled: usize,
     groups_still_failed: usize,
     generation_rounds: usize,
@@ -193,6 +199,8 @@ struct TrajectoryLog<'a> {
     rollout_index: u32,
     episode_id: &'a str,
     reward: f64,
+    /// The trajectory's group-relative advantage; with `progress_weight` β > 0 each turn's
+    /// tokens train on it plus β times the turn's progress credit (`grpo::progress`).
     advantage: f64,
     length: u32,
     success: bool,
@@ -483,6 +491,7 @@ pub fn run_rl(
                         logprobs: h.logprobs[..n].to_vec(),
                         frame: frame.to_vec(),
                         position: glam::Vec3::new(h.pose.x, h.pose.y, h.pose.z),
+                        distance: h.distance_to_goal,
                         forced: (0..n).map(|k| h.flags & (1 << k) != 0).collect(),
                         policy_version: h.policy_version,
                     },
@@ -514,8 +523,36 @@ pub fn run_rl(
         let mut items = Vec::new();
         let (mut dropped, mut lag) = (0, 0u64);
         let mut k = 0;
+        let (mut progress_sum, mut progress_turns) = (0.0, 0usize);
         for grp in &groups {
-            for m in &grp.members {
+            let n = grp.members.len();
+            // Per-turn advantages: the trajectory's, plus the progress credit when it is on.
+            let distances: Vec<TurnDistances> = grp
+                .members
+                .iter()
+                .map(|m| TurnDistances {
+                    turns: m
+                        .roll
+                        .turns
+                        .values()
+                        .map(|t| f64::from(t.distance))
+                        .collect(),
+                    final_distance: f64::from(m.rec.distance_to_goal),
+                })
+                .collect();
+            for d in &distances {
+                let p = turn_progress(&d.turns, d.final_distance);
+                progress_sum += p.iter().sum::<f64>();
+                progress_turns += p.len();
+            }
+            let per_turn = turn_advantages(
+                &advantages[k..k + n],
+                &distances,
+                g.progress_weight,
+                g.progress_discount,
+                g.advantage_norm,
+            );
+            for (m, turn_adv) in grp.members.iter().zip(&per_turn) {
                 let (a, reward) = (advantages[k], rewards[k]);
                 k += 1;
                 let line = TrajectoryLog {
@@ -544,7 +581,8 @@ pub fn run_rl(
                 // The group's prompt is known: no search over the split.
                 let instruction = train.episodes[grp.prompt].instruction.unpadded_tokens();
                 let turns: Vec<&RolloutTurn> = roll.turns.values().collect();
-                items.push(TrainItem::new(&pcfg, &instruction, &turns, a as f32));
+                let turn_adv: Vec<f32> = turn_adv.iter().map(|&v| v as f32).collect();
+                items.push(TrainItem::new(&pcfg, &instruction, &turns, &turn_adv));
             }
         }
         let lr = g.lr_at(it, rl.iterations);
@@ -579,6 +617,7 @@ pub fn run_rl(
             success_rate: recs.iter().filter(|r| r.success).count() as f64 / n,
             mean_steps: recs.iter().map(|r| r.steps as f64).sum::<f64>() / n,
             early_stop_rate: recs.iter().filter(|r| r.status == "early_stopped").count() as f64 / n,
+            progress_per_turn: progress_sum / progress_turns.max(1) as f64,
             groups_rerolled: counts.rerolls,
             groups_still_failed: counts.still_failed,
             generation_rounds: counts.rounds,

@@ -19,7 +19,7 @@ use crate::{SceneId, SchemaError};
 use serde::{Deserialize, Serialize};
 
 /// Version of the message layouts in this crate. Bump it with every layout change.
-pub const LAYOUT_VERSION: u32 = 1;
+pub const LAYOUT_VERSION: u32 = 2;
 
 /// First word of every [`Hello`]: `b"AVLNHELO"` read as a little-endian `u64`.
 pub const HELLO_MAGIC: u64 = u64::from_le_bytes(*b"AVLNHELO");
@@ -79,7 +79,8 @@ const LAYOUTS: [TypeLayout; 11] = [
     layout_of!(SceneId, "FixedStr<64>" {}),
     layout_of!(TurnRecordHeader, "TurnRecordHeader" {
         task_id, policy_version, turn_index, actor_id, pose, action_tokens, logprobs,
-        n_tokens, frame_width, frame_height, frame_channels, steps_before, flags
+        n_tokens, frame_width, frame_height, frame_channels, steps_before, flags,
+        distance_to_goal, reserved
     }),
     layout_of!(Pose, "Pose" { x, y, z, yaw }),
     layout_of!(EpisodeEnd, "EpisodeEnd" {

@@ -178,8 +178,15 @@ pub struct TurnRecordHeader {
     /// Bit `k` set: action token `k` was forced (END_OF_TURN after `max_chunk` actions), not
     /// sampled, so it carries no policy-gradient loss. Zero from peers that never force.
     pub flags: u32,
+    /// Geodesic distance in metres from `pose` to the nearest goal, before the turn's actions
+    /// (−1 when no goal is reachable or the peer does not know it); RL's per-turn progress is
+    /// read off it.
+    pub distance_to_goal: f32,
+    /// Always zero.
+    #[cfg_attr(feature = "serde", serde(skip))]
+    pub reserved: u32,
 }
-assert_eq_size!(TurnRecordHeader, [u8; 88]);
+assert_eq_size!(TurnRecordHeader, [u8; 96]);
 
 impl TurnRecordHeader {
     /// Frame size in bytes implied by width × height × channels.

@@ -129,6 +129,8 @@ fn turn(task_id: u64, i: u32, w: u32, h: u32) -> TurnRecordHeader {
         frame_channels: 3,
         steps_before: 3 * i,
         flags: 0,
+        distance_to_goal: 7.5 - 0.5 * i as f32,
+        reserved: 0,
     }
 }
 

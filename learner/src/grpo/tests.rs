@@ -31,6 +31,14 @@ fn t2(rows: &[&[f32]]) -> Tensor<2> {
     Tensor::from_data(TensorData::new(flat, [b, t]), &dev())
 }
 
+/// One advantage per sequence broadcast over its `t` positions, as GRPO's trajectory
+/// advantage is.
+fn per_seq(advantages: &[f32], t: usize) -> Tensor<2> {
+    let rows: Vec<Vec<f32>> = advantages.iter().map(|&a| vec![a; t]).collect();
+    let refs: Vec<&[f32]> = rows.iter().map(Vec::as_slice).collect();
+    t2(&refs)
+}
+
 /// A leaf `logp` tensor that tracks gradients.
 fn leaf(rows: &[&[f32]]) -> Tensor<2> {
     t2(rows).require_grad()
@@ -140,7 +148,7 @@ fn asymmetric_clip_values_and_gradients() {
     let batch = LossBatch {
         logp,
         old_logp: t2(&[&[-1.0; 3], &[-1.0; 3]]),
-        advantages: vec![1.0, -1.0],
+        advantages: per_seq(&[1.0, -1.0], 3),
         mask: t2(&[&[1.0; 3], &[1.0; 3]]),
         ref_logp: None,
     };
@@ -170,7 +178,7 @@ fn symmetric_clip_would_differ() {
     let make = || LossBatch {
         logp: leaf(&[&[ln(1.5)]]),
         old_logp: t2(&[&[-1.0]]),
-        advantages: vec![1.0],
+        advantages: per_seq(&[1.0], 1),
         mask: t2(&[&[1.0]]),
         ref_logp: None,
     };
@@ -186,13 +194,29 @@ fn symmetric_clip_would_differ() {
     );
 }
 
+#[test]
+fn advantages_apply_per_token() {
+    // One sequence, ratio 1, per-token A = [2, −1, 0.5] (a turn-level credit makes them
+    // differ): token-mean L = −(2 − 1 + 0.5) / 3 = −0.5, ∂L/∂logp = −A / 3.
+    let batch = LossBatch {
+        logp: leaf(&[&[-1.0, -1.0, -1.0]]),
+        old_logp: t2(&[&[-1.0, -1.0, -1.0]]),
+        advantages: t2(&[&[2.0, -1.0, 0.5]]),
+        mask: t2(&[&[1.0, 1.0, 1.0]]),
+        ref_logp: None,
+    };
+    let (loss, g, _) = loss_and_grad(&LossConfig::default(), batch);
+    assert!((loss + 0.5).abs() < 1e-6, "{loss}");
+    assert_close32(&g, &[-2.0 / 3.0, 1.0 / 3.0, -0.5 / 3.0], 1e-6);
+}
+
 /// Two sequences of unequal length: sequence 0 has 3 action tokens, sequence 1 has 1
 /// (positions 1 and 2 masked). Ratio 1 everywhere, A = [+1, −2].
 fn unequal_batch(masked_logp: [f32; 2]) -> LossBatch {
     LossBatch {
         logp: leaf(&[&[-0.5, -0.7, -0.9], &[-1.2, masked_logp[0], masked_logp[1]]]),
         old_logp: t2(&[&[-0.5, -0.7, -0.9], &[-1.2, 0.0, 0.0]]),
-        advantages: vec![1.0, -2.0],
+        advantages: per_seq(&[1.0, -2.0], 3),
         mask: t2(&[&[1.0, 1.0, 1.0], &[1.0, 0.0, 0.0]]),
         ref_logp: None,
     }
@@ -265,7 +289,7 @@ fn kl_term_value_and_gradient() {
     let batch = LossBatch {
         logp: leaf(&[&[-1.0, -1.0]]),
         old_logp: t2(&[&[-1.0, -1.0]]),
-        advantages: vec![0.0],
+        advantages: per_seq(&[0.0], 2),
         mask: t2(&[&[1.0, 1.0]]),
         ref_logp: Some(t2(&[&[-1.0 + 2f32.ln(), -2.0]])),
     };
@@ -281,14 +305,14 @@ fn kl_term_value_and_gradient() {
 fn loss_input_errors() {
     let cfg = LossConfig::default();
     let bad_adv = LossBatch {
-        advantages: vec![1.0],
+        advantages: per_seq(&[1.0], 3),
         ..unequal_batch([0.0, 0.0])
     };
     assert!(matches!(
         policy_loss(&cfg, bad_adv),
-        Err(Error::BatchSize {
-            got: 1,
-            expected: 2
+        Err(Error::ShapeMismatch {
+            name: "advantages",
+            ..
         })
     ));
     let bad_shape = LossBatch {
@@ -338,7 +362,8 @@ fn loss_on_a_real_policy_forward() {
     let out = policy.forward_sequence(&seqs, &refs).unwrap();
     let old = out.per_sequence_log_probs(1.2);
     assert_eq!(old.iter().map(Vec::len).collect::<Vec<_>>(), vec![3, 3]);
-    let batch = LossBatch::from_output(&out, 1.2, &old, vec![0.5, -0.5], Some(&old)).unwrap();
+    let adv = [vec![0.5; 3], vec![-0.5; 3]];
+    let batch = LossBatch::from_output(&out, 1.2, &old, &adv, Some(&old)).unwrap();
     let res = policy_loss(&LossConfig::default(), batch).unwrap();
     let s = res.stats;
     assert!((s.mean_ratio - 1.0).abs() < 1e-5, "{s:?}");
@@ -544,6 +569,7 @@ fn config_defaults_validate_and_parse() {
     assert_eq!(c.advantage_norm, AdvantageNorm::MeanStd);
     assert!(c.dynamic_sampling && c.max_attempts == 2 && !c.dapo_filter);
     assert_eq!(c.reward, RewardKind::SoftSuccess);
+    assert_eq!((c.progress_weight, c.progress_discount), (0.0, 0.7));
 
     let parsed: GrpoConfig = toml::from_str(
         "loss_agg = \"seq_mean_token_mean\"\nadvantage_norm = \"mean_only\"\n\
@@ -569,6 +595,8 @@ fn config_validate_lists_every_problem() {
         max_grad_norm: 0.0,
         lr: 0.0,
         max_attempts: 0,
+        progress_weight: -0.5,
+        progress_discount: 1.5,
         reward: RewardKind::PathAlignment {
             w_succ: 10.0,
             w_ndtw: 10.0,
@@ -578,7 +606,7 @@ fn config_validate_lists_every_problem() {
     let Err(Error::InvalidConfig(msg)) = bad.validate() else {
         panic!("expected invalid config");
     };
-    assert_eq!(msg.split("; ").count(), 9, "{msg}");
+    assert_eq!(msg.split("; ").count(), 11, "{msg}");
     for key in [
         "group_size",
         "prompts_per_iteration",
@@ -588,6 +616,8 @@ fn config_validate_lists_every_problem() {
         "max_grad_norm",
         "lr",
         "max_attempts",
+        "progress_weight",
+        "progress_discount",
         "w_succ + reward.w_ndtw",
     ] {
         assert!(msg.contains(key), "{key} missing from {msg}");

@@ -18,24 +18,26 @@ use crate::policy::{Paradigm, Policy, PolicyConfig, Sequence, episode_sequences}
 use crate::shards::{shard_ranges, sharded_gradients};
 
 /// One trajectory ready for the loss: its sequences (frame indices into `frames`), and per
-/// sequence its behaviour log-probs and loss weights (0 for forced tokens), one per action
-/// token; its advantage applies to every token.
+/// sequence its behaviour log-probs, loss weights (0 for forced tokens) and advantages, one
+/// per action token.
 pub(super) struct TrainItem {
     pub seqs: Vec<Sequence>,
     pub frames: Vec<Vec<u8>>,
     pub old: Vec<Vec<f32>>,
     pub keep: Vec<Vec<f32>>,
-    pub advantage: f32,
+    pub adv: Vec<Vec<f32>>,
 }
 
 impl TrainItem {
-    /// Builds a trajectory from its turns in order.
+    /// Builds a trajectory from its turns in order, with one advantage per turn (applied to
+    /// each of its action tokens).
     pub fn new(
         pcfg: &PolicyConfig,
         instruction: &[u32],
         turns: &[&RolloutTurn],
-        advantage: f32,
+        advantages: &[f32],
     ) -> Self {
+        debug_assert_eq!(turns.len(), advantages.len());
         let tokens: Vec<Vec<u32>> = turns.iter().map(|t| t.tokens.clone()).collect();
         let seqs = episode_sequences(pcfg, instruction, &tokens);
         let weight = |f: &[bool]| -> Vec<f32> {
@@ -43,8 +45,9 @@ impl TrainItem {
                 .map(|&forced| if forced { 0.0 } else { 1.0 })
                 .collect()
         };
+        let turn_adv = |t: &RolloutTurn, &a: &f32| vec![a; t.tokens.len()];
         // Multi-turn: one sequence holds every turn's tokens; single-turn: one per turn.
-        let (old, keep) = match pcfg.paradigm {
+        let (old, keep, adv) = match pcfg.paradigm {
             Paradigm::MultiTurn => (
                 vec![
                     turns
@@ -53,10 +56,22 @@ impl TrainItem {
                         .collect(),
                 ],
                 vec![turns.iter().flat_map(|t| weight(&t.forced)).collect()],
+                vec![
+                    turns
+                        .iter()
+                        .zip(advantages)
+                        .flat_map(|(t, a)| turn_adv(t, a))
+                        .collect(),
+                ],
             ),
             Paradigm::SingleTurn => (
                 turns.iter().map(|t| t.logprobs.clone()).collect(),
                 turns.iter().map(|t| weight(&t.forced)).collect(),
+                turns
+                    .iter()
+                    .zip(advantages)
+                    .map(|(t, a)| turn_adv(t, a))
+                    .collect(),
             ),
         };
         Self {
@@ -64,8 +79,17 @@ impl TrainItem {
             frames: turns.iter().map(|t| t.frame.clone()).collect(),
             old,
             keep,
-            advantage,
+            adv,
         }
+    }
+
+    /// Whether any of its loss-carrying tokens has a non-zero advantage.
+    pub fn has_signal(&self) -> bool {
+        self.adv
+            .iter()
+            .flatten()
+            .zip(self.keep.iter().flatten())
+            .any(|(a, &w)| w > 0.0 && a.abs() > 1e-6)
     }
 
     /// Action tokens that carry loss (the policy's own choices).
@@ -97,8 +121,8 @@ pub(super) struct UpdateStats {
     pub ref_kl: Option<f32>,
 }
 
-/// Runs the update; returns the new policy. Skips it (0 steps) when no trajectory carries a
-/// non-zero advantage: such a batch has no policy gradient, only weight decay. With
+/// Runs the update; returns the new policy. Skips it (0 steps) when no loss-carrying token has
+/// a non-zero advantage: such a batch has no policy gradient, only weight decay. With
 /// `kl_coef` > 0, `reference` (the frozen IL policy) gives the log-probs of the k3 KL term.
 /// Each mini-batch's gradient is computed over `shards` shards of its trajectories
 /// ([`crate::shards`]).
@@ -115,7 +139,7 @@ pub(super) fn update(
     rng: &mut Pcg64Mcg,
 ) -> Result<(Policy, UpdateStats)> {
     let mut st = UpdateStats::default();
-    if !items.iter().any(|i| i.advantage.abs() > 1e-6) {
+    if !items.iter().any(TrainItem::has_signal) {
         return Ok((policy, st));
     }
     let lcfg = g.loss_config();
@@ -149,10 +173,10 @@ pub(super) fn update(
                         let mut s = s.clone();
                         s.shift_frames(base);
                         seqs.push(s);
-                        adv.push(it.advantage);
                     }
                     old.extend(it.old.iter().cloned());
                     keep.extend(it.keep.iter().cloned());
+                    adv.extend(it.adv.iter().cloned());
                 }
                 let out = p.forward_sequence(&seqs, &frames)?;
                 let entropy = first.then(|| {
@@ -167,7 +191,7 @@ pub(super) fn update(
                     _ => None,
                 };
                 let mut batch =
-                    LossBatch::from_output(&out, temperature, &old, adv, ref_logp.as_deref())?;
+                    LossBatch::from_output(&out, temperature, &old, &adv, ref_logp.as_deref())?;
                 // Forced END_OF_TURN tokens were not the policy's choice: no loss on them.
                 batch.mask = batch.mask * per_token_tensor(&out, &keep)?;
                 let pl = policy_loss(&lcfg, batch)?;
@@ -277,12 +301,16 @@ mod tests {
                             .collect()
                     })
                     .collect();
+                // Per-token advantages that differ along the trajectory, as the progress
+                // credit makes them.
+                let a = [1.2, -0.7, 0.4, -1.1, 0.9, -0.3][e];
+                let adv = vec![(0..flat.len()).map(|i| a + 0.05 * i as f32).collect()];
                 TrainItem {
                     seqs,
                     frames,
                     old,
                     keep,
-                    advantage: [1.2, -0.7, 0.4, -1.1, 0.9, -0.3][e],
+                    adv,
                 }
             })
             .collect()

@@ -57,6 +57,8 @@ fn header(i: u32) -> TurnRecordHeader {
         frame_channels: 3,
         steps_before: i,
         flags: 0,
+        distance_to_goal: 4.0,
+        reserved: 0,
     }
 }
 
