@@ -173,7 +173,7 @@ mod tests {
                 .iter()
                 .map(|&a| Action::from_id(a as u8).unwrap())
                 .collect();
-            let mut turns = 0;
+            let mut distances = Vec::new();
             let run = run_episode(
                 w,
                 e,
@@ -183,9 +183,24 @@ mod tests {
                 &cam,
                 &cfg.motion,
                 MetricsConfig::default(),
-                |_| turns += 1,
+                |t| distances.push(t.distance_to_goal),
             )
             .unwrap();
+            let turns = distances.len() as u32;
+            // Each turn reports its geodesic distance to the goal: the episode's own at the
+            // start, and (the expert walking a shortest path) never more than a step's slack
+            // above the previous turn's.
+            assert!(
+                (f64::from(distances[0]) - e.info.geodesic_distance).abs() < 0.05,
+                "{} vs {}",
+                distances[0],
+                e.info.geodesic_distance
+            );
+            assert!(
+                distances.windows(2).all(|d| d[1] <= d[0] + 0.05),
+                "{distances:?}"
+            );
+            assert!(*distances.last().unwrap() < distances[0]);
             assert_eq!(run.end, EndReason::Stopped);
             assert_eq!(
                 run.steps, preds[&e.episode_id],

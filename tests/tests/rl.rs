@@ -103,7 +103,7 @@ fn ci_sized_grpo_run_logs_consistent_advantages_and_improves_reward() {
 }
 
 #[test]
-fn stale_batches_and_the_dapo_filter_run_end_to_end() {
+fn stale_batches_dapo_filter_and_progress_credit_run_end_to_end() {
     let sb = Sandbox::new("rlstale");
     let body = format!(
         "{}{}{}",
@@ -138,6 +138,7 @@ kl_coef = 0.01
 dapo_filter = true
 dapo_max_rounds = 20
 reward = { kind = "path_alignment", w_succ = 10.0, w_ndtw = 5.0 }
+progress_weight = 0.5
 "#
     );
     let out = sb.launch(&sb.run_config(&body)).output().unwrap();
@@ -160,6 +161,16 @@ reward = { kind = "path_alignment", w_succ = 10.0, w_ndtw = 5.0 }
         "lag beyond the bound: {lags:?}"
     );
     assert!(lags.contains(&1), "no batch ran ahead: {lags:?}");
+    // The turn-level progress credit is on: the actors' turn records carried geodesic
+    // distances (all unknown would make every turn's progress exactly 0).
+    let progress: Vec<f64> = iters
+        .iter()
+        .map(|it| it["progress_per_turn"].as_f64().unwrap())
+        .collect();
+    assert!(
+        progress.iter().all(|p| p.is_finite()) && progress.iter().any(|&p| p != 0.0),
+        "{progress:?}"
+    );
     // The k3 KL to the frozen IL policy: 0 before the first update, then positive.
     let kls: Vec<f64> = iters
         .iter()
