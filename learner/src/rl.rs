@@ -156,6 +156,16 @@ struct Rollout {
     turns: BTreeMap<u32, RolloutTurn>,
 }
 
+/// Whether a group member can be trained on: no error, and every turn record it announced
+/// arrived (a re-issued task's first run may have streamed some).
+fn trainable(m: &batch::Member) -> bool {
+    let turns = &m.roll.turns;
+    m.rec.status != "error"
+        && !turns.is_empty()
+        && turns.keys().copied().eq(0..turns.len() as u32)
+        && m.rec.turns as usize == turns.len()
+}
+
 /// A line of `rl_log.jsonl`.
 #[derive(Serialize)]
 struct IterationLog {
@@ -526,17 +536,23 @@ pub fn run_rl(
         let (mut progress_sum, mut progress_turns) = (0.0, 0usize);
         for grp in &groups {
             let n = grp.members.len();
-            // Per-turn advantages: the trajectory's, plus the progress credit when it is on.
+            let usable: Vec<bool> = grp.members.iter().map(trainable).collect();
+            // Per-turn advantages: the trajectory's, plus the progress credit when it is on
+            // (pooled over the rollouts trained on: one missing a turn record has no turns).
             let distances: Vec<TurnDistances> = grp
                 .members
                 .iter()
-                .map(|m| TurnDistances {
-                    turns: m
-                        .roll
-                        .turns
-                        .values()
-                        .map(|t| f64::from(t.distance))
-                        .collect(),
+                .zip(&usable)
+                .map(|(m, &ok)| TurnDistances {
+                    turns: if ok {
+                        m.roll
+                            .turns
+                            .values()
+                            .map(|t| f64::from(t.distance))
+                            .collect()
+                    } else {
+                        Vec::new()
+                    },
                     final_distance: f64::from(m.rec.distance_to_goal),
                 })
                 .collect();
@@ -552,7 +568,7 @@ pub fn run_rl(
                 g.progress_discount,
                 g.advantage_norm,
             );
-            for (m, turn_adv) in grp.members.iter().zip(&per_turn) {
+            for ((m, turn_adv), &ok) in grp.members.iter().zip(&per_turn).zip(&usable) {
                 let (a, reward) = (advantages[k], rewards[k]);
                 k += 1;
                 let line = TrajectoryLog {
@@ -568,10 +584,7 @@ pub fn run_rl(
                 };
                 write_line(&mut tlog, &line)?;
                 let roll = &m.roll;
-                let complete = !roll.turns.is_empty()
-                    && roll.turns.keys().copied().eq(0..roll.turns.len() as u32)
-                    && m.rec.turns as usize == roll.turns.len();
-                if !complete || m.rec.status == "error" {
+                if !ok {
                     dropped += 1;
                     continue;
                 }
