@@ -92,17 +92,21 @@ pub fn population_std(values: &[f64]) -> f64 {
     (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt()
 }
 
+impl AdvantageNorm {
+    /// `v` normalised by a group's statistics: `(v − μ) / (σ + 1e-6)` or `v − μ`.
+    pub fn apply(self, v: f64, s: GroupStats) -> f64 {
+        match self {
+            Self::MeanStd => (v - s.mean) / (s.std + ADV_EPS),
+            Self::MeanOnly => v - s.mean,
+        }
+    }
+}
+
 /// Advantages of one group's trajectories (see [`group_stats`] and [`AdvantageNorm`]).
 /// All-equal rewards give all zeros (a zero numerator over `0 + 1e-6`).
 pub fn group_advantages(rewards: &[f64], norm: AdvantageNorm) -> Vec<f64> {
     let s = group_stats(rewards);
-    rewards
-        .iter()
-        .map(|r| match norm {
-            AdvantageNorm::MeanStd => (r - s.mean) / (s.std + ADV_EPS),
-            AdvantageNorm::MeanOnly => r - s.mean,
-        })
-        .collect()
+    rewards.iter().map(|&r| norm.apply(r, s)).collect()
 }
 
 /// Advantages for a flat batch laid out group after group (`group_size` consecutive

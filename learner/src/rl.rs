@@ -31,7 +31,7 @@ use transport::LearnerEndpoint;
 use crate::checkpoint::{Checkpoint, RunState, Stage};
 use crate::collect::{CollectSummary, Collector, EpisodeRecord, episode_tasks};
 use crate::config::RunConfig;
-use crate::grpo::progress::{TurnDistances, turn_advantages, turn_progress};
+use crate::grpo::progress::{turn_advantages, turn_progress};
 use crate::grpo::{GrpoConfig, batch_advantages};
 use crate::il::{StageOptions, shape_hash, validate};
 use crate::plots::{Curve, Second, save_panels};
@@ -537,14 +537,14 @@ pub fn run_rl(
         for grp in &groups {
             let n = grp.members.len();
             let usable: Vec<bool> = grp.members.iter().map(trainable).collect();
-            // Per-turn advantages: the trajectory's, plus the progress credit when it is on
-            // (pooled over the rollouts trained on: one missing a turn record has no turns).
-            let distances: Vec<TurnDistances> = grp
+            // Each turn's geodesic progress, once (the log's mean and the credit both use it),
+            // over the rollouts trained on: one missing a turn record has no turns.
+            let progress: Vec<Vec<f64>> = grp
                 .members
                 .iter()
                 .zip(&usable)
-                .map(|(m, &ok)| TurnDistances {
-                    turns: if ok {
+                .map(|(m, &ok)| {
+                    let d: Vec<f64> = if ok {
                         m.roll
                             .turns
                             .values()
@@ -552,18 +552,18 @@ pub fn run_rl(
                             .collect()
                     } else {
                         Vec::new()
-                    },
-                    final_distance: f64::from(m.rec.distance_to_goal),
+                    };
+                    turn_progress(&d, f64::from(m.rec.distance_to_goal))
                 })
                 .collect();
-            for d in &distances {
-                let p = turn_progress(&d.turns, d.final_distance);
+            for p in &progress {
                 progress_sum += p.iter().sum::<f64>();
                 progress_turns += p.len();
             }
+            // Per-turn advantages: the trajectory's, plus the progress credit when it is on.
             let per_turn = turn_advantages(
                 &advantages[k..k + n],
-                &distances,
+                &progress,
                 g.progress_weight,
                 g.progress_discount,
                 g.advantage_norm,

@@ -23,7 +23,7 @@
 //! credit. A distance the actor could not compute (negative or non-finite) gives 0 progress
 //! to both turns beside it. The trajectory advantage (and so the logged one) is unchanged.
 
-use super::{ADV_EPS, AdvantageNorm, group_stats};
+use super::{AdvantageNorm, group_stats};
 
 /// Geodesic progress of each turn: `d_k − d_{k+1}`, with `final_distance` after the last
 /// turn; 0 where either distance is unknown (negative or non-finite).
@@ -60,47 +60,29 @@ pub fn group_turn_credits(to_go: &[Vec<f64>], norm: AdvantageNorm) -> Vec<Vec<f6
     let s = group_stats(&pooled);
     to_go
         .iter()
-        .map(|g| {
-            g.iter()
-                .map(|v| match norm {
-                    AdvantageNorm::MeanStd => (v - s.mean) / (s.std + ADV_EPS),
-                    AdvantageNorm::MeanOnly => v - s.mean,
-                })
-                .collect()
-        })
+        .map(|g| g.iter().map(|&v| norm.apply(v, s)).collect())
         .collect()
 }
 
-/// One trajectory of a group as the credit needs it.
-#[derive(Clone, Debug, PartialEq)]
-pub struct TurnDistances {
-    /// Geodesic distance to the goal at the start of each turn, in turn order.
-    pub turns: Vec<f64>,
-    /// The distance where the episode ended.
-    pub final_distance: f64,
-}
-
-/// Per-turn advantages of one group: `A_i + β · C_ik` for every turn of every trajectory.
-/// With `weight` β = 0 this is `A_i` on every turn, bit for bit.
+/// Per-turn advantages of one group: `A_i + β · C_ik` for every turn of every trajectory,
+/// from each trajectory's [`turn_progress`]. With `weight` β = 0 this is `A_i` on every turn,
+/// bit for bit.
 pub fn turn_advantages(
     trajectory_advantages: &[f64],
-    trajectories: &[TurnDistances],
+    progress: &[Vec<f64>],
     weight: f64,
     gamma: f64,
     norm: AdvantageNorm,
 ) -> Vec<Vec<f64>> {
-    debug_assert_eq!(trajectory_advantages.len(), trajectories.len());
+    debug_assert_eq!(trajectory_advantages.len(), progress.len());
     if weight == 0.0 {
         return trajectory_advantages
             .iter()
-            .zip(trajectories)
-            .map(|(&a, t)| vec![a; t.turns.len()])
+            .zip(progress)
+            .map(|(&a, p)| vec![a; p.len()])
             .collect();
     }
-    let to_go: Vec<Vec<f64>> = trajectories
-        .iter()
-        .map(|t| progress_to_go(&turn_progress(&t.turns, t.final_distance), gamma))
-        .collect();
+    let to_go: Vec<Vec<f64>> = progress.iter().map(|p| progress_to_go(p, gamma)).collect();
     group_turn_credits(&to_go, norm)
         .into_iter()
         .zip(trajectory_advantages)
@@ -160,14 +142,8 @@ mod tests {
     #[test]
     fn turn_advantages_add_the_weighted_credit_to_the_trajectory_advantage() {
         let trajs = [
-            TurnDistances {
-                turns: vec![5.0, 4.0],
-                final_distance: 2.0,
-            },
-            TurnDistances {
-                turns: vec![5.0, 5.0],
-                final_distance: 5.0,
-            },
+            turn_progress(&[5.0, 4.0], 2.0),
+            turn_progress(&[5.0, 5.0], 5.0),
         ];
         // β = 0: the trajectory advantage on every turn, bit for bit.
         let a = turn_advantages(&[0.7, -0.7], &trajs, 0.0, 0.7, AdvantageNorm::MeanStd);
