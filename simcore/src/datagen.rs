@@ -25,7 +25,6 @@ use crate::motion::MotionConfig;
 use crate::navmesh::NavMeshSettings;
 use crate::procgen::{ProcgenConfig, Split, episode_seed_base, scene_id};
 use crate::source::SceneSource;
-use crate::world::World;
 
 /// One split to generate.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -159,6 +158,16 @@ impl DatasetConfig {
     /// The resolved config as TOML (written beside the dataset).
     pub fn to_toml(&self) -> String {
         toml::to_string_pretty(self).expect("dataset configs serialise")
+    }
+
+    /// Where this dataset's scenes come from: `procgen/...` ids generated with its
+    /// [`procgen`](Self::procgen) settings, file ids resolved against `scenes_dir` (`None`: the
+    /// working directory). Build worlds with [`SceneSource::world`] and [`Self::navmesh`].
+    pub fn scene_source(&self, scenes_dir: Option<PathBuf>) -> SceneSource {
+        SceneSource {
+            scenes_dir,
+            procgen: self.procgen.clone(),
+        }
     }
 }
 
@@ -309,11 +318,7 @@ fn scene_episodes(
     trajectory_base: u64,
 ) -> Result<Vec<(Episode, GtEpisode)>> {
     let id = scene_id(split, index);
-    let source = SceneSource {
-        scenes_dir: None,
-        procgen: cfg.procgen.clone(),
-    };
-    let world = World::build(source.load(&id)?, &cfg.navmesh)?;
+    let world = cfg.scene_source(None).world(&id, &cfg.navmesh)?;
     let lookup = ObjectLookup::new(&world.scene);
     let icfg = InstructionConfig::default();
     let mut out = Vec::new();

@@ -39,12 +39,7 @@ pub fn load_worlds(
     let ids: Vec<&str> = ids.into_iter().collect();
     let worlds: Vec<Result<(String, Arc<World>)>> = ids
         .par_iter()
-        .map(|id| {
-            Ok((
-                id.to_string(),
-                Arc::new(World::build(source.load(id)?, nav)?),
-            ))
-        })
+        .map(|id| Ok((id.to_string(), Arc::new(source.world(id, nav)?))))
         .collect();
     worlds.into_iter().collect()
 }

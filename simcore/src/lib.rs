@@ -4,9 +4,9 @@
 //! agent motion with VLN-CE semantics (sliding along obstacles) → forward RGB/depth and top-down
 //! maps. Everything is deterministic from seeds and independent of thread count.
 //!
-//! simcore knows nothing of shared memory, the actor or the learner.
+//! simcore knows nothing of shared memory, the actor or the learner. Its command line (`simcore
+//! gen-scenes`, `render`, ..., `bench`) is the `simcore-cli` package.
 
-pub mod bench;
 pub mod cache;
 pub mod catalog;
 pub mod datagen;
@@ -17,12 +17,10 @@ pub mod evaluate;
 pub mod expert;
 pub mod fixtures;
 pub mod geodesic;
-pub mod gltf_io;
 pub mod instruction;
 pub mod metrics;
 pub mod motion;
 pub mod navmesh;
-pub mod obj_io;
 pub mod pose;
 pub mod procgen;
 pub mod raycast;

@@ -1,13 +1,20 @@
 //! Where scenes come from: a scene id names either a procedural apartment
 //! (`procgen/<split>/<index>`, generated on demand from its seed) or a mesh file (`.glb`,
 //! `.gltf`, `.obj`) resolved against a scenes directory like VLN-CE's `SCENES_DIR`.
+//!
+//! [`SceneSource::world`] is the one recipe "scene id → [`World`]" (load, then build the navmesh
+//! and renderer); [`SceneSource::loader`] wraps it for the scene cache.
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
+use crate::cache::Loader;
 use crate::error::{Error, Result};
+use crate::navmesh::NavMeshSettings;
 use crate::procgen::{ProcgenConfig, Split, generate_split_scene};
 use crate::scene::Scene;
 use crate::scene_io::load_scene;
+use crate::world::World;
 
 /// How to turn scene ids into scenes.
 #[derive(Clone, Debug, Default)]
@@ -29,6 +36,16 @@ impl SceneSource {
             None => PathBuf::from(id),
         };
         load_scene(&path)
+    }
+
+    /// Loads the scene `id` and builds its [`World`] with `navmesh` settings.
+    pub fn world(&self, id: &str, navmesh: &NavMeshSettings) -> Result<World> {
+        World::build(self.load(id)?, navmesh)
+    }
+
+    /// A scene cache [`Loader`] that builds worlds with [`world`](Self::world).
+    pub fn loader(self, navmesh: NavMeshSettings) -> Loader {
+        Arc::new(move |id: &str| self.world(id, &navmesh))
     }
 }
 
@@ -67,5 +84,22 @@ mod tests {
             .load(&crate::procgen::scene_id(Split::ValUnseen, 3))
             .unwrap();
         assert_eq!(s.id, crate::procgen::scene_id(Split::ValUnseen, 3));
+    }
+
+    #[test]
+    fn world_and_loader_build_the_same_scene() {
+        let id = crate::procgen::scene_id(Split::Train, 2);
+        let source = SceneSource::default();
+        let nav = NavMeshSettings::default();
+        let a = source.world(&id, &nav).unwrap();
+        let b = source.loader(nav)(&id).unwrap();
+        assert_eq!(a.scene, b.scene);
+        assert_eq!(a.navmesh().area(), b.navmesh().area());
+        let e = SceneSource::default()
+            .world("nowhere/missing.glb", &NavMeshSettings::default())
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("missing.glb"), "{e}");
     }
 }

@@ -8,10 +8,9 @@ use std::path::{Path, PathBuf};
 
 use glam::Vec3;
 
+use super::common::{DEFAULT_GREY, default_material, stem_id};
 use crate::error::{Error, Result};
-use crate::gltf_io::default_material;
 use crate::scene::{Material, Mesh, Scene, Segment, SegmentLabel, Texture};
-use crate::scene_io::stem_id;
 
 /// Loads a texture file as RGB8.
 fn load_texture(file: &Path, obj: &Path) -> Result<Texture> {
@@ -64,7 +63,43 @@ pub fn import_obj(path: &Path) -> Result<Scene> {
         .map_err(|e| Error::bad_scene(path, format!("cannot parse OBJ: {e}")))?;
     let dir = path.parent().unwrap_or(Path::new("."));
 
-    let obj_materials = match mtl {
+    let obj_materials = material_library(path, mtl);
+    let (mut materials, textures) = convert_materials(&obj_materials, dir, path)?;
+    let default_index = materials.len() as u32;
+    let mut baked = BakedModels::default();
+    for model in &models {
+        baked.add_model(model, obj_materials.len(), default_index, path)?;
+    }
+    if baked.mesh.triangles.is_empty() {
+        return Err(Error::bad_scene(path, "no faces"));
+    }
+    if baked.default_used {
+        materials.push(default_material());
+    }
+    let scene = Scene {
+        id: stem_id(path),
+        mesh: baked.mesh,
+        materials,
+        textures,
+        segments: baked.segments,
+        rooms: Vec::new(),
+        objects: Vec::new(),
+    };
+    scene.validate().map_err(|p| {
+        Error::bad_scene(
+            path,
+            format!("imported scene is inconsistent: {}", p.join("; ")),
+        )
+    })?;
+    Ok(scene)
+}
+
+/// The `.mtl` materials, or none (with a warning) when the library is missing or unusable.
+fn material_library(
+    path: &Path,
+    mtl: std::result::Result<Vec<tobj::Material>, tobj::LoadError>,
+) -> Vec<tobj::Material> {
+    match mtl {
         Ok(m) => m,
         Err(e) => {
             tracing::warn!(
@@ -73,69 +108,108 @@ pub fn import_obj(path: &Path) -> Result<Scene> {
             );
             Vec::new()
         }
-    };
+    }
+}
+
+/// Converts the `.mtl` materials (double-sided; `Kd` or, without it, white when textured and
+/// the default grey otherwise), loading each `map_Kd` texture file once.
+fn convert_materials(
+    obj_materials: &[tobj::Material],
+    dir: &Path,
+    path: &Path,
+) -> Result<(Vec<Material>, Vec<Texture>)> {
     let mut materials = Vec::with_capacity(obj_materials.len() + 1);
-    let mut textures = Vec::new();
-    let mut texture_of: HashMap<PathBuf, u32> = HashMap::new();
-    for m in &obj_materials {
-        let texture = match m
-            .diffuse_texture
-            .as_deref()
-            .filter(|t| !t.trim().is_empty())
-        {
-            Some(map) => {
-                let file = texture_path(dir, map);
-                if !file.is_file() {
-                    return Err(Error::bad_scene(
-                        path,
-                        format!(
-                            "material {} names texture {} which does not exist",
-                            m.name,
-                            file.display()
-                        ),
-                    ));
-                }
-                Some(match texture_of.get(&file) {
-                    Some(&t) => t,
-                    None => {
-                        textures.push(load_texture(&file, path)?);
-                        let t = textures.len() as u32 - 1;
-                        texture_of.insert(file, t);
-                        t
-                    }
-                })
-            }
-            None => None,
-        };
+    let mut textures = TextureSet::default();
+    for m in obj_materials {
+        let texture = textures.of_material(m, dir, path)?;
         materials.push(Material {
             name: m.name.clone(),
             base_color: m.diffuse.unwrap_or(if texture.is_some() {
                 [1.0; 3]
             } else {
-                crate::gltf_io::DEFAULT_GREY
+                DEFAULT_GREY
             }),
             texture,
             double_sided: true,
         });
     }
-    let default_index = materials.len() as u32;
-    let mut default_used = false;
+    Ok((materials, textures.textures))
+}
 
-    let mut mesh = Mesh::default();
-    let mut segments = Vec::new();
-    for model in &models {
+/// The textures loaded so far, and the slot of each file.
+#[derive(Default)]
+struct TextureSet {
+    textures: Vec<Texture>,
+    texture_of: HashMap<PathBuf, u32>,
+}
+
+impl TextureSet {
+    /// The texture slot of the material's `map_Kd` (loading the file on first use), or `None`
+    /// without one; a named file that does not exist is an error.
+    fn of_material(&mut self, m: &tobj::Material, dir: &Path, path: &Path) -> Result<Option<u32>> {
+        let Some(map) = m
+            .diffuse_texture
+            .as_deref()
+            .filter(|t| !t.trim().is_empty())
+        else {
+            return Ok(None);
+        };
+        let file = texture_path(dir, map);
+        if !file.is_file() {
+            return Err(Error::bad_scene(
+                path,
+                format!(
+                    "material {} names texture {} which does not exist",
+                    m.name,
+                    file.display()
+                ),
+            ));
+        }
+        Ok(Some(match self.texture_of.get(&file) {
+            Some(&t) => t,
+            None => {
+                self.textures.push(load_texture(&file, path)?);
+                let t = self.textures.len() as u32 - 1;
+                self.texture_of.insert(file, t);
+                t
+            }
+        }))
+    }
+}
+
+/// The mesh and segments built from the OBJ models so far, and whether a face used the default
+/// material.
+#[derive(Default)]
+struct BakedModels {
+    mesh: Mesh,
+    segments: Vec<Segment>,
+    default_used: bool,
+}
+
+impl BakedModels {
+    /// Appends a model with faces as one `Structure` segment (`v` flipped to `1 - v`, zero UVs
+    /// without texture coordinates); a material id outside the `n_materials` of the library
+    /// gets the default material, `default_index`.
+    fn add_model(
+        &mut self,
+        model: &tobj::Model,
+        n_materials: usize,
+        default_index: u32,
+        path: &Path,
+    ) -> Result<()> {
         let m = &model.mesh;
         let nv = m.positions.len() / 3;
         if m.indices.len() < 3 {
-            continue;
+            return Ok(());
         }
         let mat = match m.material_id {
-            Some(i) if i < obj_materials.len() => i as u32,
+            Some(i) if i < n_materials => i as u32,
             _ => {
-                default_used = true;
+                self.default_used = true;
                 default_index
             }
         };
+        let mesh = &mut self.mesh;
         let base = mesh.positions.len() as u32;
         let start = mesh.triangles.len() as u32;
         mesh.positions.extend(
@@ -163,34 +237,13 @@ pub fn import_obj(path: &Path) -> Result<Scene> {
             mesh.triangles.push([base + t[0], base + t[1], base + t[2]]);
             mesh.tri_material.push(mat);
         }
-        segments.push(Segment {
+        self.segments.push(Segment {
             name: model.name.clone(),
             label: SegmentLabel::Structure,
             tris: start..mesh.triangles.len() as u32,
         });
+        Ok(())
     }
-    if mesh.triangles.is_empty() {
-        return Err(Error::bad_scene(path, "no faces"));
-    }
-    if default_used {
-        materials.push(default_material());
-    }
-    let scene = Scene {
-        id: stem_id(path),
-        mesh,
-        materials,
-        textures,
-        segments,
-        rooms: Vec::new(),
-        objects: Vec::new(),
-    };
-    scene.validate().map_err(|p| {
-        Error::bad_scene(
-            path,
-            format!("imported scene is inconsistent: {}", p.join("; ")),
-        )
-    })?;
-    Ok(scene)
 }
 
 #[cfg(test)]

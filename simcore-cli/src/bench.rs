@@ -2,6 +2,9 @@
 //! CPU-second at two resolutions (one thread and all threads), motion steps and geodesic queries
 //! per second, and the measured accuracy of the grid distance fields. Prints measured figures
 //! only; BENCHMARKS.md records them with the machine.
+//!
+//! Each measurement is one step function below, run in a fixed order on the same worlds, each
+//! with its own seeded random stream, so the work measured is identical from run to run.
 
 use std::time::Instant;
 
@@ -9,15 +12,14 @@ use cpu_time::{ProcessTime, ThreadTime};
 use glam::Vec3;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
-
-use crate::error::Result;
-use crate::geodesic::{DistanceField, Stencil};
-use crate::motion::{Action, MotionConfig, step};
-use crate::navmesh::NavMeshSettings;
-use crate::pose::Pose;
-use crate::procgen::{ProcgenConfig, Split, generate_split_scene};
-use crate::render::CameraConfig;
-use crate::world::World;
+use simcore::Result;
+use simcore::geodesic::{DistanceField, Stencil};
+use simcore::motion::{Action, MotionConfig, step};
+use simcore::navmesh::NavMeshSettings;
+use simcore::procgen::{ProcgenConfig, Split, generate_split_scene};
+use simcore::render::{CameraConfig, RenderTarget};
+use simcore::scene::{Mesh, Scene};
+use simcore::{Pose, World};
 
 /// What to run.
 #[derive(Clone, Debug)]
@@ -81,13 +83,36 @@ fn random_pose(world: &World, rng: &mut Pcg64Mcg) -> Pose {
 pub fn run(cfg: &BenchConfig, mut progress: impl FnMut(&str)) -> Result<Vec<Figure>> {
     let mut out = Vec::new();
     let nav_settings = NavMeshSettings::default();
+    progress("building scenes");
+    let worlds = build_worlds(cfg, &nav_settings, &mut out)?;
+    for &res in &cfg.resolutions {
+        progress(&format!("rendering {res}x{res}"));
+        bench_render(&worlds, cfg, res, &mut out);
+    }
+    if cfg.tessellate > 1 {
+        progress("rendering tessellated scenes");
+        bench_tessellated(&worlds, cfg, &nav_settings, &mut out)?;
+    }
+    progress("motion");
+    bench_motion(&worlds, cfg, &mut out);
+    progress("geodesics");
+    bench_geodesics(&worlds, cfg, &mut out);
+    Ok(out)
+}
+
+/// The train apartments `0..cfg.scenes` as worlds; their mean triangle count, navmesh build
+/// time and navigable area.
+fn build_worlds(
+    cfg: &BenchConfig,
+    nav_settings: &NavMeshSettings,
+    out: &mut Vec<Figure>,
+) -> Result<Vec<World>> {
     let mut worlds = Vec::new();
     let (mut nav_s, mut tris) = (0.0, 0usize);
-    progress("building scenes");
     for i in 0..cfg.scenes {
         let scene = generate_split_scene(Split::Train, i, &ProcgenConfig::default());
         tris += scene.mesh.triangles.len();
-        let w = World::build(scene, &nav_settings)?;
+        let w = World::build(scene, nav_settings)?;
         nav_s += w.navmesh_time.as_secs_f64();
         worlds.push(w);
     }
@@ -100,104 +125,117 @@ pub fn run(cfg: &BenchConfig, mut progress: impl FnMut(&str)) -> Result<Vec<Figu
         .sum::<f64>()
         / n;
     out.push(fig("navigable area (mean)", area, "m^2"));
+    Ok(worlds)
+}
 
-    for &res in &cfg.resolutions {
-        progress(&format!("rendering {res}x{res}"));
-        let cam = CameraConfig {
-            width: res,
-            height: res,
-            ..Default::default()
-        };
-        let mut rng = Pcg64Mcg::seed_from_u64(7);
-        let poses: Vec<Vec<Pose>> = worlds
-            .iter()
-            .map(|w| (0..cfg.frames).map(|_| random_pose(w, &mut rng)).collect())
-            .collect();
-        // One thread: frames per CPU-second of this thread.
-        let mut target = crate::render::RenderTarget::default();
-        let t0 = ThreadTime::now();
-        let mut checksum = 0u64;
-        for (w, ps) in worlds.iter().zip(&poses) {
-            for p in ps {
-                let f = w.renderer.render_with(p, &cam, &mut target);
-                checksum = checksum.wrapping_add(f.rgb[f.rgb.len() / 2] as u64);
-            }
+/// RGB frames at `res`x`res`: per CPU-second on one thread, then per wall-second and per
+/// process CPU-second with `render_batch` on all threads.
+fn bench_render(worlds: &[World], cfg: &BenchConfig, res: u32, out: &mut Vec<Figure>) {
+    let cam = CameraConfig {
+        width: res,
+        height: res,
+        ..Default::default()
+    };
+    let mut rng = Pcg64Mcg::seed_from_u64(7);
+    let poses: Vec<Vec<Pose>> = worlds
+        .iter()
+        .map(|w| (0..cfg.frames).map(|_| random_pose(w, &mut rng)).collect())
+        .collect();
+    // One thread: frames per CPU-second of this thread.
+    let mut target = RenderTarget::default();
+    let t0 = ThreadTime::now();
+    let mut checksum = 0u64;
+    for (w, ps) in worlds.iter().zip(&poses) {
+        for p in ps {
+            let f = w.renderer.render_with(p, &cam, &mut target);
+            checksum = checksum.wrapping_add(f.rgb[f.rgb.len() / 2] as u64);
         }
-        let cpu = t0.elapsed().as_secs_f64();
-        let frames = (worlds.len() * cfg.frames) as f64;
-        out.push(fig(
-            format!("RGB {res}x{res}, 1 thread"),
-            frames / cpu,
-            "frames/CPU-s",
-        ));
-        // All threads: frames per wall-second and per process CPU-second.
-        let (wall0, cpu0) = (Instant::now(), ProcessTime::now());
-        for (w, ps) in worlds.iter().zip(&poses) {
-            let frames = w.renderer.render_batch(ps, &cam);
-            checksum = checksum.wrapping_add(frames.len() as u64);
-        }
-        let (wall, pcpu) = (wall0.elapsed().as_secs_f64(), cpu0.elapsed().as_secs_f64());
-        let threads = rayon::current_num_threads();
-        out.push(fig(
-            format!("RGB {res}x{res}, {threads} threads"),
-            frames / wall,
-            "frames/s (wall)",
-        ));
-        out.push(fig(
-            format!("RGB {res}x{res}, {threads} threads"),
-            frames / pcpu,
-            "frames/CPU-s",
-        ));
-        std::hint::black_box(checksum);
     }
-
-    if cfg.tessellate > 1 {
-        progress("rendering tessellated scenes");
-        let k = cfg.tessellate;
-        let heavy: Vec<World> = worlds
-            .iter()
-            .map(|w| World::build(tessellate(&w.scene, k), &nav_settings))
-            .collect::<Result<_>>()?;
-        let tris = heavy
-            .iter()
-            .map(|w| w.scene.mesh.triangles.len())
-            .sum::<usize>() as f64
-            / n;
-        out.push(fig(
-            format!("tessellated ({k}x{k} per triangle) triangles (mean)"),
-            tris,
-            "tris",
-        ));
-        let cam = CameraConfig::default();
-        let mut rng = Pcg64Mcg::seed_from_u64(7);
-        let mut target = crate::render::RenderTarget::default();
-        let frames = cfg.frames.min(1000);
-        let poses: Vec<Vec<Pose>> = heavy
-            .iter()
-            .map(|w| (0..frames).map(|_| random_pose(w, &mut rng)).collect())
-            .collect();
-        let t0 = ThreadTime::now();
-        for (w, ps) in heavy.iter().zip(&poses) {
-            for p in ps {
-                std::hint::black_box(w.renderer.render_with(p, &cam, &mut target));
-            }
-        }
-        let cpu = t0.elapsed().as_secs_f64();
-        out.push(fig(
-            "RGB 64x64 tessellated, 1 thread",
-            (heavy.len() * frames) as f64 / cpu,
-            "frames/CPU-s",
-        ));
+    let cpu = t0.elapsed().as_secs_f64();
+    let frames = (worlds.len() * cfg.frames) as f64;
+    out.push(fig(
+        format!("RGB {res}x{res}, 1 thread"),
+        frames / cpu,
+        "frames/CPU-s",
+    ));
+    // All threads: frames per wall-second and per process CPU-second.
+    let (wall0, cpu0) = (Instant::now(), ProcessTime::now());
+    for (w, ps) in worlds.iter().zip(&poses) {
+        let frames = w.renderer.render_batch(ps, &cam);
+        checksum = checksum.wrapping_add(frames.len() as u64);
     }
+    let (wall, pcpu) = (wall0.elapsed().as_secs_f64(), cpu0.elapsed().as_secs_f64());
+    let threads = rayon::current_num_threads();
+    out.push(fig(
+        format!("RGB {res}x{res}, {threads} threads"),
+        frames / wall,
+        "frames/s (wall)",
+    ));
+    out.push(fig(
+        format!("RGB {res}x{res}, {threads} threads"),
+        frames / pcpu,
+        "frames/CPU-s",
+    ));
+    std::hint::black_box(checksum);
+}
 
-    progress("motion");
+/// One-thread 64x64 frames on the same apartments with every triangle split into
+/// `cfg.tessellate²`, to show how the renderer scales with scan-like triangle counts.
+fn bench_tessellated(
+    worlds: &[World],
+    cfg: &BenchConfig,
+    nav_settings: &NavMeshSettings,
+    out: &mut Vec<Figure>,
+) -> Result<()> {
+    let n = cfg.scenes.max(1) as f64;
+    let k = cfg.tessellate;
+    let heavy: Vec<World> = worlds
+        .iter()
+        .map(|w| World::build(tessellate(&w.scene, k), nav_settings))
+        .collect::<Result<_>>()?;
+    let tris = heavy
+        .iter()
+        .map(|w| w.scene.mesh.triangles.len())
+        .sum::<usize>() as f64
+        / n;
+    out.push(fig(
+        format!("tessellated ({k}x{k} per triangle) triangles (mean)"),
+        tris,
+        "tris",
+    ));
+    let cam = CameraConfig::default();
+    let mut rng = Pcg64Mcg::seed_from_u64(7);
+    let mut target = RenderTarget::default();
+    let frames = cfg.frames.min(1000);
+    let poses: Vec<Vec<Pose>> = heavy
+        .iter()
+        .map(|w| (0..frames).map(|_| random_pose(w, &mut rng)).collect())
+        .collect();
+    let t0 = ThreadTime::now();
+    for (w, ps) in heavy.iter().zip(&poses) {
+        for p in ps {
+            std::hint::black_box(w.renderer.render_with(p, &cam, &mut target));
+        }
+    }
+    let cpu = t0.elapsed().as_secs_f64();
+    out.push(fig(
+        "RGB 64x64 tessellated, 1 thread",
+        (heavy.len() * frames) as f64 / cpu,
+        "frames/CPU-s",
+    ));
+    Ok(())
+}
+
+/// Motion steps per CPU-second of a bouncing walker, and how many of its steps are forward
+/// moves and collide.
+fn bench_motion(worlds: &[World], cfg: &BenchConfig, out: &mut Vec<Figure>) {
     // A bouncing walker: forward until a collision, then 45–180° of turning one way. This keeps
     // most steps real moves (a uniform random policy spends most of its time in corners).
     let motion = MotionConfig::default();
     let mut rng = Pcg64Mcg::seed_from_u64(11);
     let t0 = ThreadTime::now();
     let (mut forwards, mut collisions) = (0usize, 0usize);
-    for w in &worlds {
+    for w in worlds {
         let mut pose = random_pose(w, &mut rng);
         let (mut turns_left, mut turn) = (0, Action::TurnLeft);
         for _ in 0..cfg.steps {
@@ -240,13 +278,16 @@ pub fn run(cfg: &BenchConfig, mut progress: impl FnMut(&str)) -> Result<Vec<Figu
         collisions as f64 / forwards.max(1) as f64 * 100.0,
         "%",
     ));
+}
 
-    progress("geodesics");
+/// Distance fields and geodesic queries per CPU-second, and how far the 16- and 8-neighbour
+/// grid fields overestimate the taut shortest path.
+fn bench_geodesics(worlds: &[World], cfg: &BenchConfig, out: &mut Vec<Figure>) {
     let mut rng = Pcg64Mcg::seed_from_u64(13);
     let (mut field_s, mut fields) = (0.0, 0usize);
     let (mut query_s, mut queries) = (0.0, 0usize);
     let (mut err16, mut err8) = (Vec::new(), Vec::new());
-    for w in &worlds {
+    for w in worlds {
         let nav = w.navmesh();
         let goals: Vec<Vec3> = (0..8)
             .map(|_| nav.random_navigable_point(&mut rng))
@@ -301,14 +342,13 @@ pub fn run(cfg: &BenchConfig, mut progress: impl FnMut(&str)) -> Result<Vec<Figu
             "%",
         ));
     }
-    Ok(out)
 }
 
 /// The same scene with every triangle split into `k²` smaller ones (UVs interpolated), so it
 /// renders the same image with many more triangles.
-pub fn tessellate(scene: &crate::scene::Scene, k: u32) -> crate::scene::Scene {
+fn tessellate(scene: &Scene, k: u32) -> Scene {
     let m = &scene.mesh;
-    let mut mesh = crate::scene::Mesh::default();
+    let mut mesh = Mesh::default();
     let mut segments = scene.segments.clone();
     let per = k * k;
     for s in &mut segments {
@@ -342,7 +382,7 @@ pub fn tessellate(scene: &crate::scene::Scene, k: u32) -> crate::scene::Scene {
             }
         }
     }
-    crate::scene::Scene {
+    Scene {
         mesh,
         segments,
         ..scene.clone()

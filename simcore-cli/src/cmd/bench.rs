@@ -1,0 +1,51 @@
+//! `simcore bench`: runs the measurements of [`crate::bench`] with a spinner and prints one
+//! figure per line.
+
+use anyhow::Result;
+use indicatif::ProgressBar;
+
+use crate::bench::BenchConfig;
+
+/// Arguments of `simcore bench`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Number of train apartments.
+    #[arg(long, default_value_t = 5)]
+    scenes: u32,
+    /// Frames per resolution per scene.
+    #[arg(long, default_value_t = 2000)]
+    frames: usize,
+    /// Random actions per scene.
+    #[arg(long, default_value_t = 20_000)]
+    steps: usize,
+    /// Start/goal pairs per scene.
+    #[arg(long, default_value_t = 200)]
+    pairs: usize,
+}
+
+/// Measures and prints.
+pub fn run(args: Args) -> Result<()> {
+    let Args {
+        scenes,
+        frames,
+        steps,
+        pairs,
+    } = args;
+    let cfg = BenchConfig {
+        scenes,
+        frames,
+        steps,
+        pairs,
+        ..Default::default()
+    };
+    let pb = ProgressBar::new_spinner();
+    let figures = crate::bench::run(&cfg, |what| pb.set_message(what.to_string()))?;
+    pb.finish_and_clear();
+    println!(
+        "simcore bench: {scenes} train apartments, {frames} frames/resolution/scene, {steps} steps/scene"
+    );
+    for f in figures {
+        println!("{:<52} {:>12.1} {}", f.name, f.value, f.unit);
+    }
+    Ok(())
+}

@@ -1,0 +1,101 @@
+//! `simcore topdown`: a top-down map of a scene with paths from a JSON file and/or the shortest
+//! path between two random navigable points.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use glam::Vec3;
+use rand::SeedableRng;
+use simcore::World;
+use simcore::topdown::{MapMarker, MapPath, PATH_COLORS, render_topdown};
+
+use super::load_world;
+
+/// Arguments of `simcore topdown`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Scene id or mesh file.
+    #[arg(long)]
+    scene: String,
+    /// JSON file with a list of paths, each a list of `[x, y, z]` points.
+    #[arg(long)]
+    paths: Option<PathBuf>,
+    /// Draw the shortest path between two random navigable points from this seed.
+    #[arg(long)]
+    shortest_seed: Option<u64>,
+    /// Pixels per metre.
+    #[arg(long, default_value_t = 40.0)]
+    scale: f32,
+    /// Output PNG.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// Draws the map and writes the PNG.
+pub fn run(args: Args) -> Result<()> {
+    let world = load_world(&args.scene)?;
+    let mut lines: Vec<MapPath> = Vec::new();
+    let mut markers = Vec::new();
+    if let Some(file) = &args.paths {
+        for (i, pts) in read_paths(file)?.into_iter().enumerate() {
+            lines.push(MapPath {
+                points: pts,
+                color: PATH_COLORS[i % PATH_COLORS.len()],
+                width_px: 3.0,
+            });
+        }
+    }
+    if let Some(seed) = args.shortest_seed {
+        let (line, goal) = random_shortest_path(&world, seed)?;
+        markers.push(goal);
+        lines.push(line);
+    }
+    let img = render_topdown(&world, &lines, &markers, args.scale);
+    simcore::topdown::save_png(&img, &args.out)?;
+    println!("wrote {}", args.out.display());
+    Ok(())
+}
+
+/// The shortest path between two random navigable points from `seed` (printed: length and
+/// corners), and a 3 m circle around its end.
+fn random_shortest_path(world: &World, seed: u64) -> Result<(MapPath, MapMarker)> {
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed);
+    let nav = world.navmesh();
+    let (a, b) = (
+        nav.random_navigable_point(&mut rng),
+        nav.random_navigable_point(&mut rng),
+    );
+    let path = world
+        .paths
+        .shortest_path(a, b)
+        .context("the two points are not connected")?;
+    println!(
+        "shortest path {:.2} m, {} corners",
+        path.length,
+        path.points.len()
+    );
+    let marker = MapMarker {
+        position: b,
+        color: [20, 160, 60],
+        radius_m: 3.0,
+        filled: false,
+    };
+    let line = MapPath {
+        points: path.points,
+        color: PATH_COLORS[0],
+        width_px: 3.0,
+    };
+    Ok((line, marker))
+}
+
+/// Reads a JSON list of paths, each a list of `[x, y, z]` points.
+fn read_paths(file: &Path) -> Result<Vec<Vec<Vec3>>> {
+    let text =
+        std::fs::read_to_string(file).with_context(|| format!("reading {}", file.display()))?;
+    let raw: Vec<Vec<[f32; 3]>> = serde_json::from_str(&text)
+        .with_context(|| format!("{}: expected a list of paths of [x, y, z]", file.display()))?;
+    Ok(raw
+        .into_iter()
+        .map(|p| p.into_iter().map(Vec3::from).collect())
+        .collect())
+}

@@ -1,0 +1,104 @@
+//! Runs the `simcore` binary: the subcommands are there, scenes are written where
+//! `gen-scenes` says, `render` and `topdown` write PNGs, and bad arguments fail by name.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn simcore(args: &[&str], dir: &Path) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_simcore"))
+        .args(args)
+        .current_dir(dir)
+        .output()
+        .expect("the simcore binary runs")
+}
+
+fn stdout(o: &Output) -> String {
+    assert!(
+        o.status.success(),
+        "failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    String::from_utf8(o.stdout.clone()).unwrap()
+}
+
+#[test]
+fn help_lists_every_subcommand() {
+    let dir = tempfile::tempdir().unwrap();
+    let help = stdout(&simcore(&["--help"], dir.path()));
+    for sub in [
+        "gen-scenes",
+        "render",
+        "topdown",
+        "gen-dataset",
+        "dataset-stats",
+        "expert-predictions",
+        "eval-predictions",
+        "episode-figure",
+        "bench",
+    ] {
+        assert!(help.contains(sub), "{sub} missing from:\n{help}");
+    }
+}
+
+#[test]
+fn scenes_renders_and_maps_are_written() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = stdout(&simcore(
+        &[
+            "gen-scenes",
+            "--split",
+            "val_unseen",
+            "--count",
+            "1",
+            "--start",
+            "2",
+            "--out",
+            "s",
+        ],
+        dir.path(),
+    ));
+    assert_eq!(out, "wrote 1 val_unseen scenes under s\n");
+    let glb = dir.path().join("s/procgen/val_unseen/000002.glb");
+    assert!(glb.exists());
+
+    let scene = glb.to_str().unwrap();
+    let out = stdout(&simcore(
+        &[
+            "render", "--scene", scene, "--width", "32", "--height", "32", "--out", "o.png",
+        ],
+        dir.path(),
+    ));
+    assert!(out.starts_with(&format!("rendered {scene} at (")), "{out}");
+    assert!(dir.path().join("o.png").exists());
+
+    let out = stdout(&simcore(
+        &[
+            "topdown",
+            "--scene",
+            scene,
+            "--shortest-seed",
+            "1",
+            "--out",
+            "m.png",
+        ],
+        dir.path(),
+    ));
+    assert!(
+        out.starts_with("shortest path ") && out.ends_with("wrote m.png\n"),
+        "{out}"
+    );
+    assert!(dir.path().join("m.png").exists());
+}
+
+#[test]
+fn bad_arguments_fail_naming_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = simcore(&["gen-scenes", "--split", "nope", "--out", "s"], dir.path());
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("--split") && err.contains("nope"), "{err}");
+
+    let o = simcore(&["dataset-stats", "--dataset", "missing"], dir.path());
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("missing"));
+}
