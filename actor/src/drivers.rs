@@ -2,8 +2,8 @@
 //! baseline), and the learner's policy snapshot. Each turn sees the current frame and emits a
 //! chunk of merged actions as action tokens, with behaviour log-probs.
 
-use learner::actions::{MergedAction, primitives_to_turns, tokens_to_turn, turn_tokens};
-use learner::policy::{EpisodeDecoder, Sampling};
+use policy::actions::{MergedAction, primitives_to_turns, tokens_to_turn, turn_tokens};
+use policy::{EpisodeDecoder, Sampling};
 use rand::Rng;
 use rand_pcg::Pcg64Mcg;
 use simcore::Pose;

@@ -2,7 +2,7 @@
 //! (the learner's snapshot, uniform random, or the expert), enforces the step budget (dynamic
 //! early stopping) and reports each turn and the episode's metrics.
 //!
-//! Nothing depends on this crate; it depends on simcore, the learner's policy and the transport.
+//! Nothing depends on this crate; it depends on simcore, the policy, the run contract and the transport, never on the learner.
 
 pub mod drivers;
 pub mod runner;

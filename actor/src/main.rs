@@ -11,22 +11,21 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use actor::drivers::{ExpertDriver, PolicyDriver, RandomDriver, TurnPolicy};
-use actor::runner::{EndReason, run_episode};
+use actor::runner::{EndReason, EpisodeRules, run_episode};
 use anyhow::Result;
 use clap::Parser;
-use learner::config::RunConfig;
-use learner::process::{EXIT_BAD_SETUP, EXIT_SCHEMA_MISMATCH, ProcessArgs, SPLIT_CODES};
+use run_contract::RunConfig;
+use run_contract::process::{EXIT_BAD_SETUP, EXIT_SCHEMA_MISMATCH, ProcessArgs};
+use run_contract::splits::split_name;
 use shm_schema::{
     ControlCommand, EpisodeEnd, EpisodeMetrics, EpisodeStatus, Heartbeat, PolicyKind,
-    Pose as WirePose, Reason, TaskAssignment, TurnRecordHeader,
+    Pose as WirePose, Reason, TaskAssignment, TurnRecordHeader, TurnTokens,
 };
 use simcore::cache::{Preloader, SceneCache};
 use simcore::datagen::{DatasetConfig, split_files};
 use simcore::dataset::{EpisodeDataset, GtEpisode};
 use simcore::metrics::MetricsConfig;
 use simcore::motion::Action;
-use simcore::source::SceneSource;
-use simcore::world::World;
 use transport::{ActorEndpoint, TransportError};
 
 #[derive(Parser)]
@@ -60,12 +59,12 @@ struct Actor {
     preloader: Option<Preloader>,
     done: u64,
     /// The newest policy snapshot loaded, with its version.
-    policy: Option<(u64, learner::Policy)>,
+    policy: Option<(u64, policy::Policy)>,
 }
 
 fn main() -> ExitCode {
     let args = Args::parse();
-    learner::process::init_tracing();
+    run_contract::process::init_tracing();
     let _ = nix::sys::prctl::set_pdeathsig(nix::sys::signal::Signal::SIGTERM);
     match run(args) {
         Ok(code) => code,
@@ -93,13 +92,9 @@ fn run(args: Args) -> Result<ExitCode> {
     };
     let tcfg = p.transport(&cfg);
     let mut endpoint = connect(&tcfg, args.actor_id)?;
-    let source = SceneSource {
-        scenes_dir: None,
-        procgen: dataset_cfg.procgen.clone(),
-    };
-    let nav = dataset_cfg.navmesh.clone();
-    let loader: simcore::cache::Loader =
-        Arc::new(move |id: &str| World::build(source.load(id)?, &nav));
+    let loader = dataset_cfg
+        .scene_source(None)
+        .loader(dataset_cfg.navmesh.clone());
     let cache = Arc::new(SceneCache::new(
         cfg.actor.scene_cache_mb << 20,
         loader.clone(),
@@ -225,7 +220,7 @@ impl Actor {
         ep: &mut dyn ActorEndpoint,
         wanted: u64,
         vocab: usize,
-    ) -> Result<(u64, &learner::Policy), String> {
+    ) -> Result<(u64, &policy::Policy), String> {
         let deadline = Instant::now() + Duration::from_secs(30);
         loop {
             if let Some(snap) = ep
@@ -234,7 +229,7 @@ impl Actor {
             {
                 let cfg = self.cfg.policy_for_vocab(vocab);
                 let p =
-                    learner::Policy::from_bytes(&cfg, &snap.bytes, &burn::prelude::Device::flex())
+                    policy::Policy::from_bytes(&cfg, &snap.bytes, &burn::prelude::Device::flex())
                         .map_err(|e| format!("policy snapshot v{}: {e}", snap.header.version))?;
                 self.policy = Some((snap.header.version, p));
             }
@@ -255,9 +250,7 @@ impl Actor {
         if let Some(s) = self.splits.get(&code) {
             return Ok(s.clone());
         }
-        let name = SPLIT_CODES
-            .get(code as usize)
-            .ok_or_else(|| format!("unknown split code {code}"))?;
+        let name = split_name(code).ok_or_else(|| format!("unknown split code {code}"))?;
         let (ep, gt) = split_files(&self.dataset_cfg.out_dir, name);
         let dataset = EpisodeDataset::read(&ep).map_err(|e| e.to_string())?;
         let gt = simcore::dataset::read_gt(&gt).map_err(|e| e.to_string())?;
@@ -282,7 +275,7 @@ impl Actor {
         let idx = *split.by_id.get(id).ok_or_else(|| {
             format!(
                 "episode {id:?} is not in split {}",
-                SPLIT_CODES[task.episode.split as usize]
+                split_name(task.episode.split).unwrap_or("?")
             )
         })?;
         Ok((split, idx))
@@ -350,9 +343,9 @@ impl Actor {
                     .start_episode(&instruction)
                     .map_err(|e| e.to_string())?;
                 let sampling = if task.flags & TaskAssignment::FLAG_GREEDY != 0 {
-                    learner::Sampling::Greedy
+                    policy::Sampling::Greedy
                 } else {
-                    learner::Sampling::Temperature(task.temperature)
+                    policy::Sampling::Temperature(task.temperature)
                 };
                 Box::new(PolicyDriver::new(decoder, sampling, task.seed))
             }
@@ -366,48 +359,36 @@ impl Actor {
             episode,
             gt,
             driver.as_mut(),
-            task.step_budget,
-            &cam,
-            &self.dataset_cfg.motion,
-            MetricsConfig::default(),
+            &EpisodeRules {
+                budget: task.step_budget,
+                camera: &cam,
+                motion: &self.dataset_cfg.motion,
+                metrics: MetricsConfig::default(),
+            },
             |turn| {
                 let mut h = TurnRecordHeader {
                     task_id: task.task_id,
                     policy_version: acting_version,
                     turn_index: turn.index,
                     actor_id: self.id,
+                    steps_before: turn.steps_before,
                     pose: WirePose {
                         x: turn.pose.position.x,
                         y: turn.pose.position.y,
                         z: turn.pose.position.z,
                         yaw: turn.pose.yaw,
                     },
-                    n_tokens: turn.decision.tokens.len().min(shm_schema::MAX_TURN_TOKENS) as u32,
                     frame_width: turn.frame.width,
                     frame_height: turn.frame.height,
                     frame_channels: 3,
-                    // The wire's "unknown" is −1: an infinite float does not survive JSON.
-                    distance_to_goal: if turn.distance_to_goal.is_finite() {
-                        turn.distance_to_goal
-                    } else {
-                        -1.0
-                    },
                     ..Default::default()
                 };
-                for (k, (&t, &lp)) in turn
-                    .decision
-                    .tokens
-                    .iter()
-                    .zip(&turn.decision.log_probs)
-                    .take(shm_schema::MAX_TURN_TOKENS)
-                    .enumerate()
-                {
-                    h.action_tokens[k] = t as u16;
-                    h.logprobs[k] = lp;
-                    if turn.decision.forced.get(k).copied().unwrap_or(false) {
-                        h.flags |= 1 << k;
-                    }
-                }
+                h.set_tokens(TurnTokens {
+                    tokens: &turn.decision.tokens,
+                    logprobs: &turn.decision.log_probs,
+                    forced: &turn.decision.forced,
+                });
+                h.set_distance_to_goal(turn.distance_to_goal);
                 if let Err(e) = ep.send_turn(&h, &turn.frame.rgb) {
                     send_error.get_or_insert(e.to_string());
                 }

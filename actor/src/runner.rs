@@ -3,7 +3,7 @@
 //! sets the budget to min(α·|τ*|, cap) primitive steps). Metrics are scored exactly as
 //! `simcore eval-predictions` scores them.
 
-use learner::actions::turn_to_primitives;
+use policy::actions::turn_to_primitives;
 use simcore::Pose;
 use simcore::dataset::{Episode, GtEpisode, PredictionStep};
 use simcore::metrics::{EpisodeMetrics, MetricsConfig};
@@ -43,6 +43,8 @@ pub struct EpisodeRun {
 pub struct TurnEvent<'a> {
     /// Turn index from 0.
     pub index: u32,
+    /// Primitive steps taken in the episode before this turn.
+    pub steps_before: u32,
     /// The pose the frame was taken from.
     pub pose: Pose,
     /// Geodesic distance from `pose` to the nearest goal (metres; infinite when unreachable).
@@ -53,20 +55,35 @@ pub struct TurnEvent<'a> {
     pub decision: &'a TurnDecision,
 }
 
-/// Runs `episode` in `world` with `policy`. `budget` caps primitive steps; `on_turn` sees every
-/// turn before its actions run. Fails only when the policy fails.
-#[allow(clippy::too_many_arguments)]
+/// The rules an episode runs under.
+#[derive(Clone, Copy, Debug)]
+pub struct EpisodeRules<'a> {
+    /// Primitive steps allowed (the early-stop budget).
+    pub budget: u32,
+    /// The agent's camera.
+    pub camera: &'a CameraConfig,
+    /// Step length, turn angle, sliding.
+    pub motion: &'a MotionConfig,
+    /// Success radius and nDTW settings.
+    pub metrics: MetricsConfig,
+}
+
+/// Runs `episode` in `world` with `policy` under `rules` (the budget caps primitive steps);
+/// `on_turn` sees every turn before its actions run. Fails only when the policy fails.
 pub fn run_episode(
     world: &World,
     episode: &Episode,
     gt: &GtEpisode,
     policy: &mut dyn TurnPolicy,
-    budget: u32,
-    camera: &CameraConfig,
-    motion: &MotionConfig,
-    metrics: MetricsConfig,
+    rules: &EpisodeRules,
     mut on_turn: impl FnMut(TurnEvent<'_>),
 ) -> Result<EpisodeRun, String> {
+    let EpisodeRules {
+        budget,
+        camera,
+        motion,
+        metrics,
+    } = *rules;
     let mut pose = episode.start_pose();
     let mut steps = vec![PredictionStep {
         position: pose.position,
@@ -84,6 +101,7 @@ pub fn run_episode(
         let decision = policy.next_turn(&frame.rgb, &pose)?;
         on_turn(TurnEvent {
             index: turns,
+            steps_before: prims,
             pose,
             distance_to_goal: world.paths.geodesic_distance_multi(pose.position, &goals),
             frame: &frame,
@@ -173,20 +191,32 @@ mod tests {
                 .iter()
                 .map(|&a| Action::from_id(a as u8).unwrap())
                 .collect();
-            let mut distances = Vec::new();
+            let (mut distances, mut steps_before) = (Vec::new(), Vec::new());
             let run = run_episode(
                 w,
                 e,
                 g,
                 &mut ExpertDriver::new(&prims, 3),
-                1000,
-                &cam,
-                &cfg.motion,
-                MetricsConfig::default(),
-                |t| distances.push(t.distance_to_goal),
+                &EpisodeRules {
+                    budget: 1000,
+                    camera: &cam,
+                    motion: &cfg.motion,
+                    metrics: MetricsConfig::default(),
+                },
+                |t| {
+                    distances.push(t.distance_to_goal);
+                    steps_before.push(t.steps_before);
+                },
             )
             .unwrap();
             let turns = distances.len() as u32;
+            // Each turn knows the primitive steps before it: 0 first, then growing by the
+            // turn's actions, and fewer than the episode's in all.
+            assert_eq!(steps_before[0], 0);
+            assert!(
+                steps_before.windows(2).all(|s| s[1] > s[0]),
+                "{steps_before:?}"
+            );
             // Each turn reports its geodesic distance to the goal: the episode's own at the
             // start, and (the expert walking a shortest path) never more than a step's slack
             // above the previous turn's.
@@ -208,6 +238,7 @@ mod tests {
             );
             assert_eq!(run.metrics.success, 1.0);
             assert_eq!(run.turns, turns);
+            assert!(*steps_before.last().unwrap() < run.primitive_steps);
             assert!(
                 (run.turns as usize) < prims.len(),
                 "chunks merge primitives"
@@ -218,10 +249,12 @@ mod tests {
                 e,
                 g,
                 &mut ExpertDriver::new(&prims, 3),
-                (prims.len() / 2) as u32,
-                &cam,
-                &cfg.motion,
-                MetricsConfig::default(),
+                &EpisodeRules {
+                    budget: (prims.len() / 2) as u32,
+                    camera: &cam,
+                    motion: &cfg.motion,
+                    metrics: MetricsConfig::default(),
+                },
                 |_| {},
             )
             .unwrap();
@@ -233,10 +266,12 @@ mod tests {
                 e,
                 g,
                 &mut RandomDriver::new(1, 3),
-                120,
-                &cam,
-                &cfg.motion,
-                MetricsConfig::default(),
+                &EpisodeRules {
+                    budget: 120,
+                    camera: &cam,
+                    motion: &cfg.motion,
+                    metrics: MetricsConfig::default(),
+                },
                 |_| {},
             )
             .unwrap();

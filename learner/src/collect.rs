@@ -13,9 +13,9 @@ use simcore::datagen::{DatasetConfig, split_files};
 use simcore::dataset::EpisodeDataset;
 use transport::{LearnerEndpoint, LearnerEvent};
 
-use crate::config::{CollectPolicy, CollectSection, RunConfig};
-use crate::process::split_code;
 use crate::scheduler::Scheduler;
+use run_contract::config::RunConfig;
+use run_contract::splits::{split_code, split_names};
 
 /// One finished episode as recorded in `episodes.jsonl`.
 #[derive(Clone, Debug, Serialize)]
@@ -26,8 +26,9 @@ pub struct EpisodeRecord {
     pub episode_id: String,
     /// The actor that ran it.
     pub actor_id: u32,
-    /// "success", "failed", "early_stopped" or "error".
-    pub status: &'static str,
+    /// How it ended (logged as "success", "failed", "early_stopped" or "error").
+    #[serde(serialize_with = "status_name")]
+    pub status: EpisodeStatus,
     /// Why it failed, for errors.
     pub reason: String,
     /// Turns taken.
@@ -52,20 +53,16 @@ pub struct EpisodeRecord {
     pub steps: u32,
 }
 
-/// The name of an episode status.
-pub fn status_name(s: Result<EpisodeStatus, shm_schema::SchemaError>) -> &'static str {
-    match s {
-        Ok(EpisodeStatus::Success) => "success",
-        Ok(EpisodeStatus::Failed) => "failed",
-        Ok(EpisodeStatus::EarlyStopped) => "early_stopped",
-        Ok(EpisodeStatus::Error) | Err(_) => "error",
-    }
+/// Writes a status by its name.
+fn status_name<S: serde::Serializer>(s: &EpisodeStatus, out: S) -> Result<S::Ok, S::Error> {
+    out.serialize_str(s.name())
 }
 
 impl EpisodeRecord {
     /// Builds the record of an episode end.
     pub fn new(end: &EpisodeEnd, episode_id: &str) -> Self {
-        let status = status_name(end.status());
+        // An undecodable status is an error the actor could not even report properly.
+        let status = end.status().unwrap_or(EpisodeStatus::Error);
         let m = &end.metrics;
         Self {
             task_id: end.task_id,
@@ -76,7 +73,7 @@ impl EpisodeRecord {
             turns: end.n_turns,
             collisions: end.collisions,
             distance_to_goal: m.distance_to_goal,
-            success: status == "success",
+            success: status == EpisodeStatus::Success,
             oracle_success: m.oracle_success != 0,
             spl: m.spl,
             ndtw: m.ndtw,
@@ -149,7 +146,10 @@ impl CollectSummary {
 
     /// Aggregates records.
     pub fn from_records(records: &[EpisodeRecord]) -> Self {
-        let ok: Vec<&EpisodeRecord> = records.iter().filter(|r| r.status != "error").collect();
+        let ok: Vec<&EpisodeRecord> = records
+            .iter()
+            .filter(|r| r.status != EpisodeStatus::Error)
+            .collect();
         let n = ok.len().max(1) as f64;
         let mean = |f: &dyn Fn(&EpisodeRecord) -> f64| ok.iter().map(|r| f(r)).sum::<f64>() / n;
         let finite: Vec<f64> = ok
@@ -165,38 +165,42 @@ impl CollectSummary {
             sr: mean(&|r| r.success as u8 as f64),
             spl: mean(&|r| r.spl as f64),
             ndtw: mean(&|r| r.ndtw as f64),
-            early_stop_rate: mean(&|r| (r.status == "early_stopped") as u8 as f64),
+            early_stop_rate: mean(&|r| (r.status == EpisodeStatus::EarlyStopped) as u8 as f64),
             ..Default::default()
         }
     }
 }
 
-/// Builds the tasks of a collection stage.
-pub fn collect_tasks(
-    cfg: &RunConfig,
-    dataset: &DatasetConfig,
-    c: &CollectSection,
-) -> crate::Result<(Vec<TaskAssignment>, Vec<String>)> {
-    let kind = match c.policy {
-        CollectPolicy::Expert => PolicyKind::Expert,
-        CollectPolicy::Random => PolicyKind::Random,
-    };
-    episode_tasks(cfg, dataset, &c.split, c.episodes, kind, 0, 0, 1)
+/// Which episodes a group of tasks runs, and how.
+#[derive(Clone, Copy, Debug)]
+pub struct TaskSpec<'s> {
+    /// The dataset split.
+    pub split: &'s str,
+    /// The first this many episodes of the split (0: all of them).
+    pub episodes: usize,
+    /// The policy the actors drive them with.
+    pub kind: PolicyKind,
+    /// The snapshot version a learner-policy task asks for (0 otherwise).
+    pub policy_version: u64,
+    /// [`TaskAssignment`] flags (eval, greedy).
+    pub flags: u32,
 }
 
-/// Tasks for the first `n` episodes of `split` (all when `n` is 0) with the given policy,
-/// numbered from `first_id`: step budgets from the expert's length, seeds from the run seed.
-#[allow(clippy::too_many_arguments)]
+/// The tasks of `spec`, numbered from `first_id`: step budgets from the expert's length, seeds
+/// from the run seed and the task id.
 pub fn episode_tasks(
     cfg: &RunConfig,
     dataset: &DatasetConfig,
-    split: &str,
-    n: usize,
-    kind: PolicyKind,
-    policy_version: u64,
-    flags: u32,
+    spec: &TaskSpec,
     first_id: u64,
 ) -> crate::Result<(Vec<TaskAssignment>, Vec<String>)> {
+    let TaskSpec {
+        split,
+        episodes: n,
+        kind,
+        policy_version,
+        flags,
+    } = *spec;
     let (ep_path, gt_path) = split_files(&dataset.out_dir, split);
     let bad = |e: simcore::Error| crate::Error::InvalidConfig(e.to_string());
     let ds = EpisodeDataset::read(&ep_path).map_err(bad)?;
@@ -253,7 +257,7 @@ pub fn run_scheduler(cfg: &RunConfig, dataset: &DatasetConfig) -> Scheduler {
 /// whose files are missing are skipped (their tasks then go anywhere).
 pub fn scene_keys(dataset: &DatasetConfig) -> BTreeMap<(u32, u64), u64> {
     let mut keys = BTreeMap::new();
-    for (code, split) in crate::process::SPLIT_CODES.iter().enumerate() {
+    for (code, split) in split_names().iter().enumerate() {
         let (ep_path, _) = split_files(&dataset.out_dir, split);
         let Ok(ds) = EpisodeDataset::read(&ep_path) else {
             continue;
@@ -359,7 +363,7 @@ impl Collector {
                 match sched.on_episode_end(&end) {
                     Ok(()) => {
                         let rec = EpisodeRecord::new(&end, id_of.get(&end.task_id).map_or("?", |s| s.as_str()));
-                        if rec.status == "error" {
+                        if rec.status == EpisodeStatus::Error {
                             tracing::warn!(task = end.task_id, episode = %rec.episode_id, actor = end.actor_id, "episode failed: {}", rec.reason);
                         }
                         new_records.push(rec);
@@ -406,55 +410,4 @@ impl Collector {
             .flush()
             .with_context(|| format!("writing {}", self.log_path.display()))
     }
-}
-
-/// Runs `tasks` through the actors until every one has ended exactly once; appends a line per
-/// episode to `<run_dir>/<log_name>`. `on_turn` sees every turn record as it arrives (the
-/// frame borrowed from the transport). `stop` is polled to abort early (Ctrl-C).
-#[allow(clippy::too_many_arguments)]
-pub fn run_tasks(
-    endpoint: &mut dyn LearnerEndpoint,
-    sched: &mut Scheduler,
-    cfg: &RunConfig,
-    tasks: Vec<TaskAssignment>,
-    episode_ids: &[String],
-    run_dir: &Path,
-    log_name: &str,
-    on_turn: &mut dyn FnMut(&shm_schema::TurnRecordHeader, &[u8]),
-    stop: &dyn Fn() -> bool,
-) -> anyhow::Result<(Vec<EpisodeRecord>, CollectSummary)> {
-    let t0 = Instant::now();
-    let total = tasks.len();
-    let before = sched.stats();
-    let mut collector = Collector::new(cfg, run_dir, log_name)?;
-    collector.submit(sched, tasks, episode_ids);
-    let pb = indicatif::ProgressBar::new(total as u64);
-    pb.set_style(
-        indicatif::ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} episodes ({eta})")
-            .expect("static template"),
-    );
-    pb.set_message(log_name.trim_end_matches(".jsonl").to_string());
-    let mut records = Vec::new();
-    while collector.outstanding() > 0 {
-        if stop() {
-            anyhow::bail!(
-                "interrupted with {} of {total} episodes done",
-                records.len()
-            );
-        }
-        let new = collector.pump(endpoint, sched, on_turn)?;
-        pb.inc(new.len() as u64);
-        records.extend(new);
-    }
-    pb.finish_and_clear();
-    collector.flush()?;
-    let mut summary = CollectSummary::from_records(&records);
-    let st = sched.stats();
-    summary.reissued = st.reissued - before.reissued;
-    summary.restarts = st.restarts - before.restarts;
-    summary.turn_records = collector.turn_records();
-    summary.seconds = t0.elapsed().as_secs_f64();
-    summary.env_steps = records.iter().map(|r| r.steps as u64).sum();
-    summary.env_steps_per_s = summary.env_steps as f64 / summary.seconds.max(1e-9);
-    Ok((records, summary))
 }

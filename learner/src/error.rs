@@ -3,56 +3,10 @@
 /// Everything that can go wrong in the learner library.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
-    /// A config ([`crate::policy::PolicyConfig`], [`crate::grpo::GrpoConfig`], a reward or a
+    /// A config ([`policy::PolicyConfig`], [`crate::grpo::GrpoConfig`], a reward or a
     /// sampler) failed validation.
     #[error("invalid config: {0}")]
     InvalidConfig(String),
-    /// A sequence would not fit the model's positional range.
-    #[error("sequence of {len} tokens exceeds max_seq_len {max}")]
-    SequenceTooLong {
-        /// Tokens the sequence needs.
-        len: usize,
-        /// The configured maximum.
-        max: usize,
-    },
-    /// A frame's byte count does not match the configured image size.
-    #[error("frame has {got} bytes, expected {expected} ({size}x{size} RGB)")]
-    FrameSize {
-        /// Bytes given.
-        got: usize,
-        /// Bytes expected.
-        expected: usize,
-        /// Configured image side in pixels.
-        size: usize,
-    },
-    /// A sequence refers to a frame that the batch does not hold.
-    #[error("frame index {index} out of range ({count} frames)")]
-    FrameIndex {
-        /// The index used.
-        index: usize,
-        /// Frames in the batch.
-        count: usize,
-    },
-    /// A token id is not in the action vocabulary.
-    #[error("invalid action token {0}")]
-    InvalidActionToken(u32),
-    /// An instruction token id is outside the instruction vocabulary.
-    #[error("instruction token {token} outside vocabulary of {vocab}")]
-    InvalidInstructionToken {
-        /// The token id.
-        token: u32,
-        /// The configured vocabulary size.
-        vocab: usize,
-    },
-    /// Decoding was asked for actions before any observation.
-    #[error("no observation to act on")]
-    NoObservation,
-    /// The episode already ended with STOP.
-    #[error("episode already ended with stop")]
-    EpisodeEnded,
-    /// A batch without sequences.
-    #[error("empty batch")]
-    EmptyBatch,
     /// A batch of per-trajectory values does not split into whole groups.
     #[error("{len} trajectories do not form whole groups of {group_size}")]
     GroupLayout {
@@ -185,6 +139,12 @@ pub enum Error {
     /// Weights could not be encoded or decoded.
     #[error("weights: {0}")]
     Record(#[from] burn::store::RecordError),
+    /// The policy refused its input or config.
+    #[error(transparent)]
+    Policy(#[from] policy::Error),
+    /// The run's configuration is invalid.
+    #[error(transparent)]
+    Contract(#[from] run_contract::Error),
 }
 
 /// `Result` with the learner's [`Error`].

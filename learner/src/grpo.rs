@@ -1,6 +1,6 @@
 //! GRPO numerics: group advantages, ActiveVLN's dynamic sampling (and DAPO's filter), the
-//! asymmetric clipped surrogate loss with optional k3 KL, global-norm gradient clipping and the
-//! [`GrpoConfig`].
+//! asymmetric clipped surrogate loss with optional k3 KL and global-norm gradient clipping, as
+//! [`GrpoConfig`] (the run contract's `[rl.grpo]`) sets them.
 //!
 //! The RL loop (actors, batching, optimiser steps) lives elsewhere; this module only computes.
 //! Every formula follows verl (`core_algos.py`) unless a comment says otherwise.
@@ -9,7 +9,7 @@
 //!
 //! 1. Roll out `group_size` trajectories per prompt; drive re-rolls with [`GroupSampler`]
 //!    (and optionally [`DapoFilter`]).
-//! 2. Score each trajectory with [`crate::reward::RewardKind::reward`] and turn the scores into
+//! 2. Score each trajectory with [`run_contract::reward::RewardKind::reward`] and turn the scores into
 //!    advantages with [`group_advantages`] (one scalar per trajectory); optionally add a
 //!    turn-level progress credit ([`progress`]), off by default.
 //! 3. Teacher-force the batch with [`crate::Policy::forward_sequence`], build a [`LossBatch`]
@@ -23,11 +23,10 @@ use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::GradientsParams;
 use burn::tensor::activation::log_softmax;
 use burn::tensor::{Tensor, TensorData};
-use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
-use crate::policy::SequenceOutput;
-use crate::reward::RewardKind;
+use policy::SequenceOutput;
+pub use run_contract::grpo::{AdvantageNorm, GrpoConfig, LossAgg};
 
 /// Added to the group std before dividing (verl's `epsilon`, 1e-6).
 pub const ADV_EPS: f64 = 1e-6;
@@ -41,17 +40,6 @@ pub const K3_CLAMP: f32 = 10.0;
 // ---------------------------------------------------------------------------------------------
 // Advantages
 // ---------------------------------------------------------------------------------------------
-
-/// How group scores become advantages.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum AdvantageNorm {
-    /// `A_i = (R_i − μ_g) / (σ_g + 1e-6)`, σ the unbiased (N−1) std (GRPO; verl's default).
-    #[default]
-    MeanStd,
-    /// `A_i = R_i − μ_g` (Dr. GRPO; verl's `norm_adv_by_std_in_grpo = false`).
-    MeanOnly,
-}
 
 /// The mean and std used to normalise one group (after verl's single-member rule).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -92,9 +80,15 @@ pub fn population_std(values: &[f64]) -> f64 {
     (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt()
 }
 
-impl AdvantageNorm {
+/// The formula of an [`AdvantageNorm`] (the setting lives in the run contract, the numerics
+/// here).
+pub trait Normalise {
     /// `v` normalised by a group's statistics: `(v − μ) / (σ + 1e-6)` or `v − μ`.
-    pub fn apply(self, v: f64, s: GroupStats) -> f64 {
+    fn apply(self, v: f64, s: GroupStats) -> f64;
+}
+
+impl Normalise for AdvantageNorm {
+    fn apply(self, v: f64, s: GroupStats) -> f64 {
         match self {
             Self::MeanStd => (v - s.mean) / (s.std + ADV_EPS),
             Self::MeanOnly => v - s.mean,
@@ -392,20 +386,7 @@ impl DapoFilter {
 // Loss
 // ---------------------------------------------------------------------------------------------
 
-/// How per-token losses become one scalar.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum LossAgg {
-    /// Sum over every valid token of the batch divided by their number (verl `token-mean`,
-    /// DAPO; what ActiveVLN trains with).
-    #[default]
-    TokenMean,
-    /// Each sequence's token mean, averaged over the sequences that have any valid token
-    /// (verl `seq-mean-token-mean`; the paper's printed `1/G Σ 1/|o_i| Σ_t`).
-    SeqMeanTokenMean,
-}
-
-/// The loss hyper-parameters (from [`GrpoConfig::loss_config`]).
+/// The loss hyper-parameters (from [`LossConfig::of`]).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LossConfig {
     /// Lower clip: the ratio is clipped below at `1 − clip_low`.
@@ -420,7 +401,19 @@ pub struct LossConfig {
 
 impl Default for LossConfig {
     fn default() -> Self {
-        GrpoConfig::default().loss_config()
+        Self::of(&GrpoConfig::default())
+    }
+}
+
+impl LossConfig {
+    /// The loss hyper-parameters of a GRPO config.
+    pub fn of(g: &GrpoConfig) -> Self {
+        Self {
+            clip_low: g.clip_low,
+            clip_high: g.clip_high,
+            kl_coef: g.kl_coef,
+            agg: g.loss_agg,
+        }
     }
 }
 
@@ -743,205 +736,23 @@ pub fn clip_global_norm<M: Module>(module: &M, grads: &mut GradientsParams, max_
     norm as f32
 }
 
-// ---------------------------------------------------------------------------------------------
-// Config
-// ---------------------------------------------------------------------------------------------
-
-/// GRPO hyper-parameters (the `[grpo]` config table). Defaults follow ActiveVLN's released
-/// training config except `lr`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct GrpoConfig {
-    /// Trajectories per prompt (G). Default 4.
-    pub group_size: usize,
-    /// Prompts (groups) per iteration. Default 8.
-    pub prompts_per_iteration: usize,
-    /// Lower ratio clip ε_low. Default 0.2.
-    pub clip_low: f32,
-    /// Upper ratio clip ε_high (DAPO's clip-higher). Default 0.28.
-    pub clip_high: f32,
-    /// Weight of the k3 KL to the reference (IL) policy. Default 0 (ActiveVLN uses none).
-    pub kl_coef: f32,
-    /// Loss aggregation. Default `token_mean`.
-    pub loss_agg: LossAgg,
-    /// Advantage normalisation. Default `mean_std`.
-    pub advantage_norm: AdvantageNorm,
-    /// Global gradient-norm limit. Default 1.0 (verl's `grad_clip`).
-    pub max_grad_norm: f32,
-    /// AdamW learning rate. Default 2e-5: the paper's 1e-6 is for a 3B-parameter LLM; we keep
-    /// its RL/IL ratio (1e-6 / 2e-5 = 1/20) applied to the ~4e-4 a small (~1.4 M parameter)
-    /// transformer is trained with in IL. Tune per run.
-    pub lr: f64,
-    /// The lr follows a cosine over the RL iterations from `lr` down to `min_lr_ratio · lr`
-    /// at the last one ([`Self::lr_at`]). Default 1.0: constant, as verl and the released
-    /// ActiveVLN code train.
-    pub min_lr_ratio: f64,
-    /// ActiveVLN's dynamic sampling (re-roll groups without any success). Default true.
-    pub dynamic_sampling: bool,
-    /// Rollouts per group in all, the first included ([`GroupSampler`]). Default 2 (the
-    /// paper's "at most 2 attempts"; the released code's loop amounts to 3).
-    pub max_attempts: usize,
-    /// DAPO's zero-variance group filter with refill ([`DapoFilter`]). Default false.
-    pub dapo_filter: bool,
-    /// Generation rounds the DAPO filter may use per batch, 0 = unlimited. Default 10.
-    pub dapo_max_rounds: usize,
-    /// Policy versions a trajectory may lag the learner by (0 = on-policy). With k > 0 the
-    /// batches of the next k iterations are generated while one trains. Default 0.
-    pub staleness: usize,
-    /// Passes over each batch (verl `ppo_epochs`). Default 1.
-    pub ppo_epochs: usize,
-    /// Optimiser steps per pass: the batch's trajectories are shuffled and split into this
-    /// many mini-batches (verl's train batch / `ppo_mini_batch_size`). Default 1.
-    pub mini_batches: usize,
-    /// Reward design. Default soft success.
-    pub reward: RewardKind,
-    /// Weight β of the turn-level progress credit added to every token's advantage
-    /// ([`progress`]). Default 0: the paper's trajectory-level advantage alone.
-    pub progress_weight: f64,
-    /// Discount γ of the progress-to-go behind that credit, in `[0, 1]`. Default 0.7 (about
-    /// three turns ahead count: a turn that only rotates is credited for the walk it sets up).
-    pub progress_discount: f64,
-}
-
-impl Default for GrpoConfig {
-    fn default() -> Self {
-        Self {
-            group_size: 4,
-            prompts_per_iteration: 8,
-            clip_low: 0.2,
-            clip_high: 0.28,
-            kl_coef: 0.0,
-            loss_agg: LossAgg::TokenMean,
-            advantage_norm: AdvantageNorm::MeanStd,
-            max_grad_norm: 1.0,
-            lr: 2e-5,
-            min_lr_ratio: 1.0,
-            dynamic_sampling: true,
-            max_attempts: 2,
-            dapo_filter: false,
-            dapo_max_rounds: 10,
-            staleness: 0,
-            ppo_epochs: 1,
-            mini_batches: 1,
-            reward: RewardKind::SoftSuccess,
-            progress_weight: 0.0,
-            progress_discount: 0.7,
-        }
-    }
-}
-
-impl GrpoConfig {
-    /// Checks every constraint and reports all violations at once.
-    pub fn validate(&self) -> Result<()> {
-        let mut problems = Vec::new();
-        if self.group_size < 2 {
-            problems.push(format!(
-                "group_size must be at least 2 for group-relative advantages, got {}",
-                self.group_size
-            ));
-        }
-        if self.prompts_per_iteration == 0 {
-            problems.push("prompts_per_iteration must be positive".to_owned());
-        }
-        if !(self.clip_low > 0.0 && self.clip_low < 1.0) {
-            problems.push(format!("clip_low must be in (0, 1), got {}", self.clip_low));
-        }
-        if !(self.clip_high > 0.0 && self.clip_high.is_finite()) {
-            problems.push(format!(
-                "clip_high must be positive and finite, got {}",
-                self.clip_high
-            ));
-        }
-        if !(self.kl_coef >= 0.0 && self.kl_coef.is_finite()) {
-            problems.push(format!(
-                "kl_coef must be non-negative and finite, got {}",
-                self.kl_coef
-            ));
-        }
-        if !(self.max_grad_norm > 0.0 && self.max_grad_norm.is_finite()) {
-            problems.push(format!(
-                "max_grad_norm must be positive and finite, got {}",
-                self.max_grad_norm
-            ));
-        }
-        if !(self.lr > 0.0 && self.lr <= 1.0) {
-            problems.push(format!("lr must be in (0, 1], got {}", self.lr));
-        }
-        if !(0.0..=1.0).contains(&self.min_lr_ratio) {
-            problems.push(format!(
-                "min_lr_ratio must be in [0, 1], got {}",
-                self.min_lr_ratio
-            ));
-        }
-        if self.max_attempts == 0 {
-            problems.push("max_attempts must be at least 1".to_owned());
-        }
-        if self.ppo_epochs == 0 || self.mini_batches == 0 {
-            problems.push(format!(
-                "ppo_epochs and mini_batches must be at least 1, got {} and {}",
-                self.ppo_epochs, self.mini_batches
-            ));
-        }
-        if self.staleness > 16 {
-            problems.push(format!(
-                "staleness must be at most 16 (batches generated ahead), got {}",
-                self.staleness
-            ));
-        }
-        if !(self.progress_weight >= 0.0 && self.progress_weight.is_finite()) {
-            problems.push(format!(
-                "progress_weight must be non-negative and finite, got {}",
-                self.progress_weight
-            ));
-        }
-        if !(0.0..=1.0).contains(&self.progress_discount) {
-            problems.push(format!(
-                "progress_discount must be in [0, 1], got {}",
-                self.progress_discount
-            ));
-        }
-        problems.extend(self.reward.problems());
-        if problems.is_empty() {
-            Ok(())
-        } else {
-            Err(Error::InvalidConfig(problems.join("; ")))
-        }
-    }
-
-    /// The learning rate of RL iteration `it` (1-based) of `iterations`: `lr` at the first,
-    /// cosine down to `min_lr_ratio · lr` at the last. A function of the iteration alone, so a
-    /// resumed run follows the same schedule.
-    pub fn lr_at(&self, it: u64, iterations: u64) -> f64 {
-        let span = iterations.saturating_sub(1).max(1) as f64;
-        let t = (it.saturating_sub(1) as f64 / span).min(1.0);
-        let min = self.lr * self.min_lr_ratio;
-        min + (self.lr - min) * 0.5 * (1.0 + (std::f64::consts::PI * t).cos())
-    }
-
-    /// The loss hyper-parameters.
-    pub fn loss_config(&self) -> LossConfig {
-        LossConfig {
-            clip_low: self.clip_low,
-            clip_high: self.clip_high,
-            kl_coef: self.kl_coef,
-            agg: self.loss_agg,
-        }
-    }
-
-    /// A [`GroupSampler`] for one iteration (`max_attempts` 1 when dynamic sampling is off).
-    pub fn group_sampler(&self) -> Result<GroupSampler> {
-        let attempts = if self.dynamic_sampling {
-            self.max_attempts
+impl GroupSampler {
+    /// The sampler of one iteration under `g` (`max_attempts` 1 when dynamic sampling is off).
+    pub fn for_iteration(g: &GrpoConfig) -> Result<Self> {
+        let attempts = if g.dynamic_sampling {
+            g.max_attempts
         } else {
             1
         };
-        GroupSampler::new(self.prompts_per_iteration, attempts)
+        Self::new(g.prompts_per_iteration, attempts)
     }
+}
 
-    /// A [`DapoFilter`] for one iteration, when the filter is on.
-    pub fn dapo(&self) -> Result<Option<DapoFilter>> {
-        if self.dapo_filter {
-            DapoFilter::new(self.prompts_per_iteration, self.dapo_max_rounds).map(Some)
+impl DapoFilter {
+    /// The filter of one iteration under `g`, when it is on.
+    pub fn for_iteration(g: &GrpoConfig) -> Result<Option<Self>> {
+        if g.dapo_filter {
+            Self::new(g.prompts_per_iteration, g.dapo_max_rounds).map(Some)
         } else {
             Ok(None)
         }

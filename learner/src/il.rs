@@ -10,21 +10,23 @@ use std::path::Path;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use burn::optim::AdamWConfig;
-use rand::{Rng, SeedableRng};
+use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::Device;
+use rand::Rng;
 use rand_pcg::Pcg64Mcg;
 use serde::Serialize;
-use shm_schema::{PolicyKind, TaskAssignment, TurnRecordHeader};
-use simcore::datagen::{DatasetConfig, split_files};
+use shm_schema::{EpisodeStatus, PolicyKind, TaskAssignment, TurnRecordHeader};
+use simcore::datagen::split_files;
 use simcore::dataset::EpisodeDataset;
-use transport::LearnerEndpoint;
 
 use crate::checkpoint::{Checkpoint, RunState, Stage};
-use crate::collect::{CollectSummary, episode_tasks, run_tasks};
-use crate::config::{IlSection, RunConfig};
-use crate::policy::{Policy, Sequence, episode_sequences};
-use crate::scheduler::Scheduler;
+use crate::collect::{CollectSummary, TaskSpec};
 use crate::shards::{shard_ranges, sharded_gradients};
+use crate::stage::StageCtx;
+use crate::streams::{Purpose, stream};
+use policy::{Policy, PolicyConfig, Sequence, episode_sequences};
+use run_contract::config::IlSection;
+use run_contract::tasks::TaskRange;
 
 /// One expert episode as the learner received it.
 #[derive(Clone, Debug)]
@@ -57,12 +59,10 @@ pub struct DemoBuffer {
 impl DemoBuffer {
     /// Stores one turn record.
     pub fn push(&mut self, h: &TurnRecordHeader, frame: &[u8]) {
-        let n = (h.n_tokens as usize).min(h.action_tokens.len());
-        let tokens = h.action_tokens[..n].iter().map(|&t| u32::from(t)).collect();
         self.turns
             .entry(h.task_id)
             .or_default()
-            .insert(h.turn_index, (tokens, frame.to_vec()));
+            .insert(h.turn_index, (h.tokens(), frame.to_vec()));
     }
 
     /// The demonstrations whose turns are complete (`0..n_turns` all present).
@@ -131,51 +131,6 @@ pub struct IlOutcome {
     pub version: u64,
 }
 
-/// Publishes `policy` as `version` and runs the validation episodes greedily through the actors,
-/// numbering their tasks from `*next_task` (advanced past them).
-#[allow(clippy::too_many_arguments)]
-pub fn validate(
-    endpoint: &mut dyn LearnerEndpoint,
-    sched: &mut Scheduler,
-    cfg: &RunConfig,
-    dataset: &DatasetConfig,
-    split: &str,
-    episodes: usize,
-    policy: &Policy,
-    version: u64,
-    next_task: &mut u64,
-    run_dir: &Path,
-    stop: &dyn Fn() -> bool,
-) -> Result<CollectSummary> {
-    let bytes = policy.to_bytes()?;
-    endpoint
-        .publish_policy(version, shape_hash(policy), &bytes)
-        .context("publishing the policy snapshot")?;
-    let (tasks, ids) = episode_tasks(
-        cfg,
-        dataset,
-        split,
-        episodes,
-        PolicyKind::LearnerSnapshot,
-        version,
-        TaskAssignment::FLAG_EVAL | TaskAssignment::FLAG_GREEDY,
-        *next_task,
-    )?;
-    *next_task += tasks.len() as u64;
-    let (_, summary) = run_tasks(
-        endpoint,
-        sched,
-        cfg,
-        tasks,
-        &ids,
-        run_dir,
-        &format!("val_{version:04}.jsonl"),
-        &mut |_, _| {},
-        stop,
-    )?;
-    Ok(summary)
-}
-
 /// A 64-bit digest of the model's parameter shapes (snapshots carry it, so an actor can tell a
 /// snapshot of another architecture from its own).
 pub fn shape_hash(policy: &Policy) -> u64 {
@@ -183,106 +138,91 @@ pub fn shape_hash(policy: &Policy) -> u64 {
     u64::from_str_radix(&hex[..16.min(hex.len())], 16).unwrap_or(0)
 }
 
-/// How the training stages start, for IL and RL alike.
-#[derive(Clone, Debug, Default)]
-pub struct StageOptions {
-    /// Continue from the run directory's newest checkpoint of each stage (weights, AdamW
-    /// state, step or iteration). IL batches come from a per-step RNG and RL batches and
-    /// updates from per-iteration ones, so the resumed run does exactly what the uninterrupted
-    /// one would have.
-    pub resume: bool,
-    /// Testing hook: exit the process (code 137) right after the checkpoint of this IL step
-    /// or RL iteration.
-    pub exit_after_checkpoint: Option<(Stage, u64)>,
+/// The RNG that draws IL step `step`'s batch: a function of the run seed and the step only.
+fn step_rng(seed: u64, step: u64) -> Pcg64Mcg {
+    stream(seed, Purpose::IlBatch, step)
 }
 
-impl StageOptions {
-    /// Carries out the testing hook after the checkpoint of `stage` at `at`.
-    pub fn checkpoint_written(&self, stage: Stage, at: u64) {
-        if self.exit_after_checkpoint == Some((stage, at)) {
-            tracing::error!("testing hook: exiting after the {stage} checkpoint of {at}");
-            std::process::exit(137);
-        }
+/// Runs the IL stage: the random baseline (when asked), the expert's demonstrations, then the
+/// training steps with a validation and checkpoint every `il.val_every`.
+pub fn run_il(ctx: &mut StageCtx, il: &IlSection) -> Result<IlOutcome> {
+    ctx.enter(TaskRange::Il);
+    let (ep_path, _) = split_files(&ctx.dataset.out_dir, "train");
+    let train = EpisodeDataset::read(&ep_path)?;
+    let pcfg = ctx.cfg.policy_for_vocab(train.instruction_vocab.len());
+    let mut log = IlLog::open(ctx.run_dir)?;
+    let random = random_baseline(ctx, il, &mut log)?;
+    let demos = demonstrations(ctx, il, &train)?;
+    let trainer = Trainer::start(ctx, il, &pcfg, &mut log)?;
+    let t_train = Instant::now();
+    let (policy, last_val) = trainer.train(ctx, &demos, &mut log)?;
+    println!(
+        "IL: {} steps in {:.1} s",
+        il.steps,
+        t_train.elapsed().as_secs_f64()
+    );
+    Ok(IlOutcome {
+        policy,
+        last_val,
+        random,
+        version: ctx.version,
+    })
+}
+
+/// `il_log.jsonl`, appended to.
+struct IlLog(std::fs::File);
+
+impl IlLog {
+    fn open(run_dir: &Path) -> Result<Self> {
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(run_dir.join("il_log.jsonl"))
+            .context("opening il_log.jsonl")?;
+        Ok(Self(file))
+    }
+
+    fn write(&mut self, line: &LogLine) -> Result<()> {
+        serde_json::to_writer(&mut self.0, line)?;
+        self.0.write_all(b"\n")?;
+        Ok(())
     }
 }
 
-/// The RNG that draws IL step `step`'s batch: a function of the run seed and the step only.
-fn step_rng(seed: u64, step: u64) -> Pcg64Mcg {
-    Pcg64Mcg::seed_from_u64((seed ^ 0x11).wrapping_add(step.wrapping_mul(0x9e37_79b9_7f4a_7c15)))
+/// The uniform-random policy on the validation episodes, when `il.random_baseline` is set.
+fn random_baseline(
+    ctx: &mut StageCtx,
+    il: &IlSection,
+    log: &mut IlLog,
+) -> Result<Option<CollectSummary>> {
+    if !il.random_baseline {
+        return Ok(None);
+    }
+    let (tasks, ids) = ctx.episode_tasks(TaskSpec {
+        split: &il.val_split,
+        episodes: il.val_episodes,
+        kind: PolicyKind::Random,
+        policy_version: 0,
+        flags: TaskAssignment::FLAG_EVAL,
+    })?;
+    let (_, s) = ctx.run_tasks(tasks, &ids, "random_baseline.jsonl", &mut |_, _| {})?;
+    println!(
+        "random policy on {} ({} episodes): SR {:.3} OSR {:.3} SPL {:.3} nDTW {:.3} NE {:.2}",
+        il.val_split, s.episodes, s.sr, s.osr, s.spl, s.ndtw, s.ne
+    );
+    log.write(&LogLine::RandomBaseline { summary: &s })?;
+    Ok(Some(s))
 }
 
-/// Runs the IL stage.
-#[allow(clippy::too_many_arguments)]
-pub fn run_il(
-    endpoint: &mut dyn LearnerEndpoint,
-    sched: &mut Scheduler,
-    cfg: &RunConfig,
-    il: &IlSection,
-    dataset: &DatasetConfig,
-    run_dir: &Path,
-    opts: &StageOptions,
-    stop: &dyn Fn() -> bool,
-) -> Result<IlOutcome> {
-    let (ep_path, _) = split_files(&dataset.out_dir, "train");
-    let train = EpisodeDataset::read(&ep_path)?;
-    let pcfg = cfg.policy_for_vocab(train.instruction_vocab.len());
-    let mut log = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(run_dir.join("il_log.jsonl"))
-        .context("opening il_log.jsonl")?;
-    let mut write = |line: &LogLine| -> Result<()> {
-        serde_json::to_writer(&mut log, line)?;
-        log.write_all(b"\n")?;
-        Ok(())
-    };
-    let mut next_task = 1_000_000u64;
-
-    let random = if il.random_baseline {
-        let (tasks, ids) = episode_tasks(
-            cfg,
-            dataset,
-            &il.val_split,
-            il.val_episodes,
-            PolicyKind::Random,
-            0,
-            TaskAssignment::FLAG_EVAL,
-            next_task,
-        )?;
-        next_task += tasks.len() as u64;
-        let (_, s) = run_tasks(
-            endpoint,
-            sched,
-            cfg,
-            tasks,
-            &ids,
-            run_dir,
-            "random_baseline.jsonl",
-            &mut |_, _| {},
-            stop,
-        )?;
-        println!(
-            "random policy on {} ({} episodes): SR {:.3} OSR {:.3} SPL {:.3} nDTW {:.3} NE {:.2}",
-            il.val_split, s.episodes, s.sr, s.osr, s.spl, s.ndtw, s.ne
-        );
-        write(&LogLine::RandomBaseline { summary: &s })?;
-        Some(s)
-    } else {
-        None
-    };
-
-    // Demonstrations: the expert on the training episodes, streamed turn by turn.
-    let (tasks, ids) = episode_tasks(
-        cfg,
-        dataset,
-        "train",
-        il.train_episodes,
-        PolicyKind::Expert,
-        0,
-        0,
-        next_task,
-    )?;
-    next_task += tasks.len() as u64;
+/// The expert on the training episodes, streamed turn by turn: every complete episode.
+fn demonstrations(ctx: &mut StageCtx, il: &IlSection, train: &EpisodeDataset) -> Result<Vec<Demo>> {
+    let (tasks, ids) = ctx.episode_tasks(TaskSpec {
+        split: "train",
+        episodes: il.train_episodes,
+        kind: PolicyKind::Expert,
+        policy_version: 0,
+        flags: 0,
+    })?;
     let by_id: BTreeMap<&str, &simcore::dataset::Episode> = train
         .episodes
         .iter()
@@ -294,20 +234,12 @@ pub fn run_il(
         .map(|(t, id)| (t.task_id, by_id[id.as_str()].instruction.unpadded_tokens()))
         .collect();
     let mut buffer = DemoBuffer::default();
-    let (records, s) = run_tasks(
-        endpoint,
-        sched,
-        cfg,
-        tasks,
-        &ids,
-        run_dir,
-        "demonstrations.jsonl",
-        &mut |h, f| buffer.push(h, f),
-        stop,
-    )?;
+    let (records, s) = ctx.run_tasks(tasks, &ids, "demonstrations.jsonl", &mut |h, f| {
+        buffer.push(h, f)
+    })?;
     let expected: BTreeMap<u64, (Vec<u32>, u32)> = records
         .iter()
-        .filter(|r| r.status == "success")
+        .filter(|r| r.status == EpisodeStatus::Success)
         .map(|r| (r.task_id, (instr[&r.task_id].clone(), r.turns)))
         .collect();
     let (demos, incomplete) = buffer.finish(&expected);
@@ -319,185 +251,230 @@ pub fn run_il(
         s.turn_records
     );
     anyhow::ensure!(!demos.is_empty(), "no complete demonstration arrived");
+    Ok(demos)
+}
 
-    let device = cfg.run.device.device().autodiff();
-    // Seed the backend so initial weights (and so the run) follow the run seed.
-    device.seed(cfg.run.seed);
-    let mut policy = Policy::new(&pcfg, &device)?;
-    let mut optim = AdamWConfig::new().with_weight_decay(il.weight_decay).init();
-    let mut first_step = 0;
-    let mut version = 0u64;
-    if opts.resume {
+/// The policy being trained, its optimiser and where training starts.
+struct Trainer<'s> {
+    il: &'s IlSection,
+    pcfg: PolicyConfig,
+    policy: Policy,
+    optim: ModuleOptimizer,
+    first_step: u64,
+    seed: u64,
+    shards: usize,
+}
+
+/// One training step's figures.
+struct StepStats {
+    loss: f64,
+    accuracy: f64,
+    grad_norm: f32,
+    tokens: usize,
+}
+
+impl<'s> Trainer<'s> {
+    /// A fresh policy seeded by the run seed, or with `opts.resume` the newest IL checkpoint's
+    /// weights, optimiser state and step (the policy version follows from the step).
+    fn start(
+        ctx: &mut StageCtx,
+        il: &'s IlSection,
+        pcfg: &PolicyConfig,
+        log: &mut IlLog,
+    ) -> Result<Self> {
+        let device = ctx.cfg.run.device.device().autodiff();
+        // Seed the backend so initial weights (and so the run) follow the run seed.
+        device.seed(ctx.cfg.run.seed);
+        let mut t = Self {
+            il,
+            pcfg: pcfg.clone(),
+            policy: Policy::new(pcfg, &device)?,
+            optim: AdamWConfig::new().with_weight_decay(il.weight_decay).init(),
+            first_step: 0,
+            seed: ctx.cfg.run.seed,
+            shards: ctx.cfg.run.grad_shards,
+        };
+        if ctx.opts.resume {
+            t.resume(ctx, &device, log)?;
+        }
+        Ok(t)
+    }
+
+    fn resume(&mut self, ctx: &mut StageCtx, device: &Device, log: &mut IlLog) -> Result<()> {
+        let run_dir = ctx.run_dir;
         let newest = Checkpoint::latest_of_stage(run_dir, Stage::Il)
             .with_context(|| format!("resuming from {}", run_dir.display()))?;
         let loaded = newest
-            .map(|dir| Checkpoint::load(&dir, &device).map(|(p, st, m)| (dir, p, st, m)))
+            .map(|dir| Checkpoint::load(&dir, device).map(|(p, st, m)| (dir, p, st, m)))
             .transpose()
             .with_context(|| format!("resuming from {}", run_dir.display()))?;
-        match loaded {
-            Some((dir, p, state, meta)) => {
-                policy = p;
-                optim = state
-                    .with_context(|| format!("{}: no optimiser state to resume", dir.display()))?
-                    .apply(optim);
-                first_step = meta.run.step;
-                version = first_step.div_ceil(il.val_every) + 1;
-                println!(
-                    "IL resumed from {} (step {first_step} of {})",
-                    dir.display(),
-                    il.steps
-                );
-                write(&LogLine::Resume {
-                    step: first_step,
-                    checkpoint: dir.display().to_string(),
-                })?;
-            }
-            None => println!(
+        let Some((dir, p, state, meta)) = loaded else {
+            println!(
                 "IL: nothing to resume in {}, starting at step 0",
                 run_dir.display()
-            ),
-        }
+            );
+            return Ok(());
+        };
+        self.policy = p;
+        let optim = AdamWConfig::new()
+            .with_weight_decay(self.il.weight_decay)
+            .init();
+        self.optim = state
+            .with_context(|| format!("{}: no optimiser state to resume", dir.display()))?
+            .apply(optim);
+        self.first_step = meta.run.step;
+        ctx.version = self.first_step.div_ceil(self.il.val_every) + 1;
+        println!(
+            "IL resumed from {} (step {} of {})",
+            dir.display(),
+            self.first_step,
+            self.il.steps
+        );
+        log.write(&LogLine::Resume {
+            step: self.first_step,
+            checkpoint: dir.display().to_string(),
+        })
     }
-    let pb = indicatif::ProgressBar::new(il.steps);
-    pb.set_style(
-        indicatif::ProgressStyle::with_template("IL [{bar:30}] {pos}/{len} steps ({eta}) {msg}")
+
+    /// Steps from `first_step` to `il.steps`, validating and checkpointing on the way; returns
+    /// the trained policy and the last validation.
+    fn train(
+        mut self,
+        ctx: &mut StageCtx,
+        demos: &[Demo],
+        log: &mut IlLog,
+    ) -> Result<(Policy, CollectSummary)> {
+        let il = self.il;
+        let pb = indicatif::ProgressBar::new(il.steps);
+        pb.set_style(
+            indicatif::ProgressStyle::with_template(
+                "IL [{bar:30}] {pos}/{len} steps ({eta}) {msg}",
+            )
             .expect("static template"),
-    );
-    pb.set_position(first_step);
-    let mut last_val = CollectSummary::default();
-    let t_train = Instant::now();
-    let (mut tok_window, mut t_window) = (0usize, Instant::now());
-    for step in first_step..il.steps {
-        if stop() {
-            anyhow::bail!("interrupted at IL step {step}");
+        );
+        pb.set_position(self.first_step);
+        let mut last_val = CollectSummary::default();
+        let (mut tok_window, mut t_window) = (0usize, Instant::now());
+        for step in self.first_step..il.steps {
+            ctx.check_stop(|| format!("at IL step {step}"))?;
+            let (grads, st) = self.gradients(demos, step)?;
+            let lr = il.lr_at(step);
+            self.policy = self.optim.step(lr, self.policy, grads);
+            tok_window += st.tokens;
+            if step % 10 == 0 || step + 1 == il.steps {
+                let tps = tok_window as f64 / t_window.elapsed().as_secs_f64().max(1e-9);
+                log.write(&LogLine::Train {
+                    step,
+                    loss: st.loss,
+                    accuracy: st.accuracy,
+                    lr,
+                    grad_norm: st.grad_norm,
+                    tokens_per_s: tps,
+                })?;
+                pb.set_message(format!("loss {:.3} acc {:.2}", st.loss, st.accuracy));
+                (tok_window, t_window) = (0, Instant::now());
+            }
+            pb.inc(1);
+            if (step + 1) % il.val_every == 0 || step + 1 == il.steps {
+                last_val = pb.suspend(|| self.validate(ctx, step + 1))?;
+                log.write(&LogLine::Val {
+                    step: step + 1,
+                    policy_version: ctx.version,
+                    summary: &last_val,
+                })?;
+                self.checkpoint(ctx, step + 1, &last_val)?;
+            }
         }
-        let mut rng = step_rng(cfg.run.seed, step);
-        let batch: Vec<&Demo> = (0..il.batch_episodes)
+        if self.first_step >= il.steps && il.steps > 0 {
+            // Resumed after its last step: only the final policy's validation is left to do.
+            last_val = ctx.validate(&self.policy, &il.val_split, il.val_episodes)?;
+        }
+        pb.finish_and_clear();
+        Ok((self.policy, last_val))
+    }
+
+    /// The clipped gradients of step `step`'s batch (drawn by `step_rng(seed, step)`): every
+    /// action token is a target and the loss is their mean over the whole batch.
+    fn gradients(&self, demos: &[Demo], step: u64) -> Result<(GradientsParams, StepStats)> {
+        let mut rng = step_rng(self.seed, step);
+        let batch: Vec<&Demo> = (0..self.il.batch_episodes)
             .map(|_| &demos[rng.random_range(0..demos.len())])
             .collect();
-        let (loss, acc, n_tok, grads) = {
-            // Every action token is a target; the loss is their mean over the whole batch.
-            let targets: Vec<usize> = batch.iter().map(|d| d.target_tokens()).collect();
-            let n = (targets.iter().sum::<usize>() as f32).max(1.0);
-            let parts: Vec<(Vec<Sequence>, Vec<&[u8]>)> =
-                shard_ranges(&targets, cfg.run.grad_shards)
-                    .into_iter()
-                    .map(|r| {
-                        let (mut seqs, mut frames) = (Vec::new(), Vec::<&[u8]>::new());
-                        for d in &batch[r] {
-                            let base = frames.len();
-                            frames.extend(d.frames.iter().map(|f| f.as_slice()));
-                            for mut s in episode_sequences(&pcfg, &d.instruction, &d.turns) {
-                                s.shift_frames(base);
-                                seqs.push(s);
-                            }
-                        }
-                        (seqs, frames)
-                    })
-                    .collect();
-            let (mut grads, shards) = sharded_gradients(&policy, parts, |p, (seqs, frames)| {
-                let out = p.forward_sequence(&seqs, &frames)?;
-                let loss = out.target_log_probs(1.0).sum().neg().div_scalar(n);
-                let hits = token_hits(&out);
-                let value = f64::from(loss.clone().into_scalar::<f32>());
-                Ok((loss, (value, hits)))
-            })?;
-            let value: f64 = shards.iter().map(|s| s.0).sum();
-            let acc = shards.iter().map(|s| s.1).sum::<f64>() / f64::from(n);
-            let norm = crate::grpo::clip_global_norm(&policy, &mut grads, il.max_grad_norm);
-            ((value, norm), acc, n as usize, grads)
+        let targets: Vec<usize> = batch.iter().map(|d| d.target_tokens()).collect();
+        let n = (targets.iter().sum::<usize>() as f32).max(1.0);
+        let parts: Vec<(Vec<Sequence>, Vec<&[u8]>)> = shard_ranges(&targets, self.shards)
+            .into_iter()
+            .map(|r| shard_inputs(&self.pcfg, &batch[r]))
+            .collect();
+        let (mut grads, shards) = sharded_gradients(&self.policy, parts, |p, (seqs, frames)| {
+            let out = p.forward_sequence(&seqs, &frames)?;
+            let loss = out.target_log_probs(1.0).sum().neg().div_scalar(n);
+            let hits = token_hits(&out);
+            let value = f64::from(loss.clone().into_scalar::<f32>());
+            Ok((loss, (value, hits)))
+        })?;
+        let loss: f64 = shards.iter().map(|s| s.0).sum();
+        let accuracy = shards.iter().map(|s| s.1).sum::<f64>() / f64::from(n);
+        let grad_norm =
+            crate::grpo::clip_global_norm(&self.policy, &mut grads, self.il.max_grad_norm);
+        let st = StepStats {
+            loss,
+            accuracy,
+            grad_norm,
+            tokens: n as usize,
         };
-        let lr = il.lr_at(step);
-        policy = optim.step(lr, policy, grads);
-        tok_window += n_tok;
-        if step % 10 == 0 || step + 1 == il.steps {
-            let tps = tok_window as f64 / t_window.elapsed().as_secs_f64().max(1e-9);
-            write(&LogLine::Train {
-                step,
-                loss: loss.0,
-                accuracy: acc,
-                lr,
-                grad_norm: loss.1,
-                tokens_per_s: tps,
-            })?;
-            pb.set_message(format!("loss {:.3} acc {:.2}", loss.0, acc));
-            (tok_window, t_window) = (0, Instant::now());
-        }
-        pb.inc(1);
-        let last = step + 1 == il.steps;
-        if (step + 1) % il.val_every == 0 || last {
-            version += 1;
-            pb.suspend(|| -> Result<()> {
-                last_val = validate(endpoint, sched, cfg, dataset, &il.val_split, il.val_episodes, &policy, version, &mut next_task, run_dir, stop)?;
-                println!(
-                    "IL step {}: val ({}, greedy) SR {:.3} OSR {:.3} SPL {:.3} nDTW {:.3} NE {:.2} ({} episodes, {:.1} s)",
-                    step + 1,
-                    il.val_split,
-                    last_val.sr,
-                    last_val.osr,
-                    last_val.spl,
-                    last_val.ndtw,
-                    last_val.ne,
-                    last_val.episodes,
-                    last_val.seconds
-                );
-                Ok(())
-            })?;
-            write(&LogLine::Val {
-                step: step + 1,
-                policy_version: version,
-                summary: &last_val,
-            })?;
-            let state = RunState {
-                step: step + 1,
-                epoch: 0,
-                iteration: 0,
-                stage: Stage::Il,
-                // Batches come from `step_rng(seed, step)`: the seed and next step are the state.
-                rng_state: vec![cfg.run.seed, step + 1],
-                schema_version: shm_schema::LAYOUT_VERSION,
-                policy_version: version,
-                next_task,
-                metrics: last_val.as_metrics(),
-            };
-            Checkpoint::save_step(run_dir, &policy, Some(&optim), &state)
-                .context("saving a checkpoint")?;
-            opts.checkpoint_written(Stage::Il, step + 1);
+        Ok((grads, st))
+    }
+
+    /// Validates the policy after `steps` steps and prints the result.
+    fn validate(&self, ctx: &mut StageCtx, steps: u64) -> Result<CollectSummary> {
+        let il = self.il;
+        let v = ctx.validate(&self.policy, &il.val_split, il.val_episodes)?;
+        println!(
+            "IL step {steps}: val ({}, greedy) SR {:.3} OSR {:.3} SPL {:.3} nDTW {:.3} NE {:.2} ({} episodes, {:.1} s)",
+            il.val_split, v.sr, v.osr, v.spl, v.ndtw, v.ne, v.episodes, v.seconds
+        );
+        Ok(v)
+    }
+
+    /// Saves the checkpoint of step `steps` (then the testing hook may exit).
+    fn checkpoint(&self, ctx: &StageCtx, steps: u64, val: &CollectSummary) -> Result<()> {
+        let state = RunState {
+            step: steps,
+            epoch: 0,
+            iteration: 0,
+            stage: Stage::Il,
+            // Batches come from `step_rng(seed, step)`: the seed and next step are the state.
+            rng_state: vec![self.seed, steps],
+            schema_version: shm_schema::LAYOUT_VERSION,
+            policy_version: ctx.version,
+            next_task: ctx.next_task,
+            metrics: val.as_metrics(),
+        };
+        Checkpoint::save_step(ctx.run_dir, &self.policy, Some(&self.optim), &state)
+            .context("saving a checkpoint")?;
+        ctx.opts.checkpoint_written(Stage::Il, steps);
+        Ok(())
+    }
+}
+
+/// One shard's sequences and frames: each demonstration's sequences with their frame indices
+/// shifted past the frames of the demonstrations before it.
+fn shard_inputs<'d>(pcfg: &PolicyConfig, demos: &[&'d Demo]) -> (Vec<Sequence>, Vec<&'d [u8]>) {
+    let (mut seqs, mut frames) = (Vec::new(), Vec::<&[u8]>::new());
+    for d in demos {
+        let base = frames.len();
+        frames.extend(d.frames.iter().map(|f| f.as_slice()));
+        for mut s in episode_sequences(pcfg, &d.instruction, &d.turns) {
+            s.shift_frames(base);
+            seqs.push(s);
         }
     }
-    if first_step >= il.steps && il.steps > 0 {
-        // Resumed after its last step: only the final policy's validation is left to do.
-        version += 1;
-        last_val = validate(
-            endpoint,
-            sched,
-            cfg,
-            dataset,
-            &il.val_split,
-            il.val_episodes,
-            &policy,
-            version,
-            &mut next_task,
-            run_dir,
-            stop,
-        )?;
-    }
-    pb.finish_and_clear();
-    println!(
-        "IL: {} steps in {:.1} s",
-        il.steps,
-        t_train.elapsed().as_secs_f64()
-    );
-    Ok(IlOutcome {
-        policy,
-        last_val,
-        random,
-        version,
-    })
+    (seqs, frames)
 }
 
 /// Fraction of target positions whose argmax is the target.
-fn token_hits(out: &crate::policy::SequenceOutput) -> f64 {
+fn token_hits(out: &policy::SequenceOutput) -> f64 {
     let pred = out.logits.clone().argmax(2).squeeze_dim::<2>(2);
     let hit = pred.equal(out.targets.clone()).float() * out.mask.clone();
     f64::from(hit.sum().into_scalar::<f32>())

@@ -1,46 +1,36 @@
-//! learner: action vocabulary, policy, imitation learning, GRPO, checkpoints and evaluation.
+//! learner: training and evaluating the policy through the actors.
 //!
-//! Built so far:
-//! - [`actions`]: the merged-action vocabulary (FORWARD 25/50/75, LEFT/RIGHT 15/30/45, STOP,
-//!   END_OF_TURN) and primitive ↔ turn conversion;
-//! - [`policy`]: the multi-turn (and single-turn) transformer policy, its teacher-forced
-//!   forward pass, KV-cached decoding and weight bytes;
-//! - [`kv_cache`]: the per-layer key/value cache used by decoding;
-//! - [`reward`]: the RL rewards (soft success, hard success, path alignment);
-//! - [`grpo`]: group advantages, dynamic sampling, the clipped surrogate loss, global-norm
-//!   gradient clipping and [`GrpoConfig`].
+//! - [`stage`]: the context every stage works through (rollout plane, configs, run directory,
+//!   stop flag, policy versions, task ids);
+//! - [`collect`]: the event loop over the rollout plane, episode records and summaries, and the
+//!   fixed-policy collection stage;
+//! - [`il`]: imitation learning from the expert's streamed turns;
+//! - [`rl`]: the GRPO stage; [`grpo`] its numerics (advantages, dynamic sampling, DAPO's
+//!   filter, the clipped surrogate, global-norm clipping) and [`grpo::progress`] the optional
+//!   turn-level credit;
 //! - [`checkpoint`]: atomic, hash-verified checkpoint directories (safetensors weights,
-//!   optimiser state, metadata) for resuming and exporting runs.
-//! - [`compare`]: paired bootstrap comparison of two evaluations on the same episodes.
-//! - [`shards`]: data-parallel gradients, one thread and one autodiff graph per batch shard.
+//!   optimiser state, metadata) for resuming and exporting runs;
+//! - [`scheduler`]: task bookkeeping (queues, scene affinity, re-issue);
+//! - [`shards`]: data-parallel gradients, one thread and one autodiff graph per batch shard;
+//! - [`streams`]: the random streams of IL batches, RL batches and mini-batch shuffles;
+//! - [`compare`]: paired bootstrap comparison of two evaluations on the same episodes;
+//! - [`plots`]: PNG training curves.
 //!
-//! The model lives here so that the actor binary can depend on this library for inference
-//! (`Device::flex()`) while the learner trains the same type on `Device::flex().autodiff()`
-//! (or on wgpu, [`device`]).
+//! The model itself is the `policy` crate's, the run's configuration the `run-contract`
+//! crate's: the actors depend on those two, never on this crate.
 
-pub mod actions;
 pub mod checkpoint;
 pub mod collect;
 pub mod compare;
-pub mod config;
-pub mod device;
 pub mod error;
 pub mod grpo;
 pub mod il;
-pub mod kv_cache;
 pub mod plots;
-pub mod policy;
-pub mod process;
-pub mod reward;
 pub mod rl;
 pub mod scheduler;
 pub mod shards;
+pub mod stage;
+pub mod streams;
 
 pub use checkpoint::{Checkpoint, Meta, OptimizerState, RunState, Stage};
 pub use error::{Error, Result};
-pub use grpo::{AdvantageNorm, GrpoConfig, LossAgg};
-pub use policy::{
-    DecodeState, EpisodeDecoder, Paradigm, Policy, PolicyConfig, Sampling, SeqItem, Sequence,
-    SequenceOutput, Turn, episode_sequences,
-};
-pub use reward::{EpisodeOutcome, Reward, RewardKind, any_success};

@@ -57,7 +57,7 @@ fn main() -> ExitCode {
         Command::Checkpoint(cmd) => cli::checkpoint::run(cmd, &mut out),
         Command::Compare(args) => cli::compare::run(args, &mut out),
         Command::Run(args) => {
-            learner::process::init_tracing();
+            run_contract::process::init_tracing();
             cli::run::run(args)
         }
     }

@@ -19,117 +19,28 @@ use std::path::Path;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use burn::optim::AdamWConfig;
-use rand::SeedableRng;
+use burn::optim::{AdamWConfig, ModuleOptimizer};
+use policy::{Policy, PolicyConfig};
 use rand_pcg::Pcg64Mcg;
-use serde::{Deserialize, Serialize};
-use shm_schema::{PolicyKind, TaskAssignment};
+use run_contract::reward::{EpisodeOutcome, SUCCESS_DISTANCE};
+use run_contract::tasks::TaskRange;
+use serde::Serialize;
+use shm_schema::{EpisodeStatus, PolicyKind, TaskAssignment, TurnRecordHeader};
 use simcore::datagen::{DatasetConfig, split_files};
 use simcore::dataset::EpisodeDataset;
-use transport::LearnerEndpoint;
 
 use crate::checkpoint::{Checkpoint, RunState, Stage};
-use crate::collect::{CollectSummary, Collector, EpisodeRecord, episode_tasks};
-use crate::config::RunConfig;
+use crate::collect::{CollectSummary, Collector, EpisodeRecord, TaskSpec, episode_tasks};
+use crate::grpo::batch_advantages;
 use crate::grpo::progress::{turn_advantages, turn_progress};
-use crate::grpo::{GrpoConfig, batch_advantages};
-use crate::il::{StageOptions, shape_hash, validate};
 use crate::plots::{Curve, Second, save_panels};
-use crate::policy::Policy;
-use crate::reward::EpisodeOutcome;
 use crate::scheduler::Scheduler;
+use crate::stage::StageCtx;
+use crate::streams::{Purpose, stream};
 use batch::{BatchGen, TaskSource};
-use update::{TrainItem, update};
+use update::{TrainItem, UpdateSettings, UpdateStats, update};
 
-/// The RL stage's settings.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct RlSection {
-    /// RL iterations (default 30).
-    pub iterations: u64,
-    /// Rollout sampling temperature (default 1.0).
-    pub temperature: f32,
-    /// Validate every this many iterations (default 10; the last always validates).
-    pub val_every: u64,
-    /// Validation split (default val_unseen).
-    pub val_split: String,
-    /// Validation episodes (default 100).
-    pub val_episodes: usize,
-    /// Model selection: with a split here (e.g. `val_seen`), every validation also evaluates
-    /// the policy greedily on it, and the stage's result is the validated policy (the start
-    /// included) with the best SR there; `val_split` stays untouched by the choice. Default
-    /// none: the result is the last iteration's policy.
-    pub select_split: Option<String>,
-    /// Episodes of `select_split` per evaluation (default 0 = all of them).
-    pub select_episodes: usize,
-    /// Draw prompts from the first this many training episodes (default 0 = all of them); a
-    /// small pool is a diagnostic: GRPO should then fit those prompts.
-    pub train_episodes: usize,
-    /// Start from this checkpoint directory instead of this run's IL stage (e.g. a previous
-    /// run's `checkpoints/step_002000`); the run may then have no `[il]` section.
-    pub init_checkpoint: Option<std::path::PathBuf>,
-    /// Freeze the image encoder for the RL stage only (default false): the update then trains
-    /// the transformer and heads, and skips the CNN's backward pass.
-    pub freeze_encoder: bool,
-    /// Keep an exponential moving average of the weights, updated after every iteration with
-    /// this decay (default 0: off; 0.95 averages over ~20 iterations). Every validation after
-    /// the start then also scores the averaged policy on `val_split`, and it is saved beside
-    /// each RL checkpoint as `checkpoints/rl_ema_<iteration>` (a policy checkpoint like any).
-    pub ema_decay: f64,
-    /// GRPO numerics (group size, clip, loss aggregation, dynamic sampling, reward, lr).
-    pub grpo: GrpoConfig,
-}
-
-impl Default for RlSection {
-    fn default() -> Self {
-        Self {
-            iterations: 30,
-            temperature: 1.0,
-            val_every: 10,
-            val_split: "val_unseen".into(),
-            val_episodes: 100,
-            select_split: None,
-            select_episodes: 0,
-            train_episodes: 0,
-            init_checkpoint: None,
-            freeze_encoder: false,
-            ema_decay: 0.0,
-            grpo: GrpoConfig::default(),
-        }
-    }
-}
-
-impl RlSection {
-    /// Lists every problem.
-    pub fn problems(&self) -> Vec<String> {
-        let mut p = Vec::new();
-        if self.iterations == 0 || self.val_every == 0 || self.val_episodes == 0 {
-            p.push("rl.iterations, rl.val_every and rl.val_episodes must be at least 1".into());
-        }
-        if self.temperature.is_nan() || self.temperature <= 0.0 {
-            p.push(format!(
-                "rl.temperature {} must be positive",
-                self.temperature
-            ));
-        }
-        if self.select_split.as_deref() == Some(self.val_split.as_str()) {
-            p.push(format!(
-                "rl.select_split {} is the validation split: choosing the policy on the split it is reported on would overstate it",
-                self.val_split
-            ));
-        }
-        if !(0.0..1.0).contains(&self.ema_decay) {
-            p.push(format!(
-                "rl.ema_decay {} is outside [0, 1) (0 turns the weight EMA off)",
-                self.ema_decay
-            ));
-        }
-        if let Err(e) = self.grpo.validate() {
-            p.push(format!("rl.grpo: {e}"));
-        }
-        p
-    }
-}
+pub use run_contract::rl::RlSection;
 
 /// One received turn.
 #[derive(Clone, Debug)]
@@ -150,6 +61,21 @@ struct RolloutTurn {
     policy_version: u64,
 }
 
+impl RolloutTurn {
+    /// Decodes a turn record and copies its frame.
+    fn from_record(h: &TurnRecordHeader, frame: &[u8]) -> Self {
+        Self {
+            tokens: h.tokens(),
+            logprobs: h.token_logprobs().to_vec(),
+            frame: frame.to_vec(),
+            position: glam::Vec3::new(h.pose.x, h.pose.y, h.pose.z),
+            distance: h.distance_to_goal,
+            forced: h.forced(),
+            policy_version: h.policy_version,
+        }
+    }
+}
+
 /// One rollout as the learner received it.
 #[derive(Clone, Debug, Default)]
 struct Rollout {
@@ -160,7 +86,7 @@ struct Rollout {
 /// arrived (a re-issued task's first run may have streamed some).
 fn trainable(m: &batch::Member) -> bool {
     let turns = &m.roll.turns;
-    m.rec.status != "error"
+    m.rec.status != EpisodeStatus::Error
         && !turns.is_empty()
         && turns.keys().copied().eq(0..turns.len() as u32)
         && m.rec.turns as usize == turns.len()
@@ -285,144 +211,222 @@ fn select_best(vals: &[resume::ValLine], split: &str) -> Option<Selected> {
 
 fn outcome_of(r: &EpisodeRecord) -> EpisodeOutcome {
     EpisodeOutcome {
-        stop_called: r.status == "success" || r.status == "failed",
+        stop_called: r.status.stop_called(),
         distance_to_goal: r.distance_to_goal as f64,
         ndtw: r.ndtw as f64,
-        early_stopped: r.status == "early_stopped",
-        success_distance: 3.0,
+        early_stopped: r.status == EpisodeStatus::EarlyStopped,
+        success_distance: SUCCESS_DISTANCE,
     }
 }
 
-/// The RNG that shuffles iteration `it`'s mini-batches: a function of the run seed and the
-/// iteration only, so a resumed run shuffles as the uninterrupted one did.
-fn update_rng(seed: u64, it: u64) -> Pcg64Mcg {
-    Pcg64Mcg::seed_from_u64((seed ^ 0x2222).wrapping_add(it.wrapping_mul(0x9e37_79b9_7f4a_7c15)))
-}
-
-/// Runs GRPO starting from `policy` (on the autodiff device); `version` is the last published
-/// policy version. With `opts.resume` it continues from the run's newest RL checkpoint
-/// (`policy` stays the reference of the KL term).
+/// Runs GRPO from `policy` (on the autodiff device), continuing the run's policy versions.
+/// With `opts.resume` it continues from the run's newest RL checkpoint (`policy` stays the
+/// reference of the KL term).
 ///
 /// With `staleness` k > 0 the batches of up to k later iterations are generated while this
 /// one trains (never across a validation, which needs the actors to itself): their tasks ask
 /// for the policy current when they were made, actors act with the newest snapshot they have,
 /// and the surrogate's ratio is taken against the behaviour log-probs they recorded.
-#[allow(clippy::too_many_arguments)]
-pub fn run_rl(
-    endpoint: &mut dyn LearnerEndpoint,
-    sched: &mut Scheduler,
-    cfg: &RunConfig,
-    rl: &RlSection,
-    dataset: &DatasetConfig,
-    mut policy: Policy,
-    mut version: u64,
-    run_dir: &Path,
-    opts: &StageOptions,
-    stop: &dyn Fn() -> bool,
-) -> Result<RlOutcome> {
-    let g = &rl.grpo;
-    if rl.freeze_encoder {
-        policy = policy.with_frozen_encoder(true);
+pub fn run_rl(ctx: &mut StageCtx, rl: &RlSection, policy: Policy) -> Result<RlOutcome> {
+    let mut stage = RlStage::start(ctx, rl, policy)?;
+    for it in stage.done + 1..=rl.iterations {
+        stage.iteration(it)?;
     }
-    let (ep_path, _) = split_files(&dataset.out_dir, "train");
-    let train = EpisodeDataset::read(&ep_path)?;
-    let pcfg = policy.config().clone();
-    let pool = match rl.train_episodes {
-        0 => train.episodes.len(),
-        n => n.min(train.episodes.len()),
-    };
-    let mut optim = AdamWConfig::new().init();
-    // The frozen start (IL) policy, for the optional k3 KL term; inference only.
-    let reference = if g.kl_coef > 0.0 {
-        Some(Policy::from_bytes(
-            &pcfg,
-            &policy.to_bytes()?,
-            &cfg.run.device.device(),
-        )?)
-    } else {
-        None
-    };
-    let resumed = if opts.resume {
-        resume::load(run_dir, &pcfg, &cfg.run.device.device().autodiff())?
-    } else {
-        None
-    };
-    let (log_path, tlog_path, val_path) = (
-        run_dir.join("rl_log.jsonl"),
-        run_dir.join("rl_trajectories.jsonl"),
-        run_dir.join("rl_val.jsonl"),
-    );
-    if opts.resume {
-        // Cut the logs back to the checkpoint (to nothing without one): the interrupted run
-        // may have gone on past it.
+    stage.finish()
+}
+
+/// The per-episode log of RL batches.
+const EPISODES_LOG: &str = "rl_episodes.jsonl";
+
+/// The RL stage's JSONL logs, appended to.
+struct RlLogs {
+    /// `rl_log.jsonl`: one line per iteration.
+    iterations: std::fs::File,
+    /// `rl_trajectories.jsonl`: one line per trajectory.
+    trajectories: std::fs::File,
+    /// `rl_val.jsonl`: one line per validation.
+    validations: std::fs::File,
+}
+
+impl RlLogs {
+    const ITERATIONS: &str = "rl_log.jsonl";
+    const TRAJECTORIES: &str = "rl_trajectories.jsonl";
+    const VALIDATIONS: &str = "rl_val.jsonl";
+
+    fn open(run_dir: &Path) -> Result<Self> {
+        let open = |name: &str| {
+            std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(run_dir.join(name))
+                .with_context(|| format!("opening {name}"))
+        };
+        Ok(Self {
+            validations: open(Self::VALIDATIONS)?,
+            iterations: open(Self::ITERATIONS)?,
+            trajectories: open(Self::TRAJECTORIES)?,
+        })
+    }
+
+    /// Cuts the logs back to `resumed`'s iteration (to nothing without a checkpoint): the
+    /// interrupted run may have gone on past it.
+    fn cut_back(run_dir: &Path, resumed: Option<&resume::Resumed>) -> Result<()> {
         use resume::{field_u64, keep_lines};
-        let r = resumed.as_ref();
-        let upto_checkpoint =
-            |v: &serde_json::Value| r.is_some_and(|r| field_u64(v, "iteration") <= r.iteration);
-        for path in [&log_path, &tlog_path, &val_path] {
-            keep_lines(path, upto_checkpoint)?;
+        let upto_checkpoint = |v: &serde_json::Value| {
+            resumed.is_some_and(|r| field_u64(v, "iteration") <= r.iteration)
+        };
+        for name in [Self::ITERATIONS, Self::TRAJECTORIES, Self::VALIDATIONS] {
+            keep_lines(&run_dir.join(name), upto_checkpoint)?;
         }
         keep_lines(&run_dir.join(EPISODES_LOG), |v| {
-            r.is_some_and(|r| field_u64(v, "task_id") < r.next_task)
-        })?;
+            resumed.is_some_and(|r| field_u64(v, "task_id") < r.next_task)
+        })
     }
-    let mut val_log = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&val_path)
-        .context("opening rl_val.jsonl")?;
-    let mut log = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&log_path)
-        .context("opening rl_log.jsonl")?;
-    let mut tlog = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&tlog_path)
-        .context("opening rl_trajectories.jsonl")?;
-    // Task templates of every training episode (budgets, ids), built once.
-    let (templates, template_ids) = episode_tasks(
-        cfg,
-        dataset,
-        "train",
-        0,
-        PolicyKind::LearnerSnapshot,
-        0,
-        0,
-        0,
-    )?;
-    // Every task of the stage draws its id from here (batches and validations alike).
-    let mut src = TaskSource {
-        templates: &templates,
-        ids: &template_ids,
-        next_task: FIRST_TASK,
-        version,
-        temperature: rl.temperature,
-    };
-    let mut curves: Vec<(f64, f64, f64, f64)> = Vec::new();
-    // Every validation of the stage (the start policy's first): the curve, the outcome and
-    // model selection all read it.
-    let mut vals: Vec<resume::ValLine> = Vec::new();
-    let (done, mut optimizer_steps);
-    if let Some(r) = resumed {
-        // Continue after the checkpoint's iteration; the curves so far come from the logs.
+}
+
+/// One point of the training curves: iteration, mean reward, mean steps, early-stop rate.
+type CurvePoint = (f64, f64, f64, f64);
+
+/// What one iteration's batch gives the update: items to train on and the figures logged.
+struct Scored {
+    rewards: Vec<f64>,
+    items: Vec<TrainItem>,
+    dropped: usize,
+    lag: u64,
+    progress_per_turn: f64,
+}
+
+/// The GRPO stage while it runs: the policy and optimiser, the stage's logs and curves, the
+/// batches in flight and the turns received for them.
+struct RlStage<'c, 'a> {
+    ctx: &'c mut StageCtx<'a>,
+    rl: &'c RlSection,
+    train: EpisodeDataset,
+    /// Prompts are drawn from the first `pool` training episodes.
+    pool: usize,
+    pcfg: PolicyConfig,
+    policy: Policy,
+    optim: ModuleOptimizer,
+    /// The frozen start (IL) policy, for the optional k3 KL term; inference only.
+    reference: Option<Policy>,
+    ema: Option<ema::WeightEma>,
+    logs: RlLogs,
+    /// Task templates of every training episode (budgets, ids), built once.
+    templates: Vec<TaskAssignment>,
+    template_ids: Vec<String>,
+    curves: Vec<CurvePoint>,
+    /// Every validation of the stage (the start policy's first): the curve, the outcome and
+    /// model selection all read it.
+    vals: Vec<resume::ValLine>,
+    /// The last iteration finished before this process started (0 unless resumed).
+    done: u64,
+    optimizer_steps: u64,
+    collector: Collector,
+    buffers: BTreeMap<u64, Rollout>,
+    inflight: VecDeque<BatchGen>,
+    /// The last iteration whose batch was started.
+    started: u64,
+}
+
+impl<'c, 'a> RlStage<'c, 'a> {
+    /// Sets the stage up, then either continues from the newest RL checkpoint (`opts.resume`)
+    /// or validates the start policy.
+    fn start(ctx: &'c mut StageCtx<'a>, rl: &'c RlSection, mut policy: Policy) -> Result<Self> {
+        ctx.enter(TaskRange::Rl);
+        if rl.freeze_encoder {
+            policy = policy.with_frozen_encoder(true);
+        }
+        let (ep_path, _) = split_files(&ctx.dataset.out_dir, "train");
+        let train = EpisodeDataset::read(&ep_path)?;
+        let pcfg = policy.config().clone();
+        let pool = match rl.train_episodes {
+            0 => train.episodes.len(),
+            n => n.min(train.episodes.len()),
+        };
+        let device = ctx.cfg.run.device.device();
+        let reference = if rl.grpo.kl_coef > 0.0 {
+            Some(Policy::from_bytes(&pcfg, &policy.to_bytes()?, &device)?)
+        } else {
+            None
+        };
+        let resumed = if ctx.opts.resume {
+            resume::load(ctx.run_dir, &pcfg, &device.autodiff())?
+        } else {
+            None
+        };
+        if ctx.opts.resume {
+            RlLogs::cut_back(ctx.run_dir, resumed.as_ref())?;
+        }
+        let logs = RlLogs::open(ctx.run_dir)?;
+        let every_train_episode = TaskSpec {
+            split: "train",
+            episodes: 0,
+            kind: PolicyKind::LearnerSnapshot,
+            policy_version: 0,
+            flags: 0,
+        };
+        let (templates, template_ids) =
+            episode_tasks(ctx.cfg, ctx.dataset, &every_train_episode, 0)?;
+        let collector = Collector::new(ctx.cfg, ctx.run_dir, EPISODES_LOG)?;
+        let mut stage = Self {
+            ctx,
+            rl,
+            train,
+            pool,
+            pcfg,
+            policy,
+            optim: AdamWConfig::new().init(),
+            reference,
+            ema: None,
+            logs,
+            templates,
+            template_ids,
+            curves: Vec::new(),
+            vals: Vec::new(),
+            done: 0,
+            optimizer_steps: 0,
+            collector,
+            buffers: BTreeMap::new(),
+            inflight: VecDeque::new(),
+            started: 0,
+        };
+        match resumed {
+            Some(r) => stage.resume(r)?,
+            None => stage.validate_start()?,
+        }
+        stage.ema = match rl.ema_decay {
+            d if d > 0.0 && stage.done > 0 => Some(ema::WeightEma::resume(
+                &stage.ctx.run_dir.join(ema_dir(stage.done)),
+                d,
+                &stage.policy,
+            )?),
+            d if d > 0.0 => Some(ema::WeightEma::new(&stage.policy, d)),
+            _ => None,
+        };
+        stage.started = stage.done;
+        Ok(stage)
+    }
+
+    /// Continues after the checkpoint's iteration; the curves so far come from the logs.
+    fn resume(&mut self, r: resume::Resumed) -> Result<()> {
         println!(
             "RL resumed from {} (iteration {} of {})",
             r.dir.display(),
             r.iteration,
-            rl.iterations
+            self.rl.iterations
         );
-        policy = r.policy;
-        optim = r.optimizer.apply(optim);
-        (version, src.next_task, done, optimizer_steps) =
-            (r.version, r.next_task, r.iteration, r.optimizer_steps);
-        vals = resume::read_lines(&val_path)?;
-        if vals.is_empty() {
+        self.policy = r.policy;
+        self.optim = r.optimizer.apply(AdamWConfig::new().init());
+        (self.ctx.version, self.ctx.next_task) = (r.version, r.next_task);
+        (self.done, self.optimizer_steps) = (r.iteration, r.optimizer_steps);
+        let val_path = self.ctx.run_dir.join(RlLogs::VALIDATIONS);
+        self.vals = resume::read_lines(&val_path)?;
+        if self.vals.is_empty() {
             anyhow::bail!("{}: no validation to resume from", val_path.display());
         }
-        let lines: Vec<resume::CurveLine> = resume::read_lines(&log_path)?;
-        curves.extend(lines.iter().map(|l| {
+        let lines: Vec<resume::CurveLine> =
+            resume::read_lines(&self.ctx.run_dir.join(RlLogs::ITERATIONS))?;
+        self.curves.extend(lines.iter().map(|l| {
             (
                 l.iteration as f64,
                 l.reward_mean,
@@ -430,111 +434,118 @@ pub fn run_rl(
                 l.early_stop_rate,
             )
         }));
-    } else {
-        let v = validate_logged(
-            endpoint,
-            sched,
-            cfg,
-            dataset,
-            rl,
-            &policy,
-            None,
-            0,
-            &mut version,
-            &mut src.next_task,
-            &mut val_log,
-            run_dir,
-            stop,
-        )?;
+        Ok(())
+    }
+
+    /// Validates the start policy (iteration 0).
+    fn validate_start(&mut self) -> Result<()> {
+        let v = self.validate_logged(0, None)?;
         println!(
             "RL start: val ({}, greedy) SR {:.3} SPL {:.3}",
-            rl.val_split, v.summary.sr, v.summary.spl
+            self.rl.val_split, v.summary.sr, v.summary.spl
         );
-        vals.push(v);
-        (done, optimizer_steps) = (0, 0);
+        self.vals.push(v);
+        Ok(())
     }
-    let mut ema = match rl.ema_decay {
-        d if d > 0.0 && done > 0 => Some(ema::WeightEma::resume(
-            &run_dir.join(ema_dir(done)),
-            d,
-            &policy,
-        )?),
-        d if d > 0.0 => Some(ema::WeightEma::new(&policy, d)),
-        _ => None,
-    };
-    let mut collector = Collector::new(cfg, run_dir, EPISODES_LOG)?;
-    let mut buffers: BTreeMap<u64, Rollout> = BTreeMap::new();
-    let mut inflight: VecDeque<BatchGen> = VecDeque::new();
-    let mut started = done;
-    for it in done + 1..=rl.iterations {
-        if stop() {
-            anyhow::bail!("interrupted at RL iteration {it}");
-        }
+
+    /// One iteration: publish, generate, score, update, log, and at validation iterations
+    /// draw a group, validate and checkpoint; then redraw the curves.
+    fn iteration(&mut self, it: u64) -> Result<()> {
+        self.ctx.check_stop(|| format!("at RL iteration {it}"))?;
         // Publish the newest policy; batches started from now on ask for it.
         let t_pub = Instant::now();
-        version += 1;
-        let bytes = policy.to_bytes()?;
-        endpoint
-            .publish_policy(version, shape_hash(&policy), &bytes)
-            .context("publishing the policy")?;
+        self.ctx.publish(&self.policy)?;
         let seconds_publish = t_pub.elapsed().as_secs_f64();
         let t_roll = Instant::now();
-        let next_val = it.div_ceil(rl.val_every) * rl.val_every;
-        let horizon = (it + g.staleness as u64).min(next_val).min(rl.iterations);
-        while started < horizon {
-            started += 1;
-            src.version = version;
-            let (b, tasks) = BatchGen::start(started, g, cfg.run.seed, pool, &mut src)?;
-            submit(&mut collector, sched, tasks);
-            inflight.push_back(b);
+        let (groups, counts) = self.generate(it)?;
+        let seconds_rollout = t_roll.elapsed().as_secs_f64();
+        let t_upd = Instant::now();
+        let scored = self.score(it, &groups)?;
+        let st = self.update(it, &scored.items)?;
+        let seconds = Seconds {
+            rollout: seconds_rollout,
+            update: t_upd.elapsed().as_secs_f64(),
+            publish: seconds_publish,
+        };
+        self.log(it, &groups, &counts, &scored, &st, seconds)?;
+        if it.is_multiple_of(self.rl.val_every) || it == self.rl.iterations {
+            self.draw_group(it, &groups);
+            self.validate_and_checkpoint(it)?;
         }
-        while !inflight.front().is_some_and(|b| b.is_done()) {
-            if stop() {
-                anyhow::bail!("interrupted at RL iteration {it}");
-            }
-            let records = collector.pump(endpoint, sched, &mut |h, frame| {
-                let n = (h.n_tokens as usize).min(h.action_tokens.len());
-                buffers.entry(h.task_id).or_default().turns.insert(
-                    h.turn_index,
-                    RolloutTurn {
-                        tokens: h.action_tokens[..n].iter().map(|&t| u32::from(t)).collect(),
-                        logprobs: h.logprobs[..n].to_vec(),
-                        frame: frame.to_vec(),
-                        position: glam::Vec3::new(h.pose.x, h.pose.y, h.pose.z),
-                        distance: h.distance_to_goal,
-                        forced: (0..n).map(|k| h.flags & (1 << k) != 0).collect(),
-                        policy_version: h.policy_version,
-                    },
-                );
-            })?;
+        self.plot()
+    }
+
+    /// Starts the batches up to `staleness` iterations ahead (never past the next validation)
+    /// and pumps events until iteration `it`'s batch is complete.
+    fn generate(&mut self, it: u64) -> Result<(Vec<batch::Group>, batch::BatchCounts)> {
+        let g = &self.rl.grpo;
+        let next_val = it.div_ceil(self.rl.val_every) * self.rl.val_every;
+        let horizon = (it + g.staleness as u64)
+            .min(next_val)
+            .min(self.rl.iterations);
+        // Every task of the stage draws its id from the context (batches and validations).
+        let mut src = TaskSource {
+            templates: &self.templates,
+            ids: &self.template_ids,
+            next_task: self.ctx.next_task,
+            version: self.ctx.version,
+            temperature: self.rl.temperature,
+        };
+        let seed = self.ctx.cfg.run.seed;
+        while self.started < horizon {
+            self.started += 1;
+            let (b, tasks) = BatchGen::start(self.started, g, seed, self.pool, &mut src)?;
+            submit(&mut self.collector, self.ctx.sched, tasks);
+            self.inflight.push_back(b);
+        }
+        while !self.inflight.front().is_some_and(|b| b.is_done()) {
+            self.ctx.check_stop(|| format!("at RL iteration {it}"))?;
+            let buffers = &mut self.buffers;
+            let records =
+                self.collector
+                    .pump(self.ctx.endpoint, self.ctx.sched, &mut |h, frame| {
+                        let turn = RolloutTurn::from_record(h, frame);
+                        buffers
+                            .entry(h.task_id)
+                            .or_default()
+                            .turns
+                            .insert(h.turn_index, turn);
+                    })?;
             for rec in records {
-                let roll = buffers.remove(&rec.task_id).unwrap_or_default();
-                let Some(b) = inflight.iter_mut().find(|b| b.owns(rec.task_id)) else {
+                let roll = self.buffers.remove(&rec.task_id).unwrap_or_default();
+                let Some(b) = self.inflight.iter_mut().find(|b| b.owns(rec.task_id)) else {
                     tracing::warn!(task = rec.task_id, "episode end of no RL batch");
                     continue;
                 };
-                src.version = version;
-                let tasks = b.on_record(rec, roll, g, pool, &mut src)?;
-                submit(&mut collector, sched, tasks);
+                let tasks = b.on_record(rec, roll, g, self.pool, &mut src)?;
+                submit(&mut self.collector, self.ctx.sched, tasks);
             }
         }
-        let batch = inflight.pop_front().expect("the loop above waited for it");
+        self.ctx.next_task = src.next_task;
+        let batch = self
+            .inflight
+            .pop_front()
+            .expect("the loop above waited for it");
         // Turn records that arrived after their episode was counted (a re-issued task's first
         // run, say) belong to no batch any more.
-        buffers.retain(|id, _| inflight.iter().any(|b| b.owns(*id)));
+        let inflight = &self.inflight;
+        self.buffers
+            .retain(|id, _| inflight.iter().any(|b| b.owns(*id)));
         debug_assert_eq!(batch.iteration, it);
-        let (groups, counts) = batch.finish();
-        let seconds_rollout = t_roll.elapsed().as_secs_f64();
+        Ok(batch.finish())
+    }
 
-        // Rewards and group-relative advantages.
-        let t_upd = Instant::now();
+    /// Rewards, group-relative advantages and (when on) each turn's progress credit; the
+    /// trajectory log; the items the update trains on (complete rollouts only).
+    fn score(&mut self, it: u64, groups: &[batch::Group]) -> Result<Scored> {
+        let g = &self.rl.grpo;
         let rewards: Vec<f64> = groups.iter().flat_map(|grp| grp.rewards(g)).collect();
         let advantages = batch_advantages(&rewards, g.group_size, g.advantage_norm)?;
         let mut items = Vec::new();
         let (mut dropped, mut lag) = (0, 0u64);
         let mut k = 0;
         let (mut progress_sum, mut progress_turns) = (0.0, 0usize);
-        for grp in &groups {
+        for grp in groups {
             let n = grp.members.len();
             let usable: Vec<bool> = grp.members.iter().map(trainable).collect();
             // Each turn's geodesic progress, once (the log's mean and the credit both use it),
@@ -543,18 +554,7 @@ pub fn run_rl(
                 .members
                 .iter()
                 .zip(&usable)
-                .map(|(m, &ok)| {
-                    let d: Vec<f64> = if ok {
-                        m.roll
-                            .turns
-                            .values()
-                            .map(|t| f64::from(t.distance))
-                            .collect()
-                    } else {
-                        Vec::new()
-                    };
-                    turn_progress(&d, f64::from(m.rec.distance_to_goal))
-                })
+                .map(|(m, &ok)| member_progress(m, ok))
                 .collect();
             for p in &progress {
                 progress_sum += p.iter().sum::<f64>();
@@ -580,66 +580,92 @@ pub fn run_rl(
                     advantage: a,
                     length: m.rec.steps,
                     success: m.rec.success,
-                    early_stopped: m.rec.status == "early_stopped",
+                    early_stopped: m.rec.status == EpisodeStatus::EarlyStopped,
                 };
-                write_line(&mut tlog, &line)?;
-                let roll = &m.roll;
+                write_line(&mut self.logs.trajectories, &line)?;
                 if !ok {
                     dropped += 1;
                     continue;
                 }
-                if let Some(v) = roll.turns.values().map(|t| t.policy_version).min() {
-                    lag = lag.max(version.saturating_sub(v));
+                if let Some(v) = m.roll.turns.values().map(|t| t.policy_version).min() {
+                    lag = lag.max(self.ctx.version.saturating_sub(v));
                 }
                 // The group's prompt is known: no search over the split.
-                let instruction = train.episodes[grp.prompt].instruction.unpadded_tokens();
-                let turns: Vec<&RolloutTurn> = roll.turns.values().collect();
+                let instruction = self.train.episodes[grp.prompt]
+                    .instruction
+                    .unpadded_tokens();
+                let turns: Vec<&RolloutTurn> = m.roll.turns.values().collect();
                 let turn_adv: Vec<f32> = turn_adv.iter().map(|&v| v as f32).collect();
-                items.push(TrainItem::new(&pcfg, &instruction, &turns, &turn_adv));
+                items.push(TrainItem::new(&self.pcfg, &instruction, &turns, &turn_adv));
             }
         }
-        let lr = g.lr_at(it, rl.iterations);
-        let (new_policy, st) = update(
-            policy,
-            &mut optim,
-            &items,
-            g,
+        Ok(Scored {
+            rewards,
+            items,
+            dropped,
+            lag,
+            progress_per_turn: progress_sum / progress_turns.max(1) as f64,
+        })
+    }
+
+    /// The PPO-style update of iteration `it` (and the weight EMA after it).
+    fn update(&mut self, it: u64, items: &[TrainItem]) -> Result<UpdateStats> {
+        let g = &self.rl.grpo;
+        let lr = g.lr_at(it, self.rl.iterations);
+        let policy = self.policy.clone();
+        let settings = UpdateSettings {
+            grpo: g,
             lr,
-            rl.temperature,
-            reference.as_ref(),
-            cfg.run.grad_shards,
-            &mut update_rng(cfg.run.seed, it),
-        )?;
-        policy = new_policy;
-        if let Some(e) = &mut ema {
-            e.update(&policy);
+            temperature: self.rl.temperature,
+            reference: self.reference.as_ref(),
+            shards: self.ctx.cfg.run.grad_shards,
+        };
+        let mut rng = update_rng(self.ctx.cfg.run.seed, it);
+        let (new_policy, st) = update(policy, &mut self.optim, items, &settings, &mut rng)?;
+        self.policy = new_policy;
+        if let Some(e) = &mut self.ema {
+            e.update(&self.policy);
         }
-        optimizer_steps += st.steps as u64;
-        let seconds_update = t_upd.elapsed().as_secs_f64();
+        self.optimizer_steps += st.steps as u64;
+        Ok(st)
+    }
+
+    /// Writes iteration `it`'s line of `rl_log.jsonl`, extends the curves and prints a summary.
+    fn log(
+        &mut self,
+        it: u64,
+        groups: &[batch::Group],
+        counts: &batch::BatchCounts,
+        scored: &Scored,
+        st: &UpdateStats,
+        seconds: Seconds,
+    ) -> Result<()> {
         let recs: Vec<&EpisodeRecord> = groups
             .iter()
             .flat_map(|grp| grp.members.iter().map(|m| &m.rec))
             .collect();
         let n = recs.len().max(1) as f64;
+        let rewards = &scored.rewards;
         let mean = rewards.iter().sum::<f64>() / rewards.len().max(1) as f64;
+        let early = |r: &&&EpisodeRecord| r.status == EpisodeStatus::EarlyStopped;
         let line = IterationLog {
             iteration: it,
-            policy_version: version,
+            policy_version: self.ctx.version,
             reward_mean: mean,
-            reward_std: crate::grpo::population_std(&rewards),
+            reward_std: crate::grpo::population_std(rewards),
             success_rate: recs.iter().filter(|r| r.success).count() as f64 / n,
             mean_steps: recs.iter().map(|r| r.steps as f64).sum::<f64>() / n,
-            early_stop_rate: recs.iter().filter(|r| r.status == "early_stopped").count() as f64 / n,
-            progress_per_turn: progress_sum / progress_turns.max(1) as f64,
+            early_stop_rate: recs.iter().filter(early).count() as f64 / n,
+            progress_per_turn: scored.progress_per_turn,
             groups_rerolled: counts.rerolls,
             groups_still_failed: counts.still_failed,
             generation_rounds: counts.rounds,
             groups_dapo_dropped: counts.dapo_dropped,
             trajectories: recs.len(),
-            trajectories_dropped: dropped,
-            policy_lag: lag,
+            trajectories_dropped: scored.dropped,
+            policy_lag: scored.lag,
             optimizer_steps: st.steps,
-            lr,
+            lr: self.rl.grpo.lr_at(it, self.rl.iterations),
             entropy: st.entropy,
             ref_kl: st.ref_kl,
             loss: st.loss,
@@ -647,12 +673,12 @@ pub fn run_rl(
             clip_frac_high: st.clip_frac_high,
             approx_kl: st.approx_kl,
             grad_norm: st.grad_norm,
-            seconds_rollout,
-            seconds_update,
-            seconds_publish,
+            seconds_rollout: seconds.rollout,
+            seconds_update: seconds.update,
+            seconds_publish: seconds.publish,
         };
-        write_line(&mut log, &line)?;
-        curves.push((
+        write_line(&mut self.logs.iterations, &line)?;
+        self.curves.push((
             it as f64,
             line.reward_mean,
             line.mean_steps,
@@ -667,85 +693,128 @@ pub fn run_rl(
             line.early_stop_rate,
             line.groups_rerolled,
             line.policy_lag,
-            seconds_rollout,
-            seconds_update
+            seconds.rollout,
+            seconds.update
         );
-        let validating = it % rl.val_every == 0 || it == rl.iterations;
-        if validating && let Some(grp) = groups.first() {
-            let ep = &train.episodes[grp.prompt];
-            let paths: Vec<Vec<glam::Vec3>> = grp
-                .members
-                .iter()
-                .map(|m| m.roll.turns.values().map(|t| t.position).collect())
-                .collect();
-            let path = run_dir.join(format!("rl_group_{it:04}.png"));
-            if let Err(e) = draw_group(dataset, ep, &paths, &path) {
-                tracing::warn!("drawing {}: {e:#}", path.display());
-            }
-        }
-        if validating {
-            debug_assert!(inflight.is_empty(), "no batch runs across a validation");
-            collector.flush()?;
-            let ema_policy = ema.as_ref().map(|e| e.policy(&policy)).transpose()?;
-            let v = validate_logged(
-                endpoint,
-                sched,
-                cfg,
-                dataset,
-                rl,
-                &policy,
-                ema_policy.as_ref(),
-                it,
-                &mut version,
-                &mut src.next_task,
-                &mut val_log,
-                run_dir,
-                stop,
-            )?;
-            let m = &v.summary;
-            println!(
-                "RL it {it:>3}: val ({}, greedy) SR {:.3} OSR {:.3} SPL {:.3} nDTW {:.3} NE {:.2}",
-                rl.val_split, m.sr, m.osr, m.spl, m.ndtw, m.ne
-            );
-            if let Some(m) = &v.ema {
-                println!(
-                    "RL it {it:>3}: weight EMA val ({}, greedy) SR {:.3} OSR {:.3} SPL {:.3} nDTW {:.3} NE {:.2}",
-                    rl.val_split, m.sr, m.osr, m.spl, m.ndtw, m.ne
-                );
-            }
-            // No batch is in flight here: the checkpoint is all a resume needs.
-            let state = RunState {
-                step: optimizer_steps,
-                epoch: 0,
-                iteration: it,
-                stage: Stage::Rl,
-                // Batches come from (seed, iteration) RNGs, updates from `update_rng`.
-                rng_state: vec![cfg.run.seed, it + 1],
-                schema_version: shm_schema::LAYOUT_VERSION,
-                policy_version: version,
-                next_task: src.next_task,
-                metrics: v.summary.as_metrics(),
-            };
-            // The EMA first: the checkpoint a resume starts from always has its EMA.
-            if let (Some(e), Some(m)) = (&ema, &v.ema) {
-                let state = RunState {
-                    metrics: m.as_metrics(),
-                    ..state.clone()
-                };
-                e.save(&run_dir.join(ema_dir(it)), &policy, &state)?;
-            }
-            Checkpoint::save(
-                &run_dir.join(checkpoint_dir(it)),
-                &policy,
-                Some(&optim),
-                &state,
-            )
-            .context("saving an RL checkpoint")?;
-            vals.push(v);
-            opts.checkpoint_written(Stage::Rl, it);
-        }
-        let ema_points: Vec<(f64, f64)> = vals
+        Ok(())
+    }
+
+    /// `rl_group_<it>.png`: the first group's rollouts against its reference path (a failure
+    /// to draw is logged, never fatal).
+    fn draw_group(&self, it: u64, groups: &[batch::Group]) {
+        let Some(grp) = groups.first() else {
+            return;
+        };
+        let ep = &self.train.episodes[grp.prompt];
+        let paths: Vec<Vec<glam::Vec3>> = grp
+            .members
             .iter()
+            .map(|m| m.roll.turns.values().map(|t| t.position).collect())
+            .collect();
+        let path = self.ctx.run_dir.join(format!("rl_group_{it:04}.png"));
+        if let Err(e) = draw_group(self.ctx.dataset, ep, &paths, &path) {
+            tracing::warn!("drawing {}: {e:#}", path.display());
+        }
+    }
+
+    /// Validates the policy (and its EMA), then saves the EMA's and the policy's checkpoints:
+    /// no batch is in flight here, so the checkpoint is all a resume needs.
+    fn validate_and_checkpoint(&mut self, it: u64) -> Result<()> {
+        debug_assert!(
+            self.inflight.is_empty(),
+            "no batch runs across a validation"
+        );
+        self.collector.flush()?;
+        let ema_policy = self
+            .ema
+            .as_ref()
+            .map(|e| e.policy(&self.policy))
+            .transpose()?;
+        let v = self.validate_logged(it, ema_policy.as_ref())?;
+        let split = &self.rl.val_split;
+        let m = &v.summary;
+        println!(
+            "RL it {it:>3}: val ({split}, greedy) SR {:.3} OSR {:.3} SPL {:.3} nDTW {:.3} NE {:.2}",
+            m.sr, m.osr, m.spl, m.ndtw, m.ne
+        );
+        if let Some(m) = &v.ema {
+            println!(
+                "RL it {it:>3}: weight EMA val ({split}, greedy) SR {:.3} OSR {:.3} SPL {:.3} nDTW {:.3} NE {:.2}",
+                m.sr, m.osr, m.spl, m.ndtw, m.ne
+            );
+        }
+        let state = RunState {
+            step: self.optimizer_steps,
+            epoch: 0,
+            iteration: it,
+            stage: Stage::Rl,
+            // Batches come from (seed, iteration) RNGs, updates from `update_rng`.
+            rng_state: vec![self.ctx.cfg.run.seed, it + 1],
+            schema_version: shm_schema::LAYOUT_VERSION,
+            policy_version: self.ctx.version,
+            next_task: self.ctx.next_task,
+            metrics: v.summary.as_metrics(),
+        };
+        // The EMA first: the checkpoint a resume starts from always has its EMA.
+        if let (Some(e), Some(m)) = (&self.ema, &v.ema) {
+            let state = RunState {
+                metrics: m.as_metrics(),
+                ..state.clone()
+            };
+            e.save(&self.ctx.run_dir.join(ema_dir(it)), &self.policy, &state)?;
+        }
+        Checkpoint::save(
+            &self.ctx.run_dir.join(checkpoint_dir(it)),
+            &self.policy,
+            Some(&self.optim),
+            &state,
+        )
+        .context("saving an RL checkpoint")?;
+        self.vals.push(v);
+        self.ctx.opts.checkpoint_written(Stage::Rl, it);
+        Ok(())
+    }
+
+    /// Greedy validation of the policy on `rl.val_split`, on `rl.select_split` when set, and of
+    /// the weight EMA `ema` on the validation split when given (a policy version each),
+    /// recorded in `rl_val.jsonl` as iteration `it` (0: the start policy).
+    fn validate_logged(&mut self, it: u64, ema: Option<&Policy>) -> Result<resume::ValLine> {
+        let rl = self.rl;
+        let summary = self
+            .ctx
+            .validate(&self.policy, &rl.val_split, rl.val_episodes)?;
+        let policy_version = self.ctx.version;
+        let select = match &rl.select_split {
+            Some(split) => {
+                let s = self.ctx.validate(&self.policy, split, rl.select_episodes)?;
+                println!(
+                    "RL it {it:>3}: select ({split}, greedy) SR {:.3} SPL {:.3}",
+                    s.sr, s.spl
+                );
+                Some(s)
+            }
+            None => None,
+        };
+        let ema = match ema {
+            Some(p) => Some(self.ctx.validate(p, &rl.val_split, rl.val_episodes)?),
+            None => None,
+        };
+        let line = resume::ValLine {
+            iteration: it,
+            policy_version,
+            summary,
+            select,
+            ema,
+        };
+        write_line(&mut self.logs.validations, &line)?;
+        Ok(line)
+    }
+
+    /// Redraws `rl_curves.png`: reward, validation SR (and the EMA's), episode length,
+    /// early-stop rate.
+    fn plot(&self) -> Result<()> {
+        let curves = &self.curves;
+        let ema_points: Vec<(f64, f64)> = (self.vals.iter())
             .filter_map(|v| v.ema.as_ref().map(|e| (v.iteration as f64, e.sr)))
             .collect();
         let panels = [
@@ -756,8 +825,7 @@ pub fn run_rl(
             },
             Curve {
                 title: "val SR (greedy)",
-                points: vals
-                    .iter()
+                points: (self.vals.iter())
                     .map(|v| (v.iteration as f64, v.summary.sr))
                     .collect(),
                 second: (!ema_points.is_empty()).then_some(Second {
@@ -777,92 +845,67 @@ pub fn run_rl(
                 second: None,
             },
         ];
-        save_panels(&run_dir.join("rl_curves.png"), "RL iteration", &panels)?;
+        save_panels(
+            &self.ctx.run_dir.join("rl_curves.png"),
+            "RL iteration",
+            &panels,
+        )?;
+        Ok(())
     }
-    collector.flush()?;
-    let selected = rl
-        .select_split
-        .as_deref()
-        .and_then(|split| select_best(&vals, split));
-    if let Some(s) = &selected {
-        println!(
-            "RL selected iteration {} by {} SR {:.3}: {} SR {:.3}",
-            s.iteration, s.select_split, s.select.sr, rl.val_split, s.val.sr
-        );
+
+    /// The stage's result: the last policy, its validations and, when asked, the selected one.
+    fn finish(mut self) -> Result<RlOutcome> {
+        self.collector.flush()?;
+        let rl = self.rl;
+        let selected =
+            (rl.select_split.as_deref()).and_then(|split| select_best(&self.vals, split));
+        if let Some(s) = &selected {
+            println!(
+                "RL selected iteration {} by {} SR {:.3}: {} SR {:.3}",
+                s.iteration, s.select_split, s.select.sr, rl.val_split, s.val.sr
+            );
+        }
+        let summary =
+            |v: Option<&resume::ValLine>| v.expect("the start policy is validated").summary.clone();
+        Ok(RlOutcome {
+            last_val: summary(self.vals.last()),
+            first_val: summary(self.vals.first()),
+            selected,
+            last_ema: self.vals.last().and_then(|v| v.ema.clone()),
+            version: self.ctx.version,
+            final_checkpoint: checkpoint_dir(rl.iterations),
+            final_ema_checkpoint: self.ema.is_some().then(|| ema_dir(rl.iterations)),
+            policy: self.policy,
+        })
     }
-    let summary =
-        |v: Option<&resume::ValLine>| v.expect("the start policy is validated").summary.clone();
-    Ok(RlOutcome {
-        policy,
-        last_val: summary(vals.last()),
-        first_val: summary(vals.first()),
-        selected,
-        last_ema: vals.last().and_then(|v| v.ema.clone()),
-        version,
-        final_checkpoint: checkpoint_dir(rl.iterations),
-        final_ema_checkpoint: ema.is_some().then(|| ema_dir(rl.iterations)),
-    })
 }
 
-/// The stage's first task id (IL's start at 1,000,000, so the two never share one).
-const FIRST_TASK: u64 = 10_000_000;
+/// Wall time of an iteration's phases, in seconds.
+#[derive(Clone, Copy)]
+struct Seconds {
+    rollout: f64,
+    update: f64,
+    publish: f64,
+}
 
-/// The per-episode log of RL batches.
-const EPISODES_LOG: &str = "rl_episodes.jsonl";
+/// One member's geodesic progress per turn (none for a member not trained on).
+fn member_progress(m: &batch::Member, trained: bool) -> Vec<f64> {
+    let d: Vec<f64> = if trained {
+        m.roll
+            .turns
+            .values()
+            .map(|t| f64::from(t.distance))
+            .collect()
+    } else {
+        Vec::new()
+    };
+    turn_progress(&d, f64::from(m.rec.distance_to_goal))
+}
 
-/// Greedy validation of `policy` as the next policy version after `*version` (advanced to it),
-/// on `rl.select_split` when set (one more version) and of the weight EMA `ema` on the
-/// validation split when given (one more), recorded in `rl_val.jsonl` as iteration `it` (0: the
-/// start policy).
-#[allow(clippy::too_many_arguments)]
-fn validate_logged(
-    endpoint: &mut dyn LearnerEndpoint,
-    sched: &mut Scheduler,
-    cfg: &RunConfig,
-    dataset: &DatasetConfig,
-    rl: &RlSection,
-    policy: &Policy,
-    ema: Option<&Policy>,
-    it: u64,
-    version: &mut u64,
-    next_task: &mut u64,
-    val_log: &mut std::fs::File,
-    run_dir: &Path,
-    stop: &dyn Fn() -> bool,
-) -> Result<resume::ValLine> {
-    let mut greedy = |policy: &Policy, split: &str, episodes: usize, version: &mut u64| {
-        *version += 1;
-        validate(
-            endpoint, sched, cfg, dataset, split, episodes, policy, *version, next_task, run_dir,
-            stop,
-        )
-    };
-    let summary = greedy(policy, &rl.val_split, rl.val_episodes, version)?;
-    let policy_version = *version;
-    let select = match &rl.select_split {
-        Some(split) => {
-            let s = greedy(policy, split, rl.select_episodes, version)?;
-            println!(
-                "RL it {it:>3}: select ({split}, greedy) SR {:.3} SPL {:.3}",
-                s.sr, s.spl
-            );
-            Some(s)
-        }
-        None => None,
-    };
-    let ema = match ema {
-        Some(p) => Some(greedy(p, &rl.val_split, rl.val_episodes, version)?),
-        None => None,
-    };
-    let line = resume::ValLine {
-        iteration: it,
-        policy_version,
-        summary,
-        select,
-        ema,
-    };
-    write_line(val_log, &line)?;
-    Ok(line)
+/// The RNG that shuffles iteration `it`'s mini-batches: a function of the run seed and the
+/// iteration only, so a resumed run shuffles as the uninterrupted one did.
+fn update_rng(seed: u64, it: u64) -> Pcg64Mcg {
+    stream(seed, Purpose::RlShuffle, it)
 }
 
 /// Appends `value` to a JSONL log.
@@ -890,11 +933,9 @@ fn draw_group(
     out: &Path,
 ) -> Result<()> {
     use simcore::topdown::{MapMarker, MapPath, PATH_COLORS, render_topdown, save_png};
-    let source = simcore::source::SceneSource {
-        scenes_dir: None,
-        procgen: dataset.procgen.clone(),
-    };
-    let world = simcore::World::build(source.load(&ep.scene_id)?, &dataset.navmesh)?;
+    let world = dataset
+        .scene_source(None)
+        .world(&ep.scene_id, &dataset.navmesh)?;
     let mut lines = vec![MapPath {
         points: ep.reference_path.clone(),
         color: PATH_COLORS[0],

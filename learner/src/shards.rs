@@ -19,7 +19,7 @@ use burn::optim::{GradientsAccumulator, GradientsParams};
 use burn::tensor::Tensor;
 
 use crate::error::Result;
-use crate::policy::Policy;
+use policy::Policy;
 
 /// Cuts `weights.len()` items into at most `shards` contiguous ranges of near-equal item
 /// counts, in order, such that every range holds some weight (items of weight 0 carry no loss
@@ -102,8 +102,8 @@ mod tests {
     use burn::module::{ModuleVisitor, Param};
     use burn::tensor::Device;
 
-    use crate::actions::END_OF_TURN;
-    use crate::policy::{PolicyConfig, Sequence};
+    use policy::actions::END_OF_TURN;
+    use policy::{PolicyConfig, Sequence};
 
     #[test]
     fn ranges_are_contiguous_near_equal_and_skip_weightless_items() {
@@ -167,7 +167,7 @@ mod tests {
             .map(|(s, _)| {
                 s.items
                     .iter()
-                    .filter(|i| matches!(i, crate::policy::SeqItem::Action(_)))
+                    .filter(|i| matches!(i, policy::SeqItem::Action(_)))
                     .count() as f32
             })
             .sum();

@@ -7,7 +7,7 @@ use std::process::{Command, Output};
 
 use burn::tensor::Device;
 use learner::checkpoint::{Checkpoint, MODEL_FILE, RunState, Stage};
-use learner::{Policy, PolicyConfig};
+use policy::{Policy, PolicyConfig};
 use safetensors::SafeTensors;
 
 fn tiny_config() -> PolicyConfig {

@@ -11,7 +11,7 @@ fn every_run_config_loads() {
         let path = entry.unwrap().path();
         let name = path.file_name().unwrap().to_string_lossy().into_owned();
         if name.ends_with(".toml") && !name.starts_with("dataset_") {
-            learner::config::RunConfig::load(&path).unwrap_or_else(|e| panic!("{e}"));
+            run_contract::config::RunConfig::load(&path).unwrap_or_else(|e| panic!("{e}"));
             n += 1;
         }
     }
@@ -31,8 +31,8 @@ fn the_readme_grpo_block_parses() {
         .map(|b| b.split("```").next().unwrap())
         .find(|b| b.contains("[rl.grpo]"))
         .expect("README has a ```toml block with [rl.grpo]");
-    let cfg =
-        learner::config::RunConfig::from_toml(block, "README.md").unwrap_or_else(|e| panic!("{e}"));
+    let cfg = run_contract::config::RunConfig::from_toml(block, "README.md")
+        .unwrap_or_else(|e| panic!("{e}"));
     let rl = cfg.rl.expect("[rl] section");
     assert_eq!(rl.grpo.group_size, 4);
     assert_eq!(rl.grpo.lr, 2e-5);

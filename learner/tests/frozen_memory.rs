@@ -5,8 +5,8 @@
 
 use burn::optim::GradientsParams;
 use burn::tensor::Device;
-use learner::actions::{END_OF_TURN, FORWARD_25, STOP};
-use learner::policy::{Policy, PolicyConfig, Sequence};
+use policy::actions::{END_OF_TURN, FORWARD_25, STOP};
+use policy::{Policy, PolicyConfig, Sequence};
 
 /// Resident set size of this process in bytes, from `/proc/self/statm`.
 fn rss_bytes() -> u64 {

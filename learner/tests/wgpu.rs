@@ -7,8 +7,8 @@
 
 use burn::optim::{AdamWConfig, GradientsParams};
 use burn::prelude::Device;
-use learner::device::DeviceChoice;
-use learner::{Policy, PolicyConfig, Sequence};
+use policy::device::DeviceChoice;
+use policy::{Policy, PolicyConfig, Sequence};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 
@@ -42,7 +42,7 @@ fn batch(cfg: &PolicyConfig) -> (Vec<Sequence>, Vec<Vec<u8>>) {
                 let mut t: Vec<u32> = (0..rng.random_range(1..=3))
                     .map(|_| rng.random_range(0..7))
                     .collect();
-                t.push(learner::actions::END_OF_TURN);
+                t.push(policy::actions::END_OF_TURN);
                 t
             })
             .collect();

@@ -11,7 +11,7 @@ use static_assertions::assert_eq_size;
 
 use crate::messages::{
     Control, EpisodeEnd, EpisodeMetrics, EpisodeRef, Heartbeat, PolicySnapshotHeader, Pose,
-    RewardComponents, TaskAssignment, TurnRecordHeader,
+    TaskAssignment, TurnRecordHeader,
 };
 use crate::{SceneId, SchemaError};
 
@@ -19,7 +19,7 @@ use crate::{SceneId, SchemaError};
 use serde::{Deserialize, Serialize};
 
 /// Version of the message layouts in this crate. Bump it with every layout change.
-pub const LAYOUT_VERSION: u32 = 2;
+pub const LAYOUT_VERSION: u32 = 3;
 
 /// First word of every [`Hello`]: `b"AVLNHELO"` read as a little-endian `u64`.
 pub const HELLO_MAGIC: u64 = u64::from_le_bytes(*b"AVLNHELO");
@@ -70,7 +70,7 @@ macro_rules! layout_of {
     }};
 }
 
-const LAYOUTS: [TypeLayout; 11] = [
+const LAYOUTS: [TypeLayout; 10] = [
     layout_of!(TaskAssignment, "TaskAssignment" {
         task_id, episode, group_id, seed, policy_version, rollout_index, step_budget,
         temperature, policy_kind, flags, reserved
@@ -85,13 +85,10 @@ const LAYOUTS: [TypeLayout; 11] = [
     layout_of!(Pose, "Pose" { x, y, z, yaw }),
     layout_of!(EpisodeEnd, "EpisodeEnd" {
         task_id, policy_version, actor_id, status, error_code, n_turns, collisions,
-        early_stopped, metrics, reward, reason
+        early_stopped, metrics, reason
     }),
     layout_of!(EpisodeMetrics, "EpisodeMetrics" {
         distance_to_goal, path_length, spl, ndtw, sdtw, steps, oracle_success, reserved
-    }),
-    layout_of!(RewardComponents, "RewardComponents" {
-        success, progress, collision, step, early_stop, total, reserved
     }),
     layout_of!(PolicySnapshotHeader, "PolicySnapshotHeader" {
         version, byte_len, checksum, model_shape_hash

@@ -55,6 +55,23 @@ raw_enum!(
     }
 );
 
+impl EpisodeStatus {
+    /// The status as logs spell it: `success`, `failed`, `early_stopped` or `error`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Success => "success",
+            Self::Failed => "failed",
+            Self::EarlyStopped => "early_stopped",
+            Self::Error => "error",
+        }
+    }
+
+    /// Whether the agent ended the episode itself, by STOP (success or not).
+    pub fn stop_called(self) -> bool {
+        matches!(self, Self::Success | Self::Failed)
+    }
+}
+
 raw_enum!(
     /// A command from the learner to every actor.
     ControlCommand, "control command" {
@@ -188,7 +205,71 @@ pub struct TurnRecordHeader {
 }
 assert_eq_size!(TurnRecordHeader, [u8; 96]);
 
+/// One turn's decisions as the actor encodes them into a [`TurnRecordHeader`]: action tokens,
+/// their behaviour log-probs and which of them were forced rather than sampled.
+#[derive(Debug, Default, Clone, Copy, PartialEq)]
+pub struct TurnTokens<'a> {
+    /// Action token ids (chunk, then END_OF_TURN unless the chunk ends in STOP).
+    pub tokens: &'a [u32],
+    /// Their behaviour log-probabilities (parallel to `tokens`).
+    pub logprobs: &'a [f32],
+    /// Per token, whether it was forced (parallel to `tokens`; missing entries are sampled).
+    pub forced: &'a [bool],
+}
+
 impl TurnRecordHeader {
+    /// The wire's "distance unknown" (an infinite float does not survive the JSON baseline).
+    pub const UNKNOWN_DISTANCE: f32 = -1.0;
+
+    /// Writes a turn's tokens, log-probs and forced flags (at most [`MAX_TURN_TOKENS`]; the
+    /// rest are dropped) and sets `n_tokens`.
+    pub fn set_tokens(&mut self, turn: TurnTokens<'_>) {
+        let n = turn.tokens.len().min(MAX_TURN_TOKENS);
+        self.n_tokens = n as u32;
+        self.flags = 0;
+        for (k, (&t, &lp)) in turn.tokens.iter().zip(turn.logprobs).take(n).enumerate() {
+            self.action_tokens[k] = t as u16;
+            self.logprobs[k] = lp;
+            if turn.forced.get(k).copied().unwrap_or(false) {
+                self.flags |= 1 << k;
+            }
+        }
+    }
+
+    /// The number of valid tokens (`n_tokens`, bounded by the array).
+    pub fn token_count(&self) -> usize {
+        (self.n_tokens as usize).min(MAX_TURN_TOKENS)
+    }
+
+    /// The valid action tokens.
+    pub fn tokens(&self) -> Vec<u32> {
+        self.action_tokens[..self.token_count()]
+            .iter()
+            .map(|&t| u32::from(t))
+            .collect()
+    }
+
+    /// The valid tokens' behaviour log-probs.
+    pub fn token_logprobs(&self) -> &[f32] {
+        &self.logprobs[..self.token_count()]
+    }
+
+    /// Per valid token, whether it was forced.
+    pub fn forced(&self) -> Vec<bool> {
+        (0..self.token_count())
+            .map(|k| self.flags & (1 << k) != 0)
+            .collect()
+    }
+
+    /// Sets the geodesic distance to the goal; a non-finite one is sent as unknown.
+    pub fn set_distance_to_goal(&mut self, metres: f32) {
+        self.distance_to_goal = if metres.is_finite() {
+            metres
+        } else {
+            Self::UNKNOWN_DISTANCE
+        };
+    }
+
     /// Frame size in bytes implied by width × height × channels.
     pub fn frame_len(&self) -> usize {
         self.frame_width as usize * self.frame_height as usize * self.frame_channels as usize
@@ -234,29 +315,6 @@ pub struct EpisodeMetrics {
 }
 assert_eq_size!(EpisodeMetrics, [u8; 32]);
 
-/// Reward components of one episode, as computed by the actor.
-#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
-#[cfg_attr(feature = "serde", derive(Serialize, Deserialize))]
-#[repr(C)]
-pub struct RewardComponents {
-    /// Success reward.
-    pub success: f32,
-    /// Distance-progress shaping.
-    pub progress: f32,
-    /// Collision penalty.
-    pub collision: f32,
-    /// Per-step penalty.
-    pub step: f32,
-    /// Early-stop penalty.
-    pub early_stop: f32,
-    /// Sum of the above.
-    pub total: f32,
-    /// Always zero.
-    #[cfg_attr(feature = "serde", serde(skip))]
-    pub reserved: [f32; 2],
-}
-assert_eq_size!(RewardComponents, [u8; 32]);
-
 /// Sent by an actor when an episode ends, for whatever reason.
 #[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
 #[cfg_attr(feature = "serde", derive(Serialize, Deserialize))]
@@ -278,14 +336,12 @@ pub struct EpisodeEnd {
     pub collisions: u32,
     /// 1 if the actor stopped the episode early.
     pub early_stopped: u32,
-    /// Metric inputs.
+    /// Metric inputs (the learner computes the episode's reward from them).
     pub metrics: EpisodeMetrics,
-    /// Reward components.
-    pub reward: RewardComponents,
     /// Free-text reason (error message, stop cause).
     pub reason: Reason,
 }
-assert_eq_size!(EpisodeEnd, [u8; 240]);
+assert_eq_size!(EpisodeEnd, [u8; 208]);
 
 impl EpisodeEnd {
     /// The decoded status.

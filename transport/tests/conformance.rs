@@ -9,8 +9,8 @@ use std::time::{Duration, Instant};
 
 use shm_schema::{
     ControlCommand, EpisodeEnd, EpisodeMetrics, EpisodeRef, EpisodeStatus, Heartbeat, Hello,
-    LAYOUT_VERSION, PolicyKind, PolicySnapshotHeader, Pose, Reason, RewardComponents, Role,
-    SceneId, SchemaError, TaskAssignment, TurnRecordHeader,
+    LAYOUT_VERSION, PolicyKind, PolicySnapshotHeader, Pose, Reason, Role, SceneId, SchemaError,
+    TaskAssignment, TurnRecordHeader,
 };
 use transport::{
     ActorEndpoint, LearnerEndpoint, OwnedLearnerEvent, TransportConfig, TransportError,
@@ -153,15 +153,6 @@ fn episode_end(task_id: u64) -> EpisodeEnd {
             steps: 60,
             oracle_success: 1,
             reserved: 0,
-        },
-        reward: RewardComponents {
-            success: 0.0,
-            progress: 1.5,
-            collision: -0.2,
-            step: -0.6,
-            early_stop: -1.0,
-            total: -0.3,
-            reserved: [0.0; 2],
         },
         reason: Reason::new("step budget exhausted").unwrap(),
     }

@@ -12,10 +12,10 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use learner::config::{RunConfig, TransportChoice};
-use learner::process::{EXIT_BAD_SETUP, EXIT_SCHEMA_MISMATCH, ProcessArgs};
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
+use run_contract::config::{RunConfig, TransportChoice};
+use run_contract::process::{EXIT_BAD_SETUP, EXIT_SCHEMA_MISMATCH, ProcessArgs};
 use simcore::datagen::DatasetConfig;
 
 #[derive(Parser)]
@@ -57,7 +57,7 @@ struct Args {
 }
 
 fn main() -> ExitCode {
-    learner::process::init_tracing();
+    run_contract::process::init_tracing();
     match run(Args::parse()) {
         Ok(code) => code,
         Err(e) => {
@@ -68,104 +68,15 @@ fn main() -> ExitCode {
 }
 
 fn run(mut args: Args) -> Result<ExitCode> {
-    if let Some(dir) = &args.resume {
-        args.config = dir.join("config.toml");
-        args.run_dir = Some(dir.clone());
-        if !args.config.exists() {
-            bail!(
-                "--resume {}: no config.toml there (not a run directory)",
-                dir.display()
-            );
-        }
-    }
-    let mut cfg = match RunConfig::load(&args.config) {
-        Ok(c) => c,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return Ok(ExitCode::from(EXIT_BAD_SETUP as u8));
-        }
-    };
-    if let Some(n) = args.actors {
-        cfg.run.actors = n;
-    }
-    if let Some(t) = &args.transport {
-        cfg.run.transport = match t.as_str() {
-            "iceoryx2" => TransportChoice::Iceoryx2,
-            "http" => TransportChoice::Http,
-            other => bail!("--transport {other:?}: expected iceoryx2 or http"),
-        };
-    }
-    if let Err(p) = cfg.validate() {
-        eprintln!(
-            "error: {} with the command-line overrides:\n  - {}",
-            args.config.display(),
-            p.join("\n  - ")
-        );
+    let Some(mut cfg) = load_config(&mut args)? else {
         return Ok(ExitCode::from(EXIT_BAD_SETUP as u8));
-    }
+    };
     // The sibling binaries first: nothing is generated or started without them.
-    let bin = std::env::current_exe()?
-        .parent()
-        .context("locating the binaries")?
-        .to_path_buf();
-    for exe in ["learner", "actor"] {
-        if !bin.join(exe).exists() {
-            bail!(
-                "{} is missing next to launch: build every binary with `cargo build --release`",
-                bin.join(exe).display()
-            );
-        }
-    }
-    // The dataset: generated once, then reused while its config is unchanged.
-    cfg.dataset.config = std::fs::canonicalize(&cfg.dataset.config)
-        .with_context(|| format!("dataset config {}", cfg.dataset.config.display()))?;
-    let dataset = DatasetConfig::load(&cfg.dataset.config)?;
-    let total: u64 = dataset.splits.iter().map(|s| s.scenes as u64).sum();
-    let pb = indicatif::ProgressBar::new(total);
-    pb.set_message("dataset scenes");
-    let report = simcore::datagen::generate(&dataset, false, &|done, _| pb.set_position(done))?;
-    pb.finish_and_clear();
-    let episodes: usize = report.splits.iter().map(|s| s.3).sum();
-    println!(
-        "dataset {} {} ({episodes} episodes) at {}",
-        dataset.name,
-        if report.cached { "cached" } else { "generated" },
-        dataset.out_dir.display()
-    );
-
-    let run_dir = match &args.run_dir {
-        Some(d) => d.clone(),
-        None => cfg
-            .run
-            .runs_dir
-            .join(format!("{}-{}", cfg.run.name, timestamp())),
-    };
-    std::fs::create_dir_all(run_dir.join("logs"))
-        .with_context(|| format!("creating {}", run_dir.display()))?;
-    let run_dir = std::fs::canonicalize(&run_dir)?;
-    let config_path = run_dir.join("config.toml");
-    std::fs::write(&config_path, cfg.to_toml())
-        .with_context(|| format!("writing {}", config_path.display()))?;
-    let run_id = run_id_of(&run_dir);
-    let http_addr = match cfg.run.transport {
-        TransportChoice::Http => {
-            let l = std::net::TcpListener::bind("127.0.0.1:0").context("finding a free port")?;
-            l.local_addr()?.to_string()
-        }
-        TransportChoice::Iceoryx2 => "127.0.0.1:0".into(),
-    };
-    let process = ProcessArgs {
-        config: config_path,
-        run_dir: run_dir.clone(),
-        run_id: run_id.clone(),
-        iox_prefix: args
-            .iox_prefix
-            .clone()
-            .unwrap_or_else(|| format!("avln{:08x}_", fnv(&run_id) as u32)),
-        iox_root: args.iox_root.clone(),
-        http_addr,
-        layout_version: None,
-    };
+    let bin = sibling_binaries()?;
+    prepare_dataset(&mut cfg)?;
+    let run_dir = create_run_dir(&args, &cfg)?;
+    let process = process_args(&args, &cfg, &run_dir)?;
+    let run_id = process.run_id.clone();
     let tcfg = process.transport(&cfg);
     transport::cleanup_stale(&tcfg).context("cleaning stale shared memory")?;
     println!(
@@ -188,18 +99,12 @@ fn run(mut args: Args) -> Result<ExitCode> {
         children: Vec::new(),
         restarts: vec![0; cfg.run.actors as usize],
     };
-    let mut learner_args = vec!["run".to_string()];
-    learner_args.extend(sup.process.to_args());
-    if let Some(v) = args.learner_layout_version {
-        learner_args.extend(["--layout-version".into(), v.to_string()]);
-    }
-    if args.resume.is_some() {
-        learner_args.push("--resume".into());
-    }
-    if let Some(step) = args.learner_exit_after_checkpoint {
-        learner_args.extend(["--exit-after-checkpoint".into(), step]);
-    }
-    let mut learner = sup.spawn("learner", &learner_args, "learner", true)?;
+    let mut learner = sup.spawn(
+        "learner",
+        &learner_args(&args, &sup.process),
+        "learner",
+        true,
+    )?;
     for i in 0..cfg.run.actors {
         let child = sup.spawn_actor(i)?;
         sup.children.push(child);
@@ -225,6 +130,143 @@ fn run(mut args: Args) -> Result<ExitCode> {
             Ok(ExitCode::FAILURE)
         }
     }
+}
+
+/// The run config with the command-line overrides, validated; `None` (after printing every
+/// problem) when it is unusable.
+fn load_config(args: &mut Args) -> Result<Option<RunConfig>> {
+    if let Some(dir) = &args.resume {
+        args.config = dir.join("config.toml");
+        args.run_dir = Some(dir.clone());
+        if !args.config.exists() {
+            bail!(
+                "--resume {}: no config.toml there (not a run directory)",
+                dir.display()
+            );
+        }
+    }
+    let mut cfg = match RunConfig::load(&args.config) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return Ok(None);
+        }
+    };
+    if let Some(n) = args.actors {
+        cfg.run.actors = n;
+    }
+    if let Some(t) = &args.transport {
+        cfg.run.transport = match t.as_str() {
+            "iceoryx2" => TransportChoice::Iceoryx2,
+            "http" => TransportChoice::Http,
+            other => bail!("--transport {other:?}: expected iceoryx2 or http"),
+        };
+    }
+    if let Err(p) = cfg.validate() {
+        eprintln!(
+            "error: {} with the command-line overrides:\n  - {}",
+            args.config.display(),
+            p.join("\n  - ")
+        );
+        return Ok(None);
+    }
+    Ok(Some(cfg))
+}
+
+/// The directory holding launch, which must also hold the learner and actor binaries.
+fn sibling_binaries() -> Result<PathBuf> {
+    let bin = std::env::current_exe()?
+        .parent()
+        .context("locating the binaries")?
+        .to_path_buf();
+    for exe in ["learner", "actor"] {
+        if !bin.join(exe).exists() {
+            bail!(
+                "{} is missing next to launch: build every binary with `cargo build --release`",
+                bin.join(exe).display()
+            );
+        }
+    }
+    Ok(bin)
+}
+
+/// The dataset: generated once, then reused while its config is unchanged. Makes the dataset
+/// config's path absolute (every process reads it from the run directory's config).
+fn prepare_dataset(cfg: &mut RunConfig) -> Result<()> {
+    cfg.dataset.config = std::fs::canonicalize(&cfg.dataset.config)
+        .with_context(|| format!("dataset config {}", cfg.dataset.config.display()))?;
+    let dataset = DatasetConfig::load(&cfg.dataset.config)?;
+    let total: u64 = dataset.splits.iter().map(|s| s.scenes as u64).sum();
+    let pb = indicatif::ProgressBar::new(total);
+    pb.set_message("dataset scenes");
+    let report = simcore::datagen::generate(&dataset, false, &|done, _| pb.set_position(done))?;
+    pb.finish_and_clear();
+    let episodes: usize = report.splits.iter().map(|s| s.3).sum();
+    println!(
+        "dataset {} {} ({episodes} episodes) at {}",
+        dataset.name,
+        if report.cached { "cached" } else { "generated" },
+        dataset.out_dir.display()
+    );
+    Ok(())
+}
+
+/// Creates the run directory (and `logs/`) and writes the resolved config into it.
+fn create_run_dir(args: &Args, cfg: &RunConfig) -> Result<PathBuf> {
+    let run_dir = match &args.run_dir {
+        Some(d) => d.clone(),
+        None => cfg
+            .run
+            .runs_dir
+            .join(format!("{}-{}", cfg.run.name, timestamp())),
+    };
+    std::fs::create_dir_all(run_dir.join("logs"))
+        .with_context(|| format!("creating {}", run_dir.display()))?;
+    let run_dir = std::fs::canonicalize(&run_dir)?;
+    let config_path = run_dir.join("config.toml");
+    std::fs::write(&config_path, cfg.to_toml())
+        .with_context(|| format!("writing {}", config_path.display()))?;
+    Ok(run_dir)
+}
+
+/// The command line every process of the run gets: config, directory, run id, transport.
+fn process_args(args: &Args, cfg: &RunConfig, run_dir: &Path) -> Result<ProcessArgs> {
+    let run_id = run_id_of(run_dir);
+    let http_addr = match cfg.run.transport {
+        TransportChoice::Http => {
+            let l = std::net::TcpListener::bind("127.0.0.1:0").context("finding a free port")?;
+            l.local_addr()?.to_string()
+        }
+        TransportChoice::Iceoryx2 => "127.0.0.1:0".into(),
+    };
+    Ok(ProcessArgs {
+        config: run_dir.join("config.toml"),
+        run_dir: run_dir.to_path_buf(),
+        iox_prefix: args
+            .iox_prefix
+            .clone()
+            .unwrap_or_else(|| format!("avln{:08x}_", fnv(&run_id) as u32)),
+        run_id,
+        iox_root: args.iox_root.clone(),
+        http_addr,
+        layout_version: None,
+    })
+}
+
+/// `learner run` with the process arguments and the testing hooks asked for.
+fn learner_args(args: &Args, process: &ProcessArgs) -> Vec<String> {
+    let mut v = vec!["run".to_string()];
+    v.extend(process.to_args());
+    if let Some(l) = args.learner_layout_version {
+        v.extend(["--layout-version".into(), l.to_string()]);
+    }
+    if args.resume.is_some() {
+        v.push("--resume".into());
+    }
+    if let Some(step) = &args.learner_exit_after_checkpoint {
+        v.extend(["--exit-after-checkpoint".into(), step.clone()]);
+    }
+    v
 }
 
 struct Supervisor {

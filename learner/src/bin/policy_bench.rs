@@ -6,7 +6,7 @@
 //!
 //! Usage: `policy_bench [STEPS] [--wgpu]` (default 10 timed training steps after 2 warm-up
 //! steps; `--wgpu` trains on burn-wgpu, in a build with `--features wgpu`; inference stays on
-//! flex, as in the actors).
+//! flex, as in the actors). `--help` lists the options; unknown ones are refused.
 
 // burn allocates per tensor op; mimalloc keeps freed buffers instead of unmapping them.
 #[global_allocator]
@@ -17,9 +17,9 @@ use std::time::Instant;
 use burn::module::Module;
 use burn::optim::{AdamWConfig, GradientsParams};
 use burn::tensor::Device;
-use learner::actions::{END_OF_TURN, MAX_MERGE};
 use learner::shards::{shard_ranges, sharded_gradients};
-use learner::{Policy, PolicyConfig, Sampling, Sequence};
+use policy::actions::{END_OF_TURN, MAX_MERGE};
+use policy::{Policy, PolicyConfig, Sampling, Sequence};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
@@ -27,161 +27,154 @@ const BATCH: usize = 8;
 const TURNS: usize = 6;
 const EPISODES: usize = 20;
 
-fn main() {
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    let steps: usize = args.iter().find_map(|s| s.parse().ok()).unwrap_or(10);
-    let choice = if args.iter().any(|a| a == "--wgpu") {
-        learner::device::DeviceChoice::Wgpu
-    } else {
-        learner::device::DeviceChoice::Flex
-    };
-    if !choice.available() {
-        eprintln!("--wgpu needs a build with --features wgpu");
-        std::process::exit(2);
+#[derive(clap::Parser)]
+#[command(
+    name = "policy_bench",
+    version,
+    about = "Measure the quickstart policy: training tokens/s (1, 2, 4 gradient shards, frozen encoder, with AdamW) and actor inference turns/s"
+)]
+struct Args {
+    /// Timed training steps per measurement (after 2 warm-up steps).
+    #[arg(default_value_t = 10)]
+    steps: usize,
+    /// Train on burn-wgpu (a build with `--features wgpu`); inference stays on flex.
+    #[arg(long)]
+    wgpu: bool,
+}
+
+/// A random batch shaped like the quickstart's: frames, each sequence numbering its own
+/// frames 0..TURNS (`local`) and the same as one batch (`seqs`).
+struct Workload {
+    config: PolicyConfig,
+    frames: Vec<Vec<u8>>,
+    local: Vec<Sequence>,
+    seqs: Vec<Sequence>,
+    /// Real (unpadded) positions of the batch.
+    positions: usize,
+    padded: usize,
+}
+
+impl Workload {
+    fn random(config: PolicyConfig, rng: &mut StdRng) -> Self {
+        let frame_bytes = config.frame_bytes();
+        let frames: Vec<Vec<u8>> = (0..BATCH * TURNS)
+            .map(|_| (0..frame_bytes).map(|_| rng.random()).collect())
+            .collect();
+        let local: Vec<Sequence> = (0..BATCH).map(|_| random_sequence(&config, rng)).collect();
+        let seqs = batch_of(&local);
+        let (l, k) = (config.max_instruction_len, config.visual_tokens);
+        let positions: usize = seqs.iter().map(|s| s.len_with(l, k)).sum();
+        let padded = BATCH * seqs.iter().map(|s| s.len_with(l, k)).max().unwrap_or(0);
+        Self {
+            config,
+            frames,
+            local,
+            seqs,
+            positions,
+            padded,
+        }
     }
-    let config = PolicyConfig::default();
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let mut rng = StdRng::seed_from_u64(1);
-    let frame_bytes = config.frame_bytes();
-    let frames: Vec<Vec<u8>> = (0..BATCH * TURNS)
-        .map(|_| (0..frame_bytes).map(|_| rng.random()).collect())
+
+    fn frame_refs(&self) -> Vec<&[u8]> {
+        self.frames.iter().map(Vec::as_slice).collect()
+    }
+}
+
+/// A random instruction of 20-40 words and TURNS turns of 1..=max_chunk forward/turn tokens.
+fn random_sequence(config: &PolicyConfig, rng: &mut StdRng) -> Sequence {
+    let instruction: Vec<u32> = (0..rng.random_range(20..40))
+        .map(|_| rng.random_range(1..config.vocab_size as u32))
         .collect();
-    let frame_refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
-    // Each sequence numbers its own frames 0..TURNS; in the whole batch, sequence b's are
-    // frames b * TURNS.. .
-    let local: Vec<Sequence> = (0..BATCH)
+    let turns: Vec<Vec<u32>> = (0..TURNS)
         .map(|_| {
-            let instruction: Vec<u32> = (0..rng.random_range(20..40))
-                .map(|_| rng.random_range(1..config.vocab_size as u32))
+            let n = rng.random_range(1..=config.max_chunk);
+            let mut t: Vec<u32> = (0..n)
+                .map(|_| rng.random_range(0..3 * MAX_MERGE as u32))
                 .collect();
-            let turns: Vec<Vec<u32>> = (0..TURNS)
-                .map(|_| {
-                    let n = rng.random_range(1..=config.max_chunk);
-                    let mut t: Vec<u32> = (0..n)
-                        .map(|_| rng.random_range(0..3 * MAX_MERGE as u32))
-                        .collect();
-                    t.push(END_OF_TURN);
-                    t
-                })
-                .collect();
-            let ids: Vec<usize> = (0..TURNS).collect();
-            Sequence::multi_turn(&instruction, &ids, &turns)
+            t.push(END_OF_TURN);
+            t
         })
         .collect();
-    let seqs = batch_of(&local);
-    let l = config.max_instruction_len;
-    let k = config.visual_tokens;
-    let positions: usize = seqs.iter().map(|s| s.len_with(l, k)).sum();
-    let padded = BATCH * seqs.iter().map(|s| s.len_with(l, k)).max().unwrap_or(0);
+    let ids: Vec<usize> = (0..TURNS).collect();
+    Sequence::multi_turn(&instruction, &ids, &turns)
+}
 
-    let device = choice.device().autodiff();
-    let mut policy = Policy::new(&config, &device).expect("valid config");
-    println!(
-        "quickstart policy on {choice:?}: {} parameters, {threads} CPU threads, batch {BATCH} x {TURNS} turns, \
-         {positions} positions ({padded} padded)",
-        policy.num_params()
-    );
-
-    // Forward + backward.
+/// Runs `step` 2 + `steps` times and reports the timed ones.
+fn timed(what: &str, steps: usize, positions: usize, mut step: impl FnMut()) {
     let mut times = Vec::new();
     for i in 0..steps + 2 {
         let t0 = Instant::now();
-        let out = policy
-            .forward_sequence(&seqs, &frame_refs)
-            .expect("forward");
-        let loss = out.target_log_probs(1.0).sum().neg();
-        let grads = GradientsParams::from_grads(loss.backward(), &policy);
-        drop(grads);
+        step();
         if i >= 2 {
             times.push(t0.elapsed().as_secs_f64());
         }
     }
-    report("forward+backward", &times, positions);
+    report(what, &times, positions);
+}
 
-    // Forward + backward in gradient shards on their own threads (`run.grad_shards`).
+/// The teacher-forced loss's gradients over the whole batch on one thread.
+fn gradients(policy: &Policy, w: &Workload, frames: &[&[u8]]) -> GradientsParams {
+    let out = policy.forward_sequence(&w.seqs, frames).expect("forward");
+    let loss = out.target_log_probs(1.0).sum().neg();
+    GradientsParams::from_grads(loss.backward(), policy)
+}
+
+/// Training steps: forward+backward (1, 2, 4 shards; frozen encoder) and with AdamW (1 and 2
+/// shards). Returns the trained policy.
+fn bench_training(mut policy: Policy, w: &Workload, steps: usize, device: &Device) -> Policy {
+    let frames = w.frame_refs();
+    let n = w.positions;
+    timed("forward+backward", steps, n, || {
+        drop(gradients(&policy, w, &frames))
+    });
+    // In gradient shards on their own threads (`run.grad_shards`).
     for shards in [2, 4] {
-        let mut times = Vec::new();
-        for i in 0..steps + 2 {
-            let t0 = Instant::now();
-            drop(sharded_step(&policy, &local, &frame_refs, shards));
-            if i >= 2 {
-                times.push(t0.elapsed().as_secs_f64());
-            }
-        }
-        report(
-            &format!("forward+backward, {shards} gradient shards"),
-            &times,
-            positions,
-        );
+        let what = format!("forward+backward, {shards} gradient shards");
+        timed(&what, steps, n, || {
+            drop(sharded_step(&policy, &w.local, &frames, shards))
+        });
     }
-
-    // The same with the CNN frozen (no encoder backward).
+    // The CNN frozen (no encoder backward).
     let frozen_config = PolicyConfig {
         freeze_encoder: true,
-        ..config.clone()
+        ..w.config.clone()
     };
-    let frozen = Policy::new(&frozen_config, &device).expect("valid config");
-    let mut times = Vec::new();
-    for i in 0..steps + 2 {
-        let t0 = Instant::now();
-        let out = frozen
-            .forward_sequence(&seqs, &frame_refs)
-            .expect("forward");
-        let loss = out.target_log_probs(1.0).sum().neg();
-        drop(GradientsParams::from_grads(loss.backward(), &frozen));
-        if i >= 2 {
-            times.push(t0.elapsed().as_secs_f64());
-        }
+    let frozen = Policy::new(&frozen_config, device).expect("valid config");
+    timed("forward+backward, frozen encoder", steps, n, || {
+        drop(gradients(&frozen, w, &frames))
+    });
+    for shards in [1, 2] {
+        let mut optim = AdamWConfig::new().init();
+        let what = match shards {
+            1 => "forward+backward+AdamW".to_string(),
+            s => format!("forward+backward+AdamW, {s} gradient shards"),
+        };
+        let mut current = Some(policy);
+        timed(&what, steps, n, || {
+            let p = current.take().expect("the policy is put back every step");
+            let grads = match shards {
+                1 => gradients(&p, w, &frames),
+                s => sharded_step(&p, &w.local, &frames, s),
+            };
+            current = Some(optim.step(1e-4, p, grads));
+        });
+        policy = current.expect("the policy is put back every step");
     }
-    report("forward+backward, frozen encoder", &times, positions);
+    policy
+}
 
-    // Forward + backward + AdamW.
-    let mut optim = AdamWConfig::new().init();
-    let mut times = Vec::new();
-    for i in 0..steps + 2 {
-        let t0 = Instant::now();
-        let out = policy
-            .forward_sequence(&seqs, &frame_refs)
-            .expect("forward");
-        let loss = out.target_log_probs(1.0).sum().neg();
-        let grads = GradientsParams::from_grads(loss.backward(), &policy);
-        policy = optim.step(1e-4, policy, grads);
-        if i >= 2 {
-            times.push(t0.elapsed().as_secs_f64());
-        }
-    }
-    report("forward+backward+AdamW", &times, positions);
-
-    let mut optim = AdamWConfig::new().init();
-    let mut times = Vec::new();
-    for i in 0..steps + 2 {
-        let t0 = Instant::now();
-        let grads = sharded_step(&policy, &local, &frame_refs, 2);
-        policy = optim.step(1e-4, policy, grads);
-        if i >= 2 {
-            times.push(t0.elapsed().as_secs_f64());
-        }
-    }
-    report(
-        "forward+backward+AdamW, 2 gradient shards",
-        &times,
-        positions,
-    );
-
-    // Inference on a plain flex device, as the actor runs it.
-    let actor = Policy::from_bytes(&config, &policy.to_bytes().expect("bytes"), &Device::flex())
-        .expect("load");
+/// KV-cached decoding on a plain flex device, as the actor runs it.
+fn bench_inference(actor: &Policy, w: &Workload, rng: &mut StdRng) {
     let instruction: Vec<u32> = (1..31).collect();
     for warm in [true, false] {
         let t0 = Instant::now();
-        let mut turns = 0;
-        let mut tokens = 0;
+        let (mut turns, mut tokens) = (0, 0);
         for _ in 0..if warm { 2 } else { EPISODES } {
             let mut state = actor.begin(&instruction).expect("begin");
-            for f in frames.iter().take(TURNS) {
+            for f in w.frames.iter().take(TURNS) {
                 state.observe(f).expect("observe");
                 let turn = state
-                    .sample_turn(Sampling::Temperature(1.0), &mut rng, config.max_chunk)
+                    .sample_turn(Sampling::Temperature(1.0), rng, w.config.max_chunk)
                     .expect("turn");
                 turns += 1;
                 tokens += turn.tokens.len();
@@ -200,9 +193,13 @@ fn main() {
             );
         }
     }
+}
 
-    // Baseline: recompute the whole prefix for every decoded token (no cache).
-    let valid = policy.valid();
+/// The baseline of [`bench_inference`]: recompute the whole prefix for every decoded token.
+fn bench_full_recompute(valid: &Policy, w: &Workload) {
+    let frames = w.frame_refs();
+    let instruction: Vec<u32> = (1..31).collect();
+    let max_chunk = w.config.max_chunk;
     let t0 = Instant::now();
     let mut turns = 0;
     for _ in 0..4 {
@@ -215,9 +212,9 @@ fn main() {
                 let ids: Vec<usize> = (0..=t).collect();
                 let seq = Sequence::multi_turn(&instruction, &ids, &all);
                 let _ = valid
-                    .forward_sequence(&[seq], &frame_refs[..=t])
+                    .forward_sequence(&[seq], &frames[..=t])
                     .expect("forward");
-                if cur.len() == config.max_chunk {
+                if cur.len() == max_chunk {
                     cur.push(END_OF_TURN);
                     break;
                 }
@@ -230,9 +227,40 @@ fn main() {
     let s = t0.elapsed().as_secs_f64();
     println!(
         "inference (full recompute, {} tokens per turn): {:.1} turns/s",
-        config.max_chunk + 1,
+        max_chunk + 1,
         turns as f64 / s
     );
+}
+
+fn main() -> std::process::ExitCode {
+    let args = <Args as clap::Parser>::parse();
+    let choice = if args.wgpu {
+        policy::device::DeviceChoice::Wgpu
+    } else {
+        policy::device::DeviceChoice::Flex
+    };
+    if !choice.available() {
+        eprintln!("error: --wgpu needs a build with --features wgpu");
+        return std::process::ExitCode::from(2);
+    }
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let mut rng = StdRng::seed_from_u64(1);
+    let w = Workload::random(PolicyConfig::default(), &mut rng);
+    let device = choice.device().autodiff();
+    let policy = Policy::new(&w.config, &device).expect("valid config");
+    println!(
+        "quickstart policy on {choice:?}: {} parameters, {threads} CPU threads, batch {BATCH} x {TURNS} turns, \
+         {} positions ({} padded)",
+        policy.num_params(),
+        w.positions,
+        w.padded
+    );
+    let policy = bench_training(policy, &w, args.steps, &device);
+    let bytes = policy.to_bytes().expect("bytes");
+    let actor = Policy::from_bytes(&w.config, &bytes, &Device::flex()).expect("load");
+    bench_inference(&actor, &w, &mut rng);
+    bench_full_recompute(&policy.valid(), &w);
+    std::process::ExitCode::SUCCESS
 }
 
 /// Sequences that each number their frames 0..TURNS as one batch: sequence j's frames are

@@ -2,10 +2,14 @@
 //! truncated, bit-flipped, newer-format and wrong-shape checkpoints are refused, and a crash
 //! mid-save leaves no visible partial checkpoint; averaging is the per-parameter mean.
 
+use std::fs::File;
+
+use super::meta::rfc3339;
 use super::*;
-use crate::actions::{END_OF_TURN, FORWARD_25, LEFT_30, STOP};
-use crate::policy::Sequence;
+use burn::module::Module;
 use burn::optim::{AdamWConfig, GradientsParams};
+use policy::Sequence;
+use policy::actions::{END_OF_TURN, FORWARD_25, LEFT_30, STOP};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
@@ -411,6 +415,8 @@ fn rfc3339_formats_known_instants() {
     assert_eq!(rfc3339(0), "1970-01-01T00:00:00Z");
     assert_eq!(rfc3339(951_782_400), "2000-02-29T00:00:00Z");
     assert_eq!(rfc3339(1_700_000_000), "2023-11-14T22:13:20Z");
+    assert_eq!(rfc3339(946_684_799), "1999-12-31T23:59:59Z");
+    assert_eq!(rfc3339(1_797_463_141), "2026-12-16T23:19:01Z");
 }
 
 #[test]

@@ -8,8 +8,8 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 use burn::tensor::Device;
 use clap::Subcommand;
-use learner::Policy;
 use learner::checkpoint::{Checkpoint, FileStatus, META_FILE, Meta, TensorDiff};
+use policy::Policy;
 
 /// `learner checkpoint` subcommands.
 #[derive(Debug, Subcommand)]

@@ -9,10 +9,15 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use learner::checkpoint::Stage;
-use learner::collect::{collect_tasks, run_tasks};
-use learner::config::RunConfig;
-use learner::process::{EXIT_BAD_SETUP, ProcessArgs};
-use shm_schema::ControlCommand;
+use learner::collect::{CollectSummary, TaskSpec};
+use learner::stage::{StageCtx, StageOptions};
+use policy::{Policy, PolicyConfig};
+use run_contract::RunConfig;
+use run_contract::config::{CollectPolicy, CollectSection, EvalSection, IlSection};
+use run_contract::process::{EXIT_BAD_SETUP, ProcessArgs};
+use run_contract::rl::RlSection;
+use run_contract::tasks::TaskRange;
+use shm_schema::{ControlCommand, PolicyKind};
 use simcore::datagen::DatasetConfig;
 
 /// Arguments of `learner run`.
@@ -67,19 +72,22 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
     tracing::info!(run = %p.run_id, transport = ?tcfg.kind, "learner up");
     let stop = || interrupted.load(Ordering::SeqCst);
     let mut sched = learner::collect::run_scheduler(&cfg, &dataset);
-    let opts = learner::il::StageOptions {
+    let opts = StageOptions {
         resume: args.resume,
         exit_after_checkpoint: args.exit_after_checkpoint,
     };
-    let result = run_stages(
-        endpoint.as_mut(),
-        &mut sched,
-        &cfg,
-        &dataset,
-        p,
-        &opts,
-        &stop,
-    );
+    let mut ctx = StageCtx {
+        endpoint: endpoint.as_mut(),
+        sched: &mut sched,
+        cfg: &cfg,
+        dataset: &dataset,
+        run_dir: &p.run_dir,
+        stop: &stop,
+        opts: &opts,
+        version: 0,
+        next_task: 0,
+    };
+    let result = run_stages(&mut ctx);
     // Tell the actors to stop and give the message a moment to reach them.
     endpoint
         .publish_control(ControlCommand::Shutdown)
@@ -96,75 +104,29 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
     })
 }
 
-/// The configured stages in order: collect, IL, RL (from the IL policy or a checkpoint).
-fn run_stages(
-    endpoint: &mut dyn transport::LearnerEndpoint,
-    sched: &mut learner::scheduler::Scheduler,
-    cfg: &RunConfig,
-    dataset: &DatasetConfig,
-    p: &ProcessArgs,
-    opts: &learner::il::StageOptions,
-    stop: &dyn Fn() -> bool,
-) -> Result<()> {
+/// What the run has produced so far: the policies a final `[eval]` scores (label, checkpoint
+/// directory), the random baseline and the metrics `final_metrics.json` gets.
+#[derive(Default)]
+struct Results {
+    policies: Vec<(String, PathBuf)>,
+    random: Option<CollectSummary>,
+    final_metrics: Option<serde_json::Value>,
+}
+
+/// The configured stages in order: collect, IL, RL (from the IL policy or a checkpoint), eval.
+fn run_stages(ctx: &mut StageCtx) -> Result<()> {
+    let cfg = ctx.cfg;
     if let Some(c) = &cfg.collect {
-        let (tasks, ids) = collect_tasks(cfg, dataset, c)?;
-        tracing::info!(episodes = tasks.len(), split = %c.split, policy = ?c.policy, "collecting");
-        let (_, summary) = run_tasks(
-            endpoint,
-            sched,
-            cfg,
-            tasks,
-            &ids,
-            &p.run_dir,
-            "episodes.jsonl",
-            &mut |_, _| {},
-            stop,
-        )?;
-        println!(
-            "collect ({:?} on {}): {} episodes in {:.1} s, SR {:.3} OSR {:.3} SPL {:.3} nDTW {:.3} NE {:.2}, errors {}, restarts {}, re-issued {}, {:.0} env steps/s",
-            c.policy,
-            c.split,
-            summary.episodes,
-            summary.seconds,
-            summary.sr,
-            summary.osr,
-            summary.spl,
-            summary.ndtw,
-            summary.ne,
-            summary.errors,
-            summary.restarts,
-            summary.reissued,
-            summary.env_steps_per_s
-        );
-        write_json(&p.run_dir, "collect_summary.json", &summary)?;
+        collect_stage(ctx, c)?;
     }
+    let mut results = Results::default();
     // Where RL starts: this run's IL policy, or a checkpoint (then the table says "start").
-    let mut random = None;
-    // What a final [eval] scores (label, checkpoint directory) and the last policy version.
-    let mut results: Vec<(String, PathBuf)> = Vec::new();
-    let mut last_version = 0;
-    let mut final_metrics = None;
     let rl_start = if let Some(il) = &cfg.il {
-        let out = learner::il::run_il(endpoint, sched, cfg, il, dataset, &p.run_dir, opts, stop)?;
-        let v = &out.last_val;
-        let rnd = out.random.as_ref().map(|r| ("random", r));
-        print_table(
-            &format!("{} after IL ({} episodes)", il.val_split, v.episodes),
-            rnd.into_iter().chain([("IL", v)]),
-        );
-        let summary =
-            serde_json::json!({ "il": v, "random": out.random, "policy_version": out.version });
-        write_json(&p.run_dir, "il_summary.json", &summary)?;
-        random = out.random;
-        last_version = out.version;
-        let ckpt = learner::Checkpoint::latest_of_stage(&p.run_dir, Stage::Il)?
-            .context("IL finished without a checkpoint")?;
-        results.push(("IL".into(), ckpt));
-        Some((out.policy, out.version, ["IL", "IL+RL"]))
+        Some((il_stage(ctx, il, &mut results)?, ["IL", "IL+RL"]))
     } else if let Some(ckpt) = cfg.rl.as_ref().and_then(|rl| rl.init_checkpoint.as_ref()) {
         let device = cfg.run.device.device().autodiff();
         let (policy, _, meta) =
-            learner::Checkpoint::load_with_config(ckpt, &run_policy(cfg, dataset)?, &device)
+            learner::Checkpoint::load_with_config(ckpt, &run_policy(cfg, ctx.dataset)?, &device)
                 .with_context(|| format!("loading rl.init_checkpoint {}", ckpt.display()))?;
         println!(
             "RL from {} (step {}, stage {:?})",
@@ -172,91 +134,22 @@ fn run_stages(
             meta.run.step,
             meta.run.stage
         );
-        results.push(("start".into(), ckpt.clone()));
-        Some((policy, 0, ["start", "+RL"]))
+        results.policies.push(("start".into(), ckpt.to_path_buf()));
+        Some((policy, ["start", "+RL"]))
     } else {
         None
     };
-    if let (Some(rl), Some((policy, version, [from, to]))) = (&cfg.rl, rl_start) {
-        let t0 = Instant::now();
-        let r = learner::rl::run_rl(
-            endpoint, sched, cfg, rl, dataset, policy, version, &p.run_dir, opts, stop,
-        )?;
-        let (a, b) = (&r.first_val, &r.last_val);
-        let title = format!(
-            "{} {from} -> {to} ({} episodes, RL {:.0} s)",
-            rl.val_split,
-            b.episodes,
-            t0.elapsed().as_secs_f64()
-        );
-        let rnd = random.as_ref().map(|r| ("random", r));
-        let chosen = format!("{to}*");
-        let sel = r.selected.as_ref().map(|s| (chosen.as_str(), &s.val));
-        let averaged = format!("{to}-EMA");
-        let ema = r.last_ema.as_ref().map(|s| (averaged.as_str(), s));
-        print_table(
-            &title,
-            rnd.into_iter()
-                .chain([(from, a), (to, b)])
-                .chain(ema)
-                .chain(sel),
-        );
-        if r.last_ema.is_some() {
-            println!(
-                "  {averaged}: the exponential moving average of the weights (rl.ema_decay {}) at the last iteration",
-                rl.ema_decay
-            );
-        }
-        if let Some(s) = &r.selected {
-            println!(
-                "  {chosen}: the policy of RL iteration {} ({}), chosen by greedy SR {:.3} on {} among the stage's validations",
-                s.iteration,
-                s.checkpoint.as_deref().unwrap_or("the start policy"),
-                s.select.sr,
-                s.select_split
-            );
-        }
-        let mut summary = if from == "IL" {
-            serde_json::json!({ "il": a, "il_rl": b, "random": random })
-        } else {
-            serde_json::json!({ "start": a, "rl": b })
-        };
-        if let Some(s) = &r.selected {
-            summary["selected"] = serde_json::to_value(s)?;
-        }
-        if let Some(s) = &r.last_ema {
-            summary["ema"] = serde_json::to_value(s)?;
-        }
-        last_version = r.version;
-        let start = results.first().map(|(_, c)| c.clone());
-        results.push((to.into(), p.run_dir.join(&r.final_checkpoint)));
-        if let Some(c) = &r.final_ema_checkpoint {
-            results.push((averaged, p.run_dir.join(c)));
-        }
-        if let Some(s) = &r.selected {
-            let c = s.checkpoint.as_ref().map(|c| p.run_dir.join(c)).or(start);
-            results.extend(c.map(|c| (chosen, c)));
-        }
-        final_metrics = Some(summary);
+    if let (Some(rl), Some((policy, labels))) = (&cfg.rl, rl_start) {
+        rl_stage(ctx, rl, policy, labels, &mut results)?;
     }
     if let Some(e) = &cfg.eval {
         if !e.checkpoints.is_empty() {
-            results = (e.checkpoints.iter().enumerate())
+            results.policies = (e.checkpoints.iter().enumerate())
                 .map(|(i, c)| (format!("#{}", i + 1), c.clone()))
                 .collect();
         }
-        let rows = run_eval(
-            endpoint,
-            sched,
-            cfg,
-            dataset,
-            e,
-            &results,
-            last_version,
-            &p.run_dir,
-            stop,
-        )?;
-        if let Some(m) = &mut final_metrics {
+        let rows = run_eval(ctx, e, &results.policies)?;
+        if let Some(m) = &mut results.final_metrics {
             let by_label: serde_json::Map<String, serde_json::Value> = rows
                 .iter()
                 .map(|(label, s)| Ok((label.clone(), serde_json::to_value(s)?)))
@@ -264,16 +157,143 @@ fn run_stages(
             m["eval"] = serde_json::json!({ "split": e.split, "policies": by_label });
         }
     }
-    if let Some(m) = &final_metrics {
-        write_json(&p.run_dir, "final_metrics.json", m)?;
+    if let Some(m) = &results.final_metrics {
+        write_json(ctx.run_dir, "final_metrics.json", m)?;
     }
+    Ok(())
+}
+
+/// `[collect]`: a fixed policy on the first episodes of a split, `collect_summary.json`.
+fn collect_stage(ctx: &mut StageCtx, c: &CollectSection) -> Result<()> {
+    ctx.enter(TaskRange::Collect);
+    let kind = match c.policy {
+        CollectPolicy::Expert => PolicyKind::Expert,
+        CollectPolicy::Random => PolicyKind::Random,
+    };
+    let (tasks, ids) = ctx.episode_tasks(TaskSpec {
+        split: &c.split,
+        episodes: c.episodes,
+        kind,
+        policy_version: 0,
+        flags: 0,
+    })?;
+    tracing::info!(episodes = tasks.len(), split = %c.split, policy = ?c.policy, "collecting");
+    let (_, summary) = ctx.run_tasks(tasks, &ids, "episodes.jsonl", &mut |_, _| {})?;
+    println!(
+        "collect ({:?} on {}): {} episodes in {:.1} s, SR {:.3} OSR {:.3} SPL {:.3} nDTW {:.3} NE {:.2}, errors {}, restarts {}, re-issued {}, {:.0} env steps/s",
+        c.policy,
+        c.split,
+        summary.episodes,
+        summary.seconds,
+        summary.sr,
+        summary.osr,
+        summary.spl,
+        summary.ndtw,
+        summary.ne,
+        summary.errors,
+        summary.restarts,
+        summary.reissued,
+        summary.env_steps_per_s
+    );
+    write_json(ctx.run_dir, "collect_summary.json", &summary)
+}
+
+/// `[il]`: trains, prints the table, writes `il_summary.json`; returns the IL policy.
+fn il_stage(ctx: &mut StageCtx, il: &IlSection, results: &mut Results) -> Result<Policy> {
+    let out = learner::il::run_il(ctx, il)?;
+    let v = &out.last_val;
+    let rnd = out.random.as_ref().map(|r| ("random", r));
+    print_table(
+        &format!("{} after IL ({} episodes)", il.val_split, v.episodes),
+        rnd.into_iter().chain([("IL", v)]),
+    );
+    let summary =
+        serde_json::json!({ "il": v, "random": out.random, "policy_version": out.version });
+    write_json(ctx.run_dir, "il_summary.json", &summary)?;
+    results.random = out.random;
+    let ckpt = learner::Checkpoint::latest_of_stage(ctx.run_dir, Stage::Il)?
+        .context("IL finished without a checkpoint")?;
+    results.policies.push(("IL".into(), ckpt));
+    Ok(out.policy)
+}
+
+/// `[rl]` from `policy`: trains, prints the table (start, end, EMA, selected), records the
+/// policies for `[eval]` and the metrics for `final_metrics.json`.
+fn rl_stage(
+    ctx: &mut StageCtx,
+    rl: &RlSection,
+    policy: Policy,
+    [from, to]: [&str; 2],
+    results: &mut Results,
+) -> Result<()> {
+    let t0 = Instant::now();
+    let r = learner::rl::run_rl(ctx, rl, policy)?;
+    let (a, b) = (&r.first_val, &r.last_val);
+    let title = format!(
+        "{} {from} -> {to} ({} episodes, RL {:.0} s)",
+        rl.val_split,
+        b.episodes,
+        t0.elapsed().as_secs_f64()
+    );
+    let random = &results.random;
+    let rnd = random.as_ref().map(|r| ("random", r));
+    let chosen = format!("{to}*");
+    let sel = r.selected.as_ref().map(|s| (chosen.as_str(), &s.val));
+    let averaged = format!("{to}-EMA");
+    let ema = r.last_ema.as_ref().map(|s| (averaged.as_str(), s));
+    print_table(
+        &title,
+        rnd.into_iter()
+            .chain([(from, a), (to, b)])
+            .chain(ema)
+            .chain(sel),
+    );
+    if r.last_ema.is_some() {
+        println!(
+            "  {averaged}: the exponential moving average of the weights (rl.ema_decay {}) at the last iteration",
+            rl.ema_decay
+        );
+    }
+    if let Some(s) = &r.selected {
+        println!(
+            "  {chosen}: the policy of RL iteration {} ({}), chosen by greedy SR {:.3} on {} among the stage's validations",
+            s.iteration,
+            s.checkpoint.as_deref().unwrap_or("the start policy"),
+            s.select.sr,
+            s.select_split
+        );
+    }
+    let mut summary = if from == "IL" {
+        serde_json::json!({ "il": a, "il_rl": b, "random": random })
+    } else {
+        serde_json::json!({ "start": a, "rl": b })
+    };
+    if let Some(s) = &r.selected {
+        summary["selected"] = serde_json::to_value(s)?;
+    }
+    if let Some(s) = &r.last_ema {
+        summary["ema"] = serde_json::to_value(s)?;
+    }
+    let run_dir = ctx.run_dir;
+    let start = results.policies.first().map(|(_, c)| c.clone());
+    results
+        .policies
+        .push((to.into(), run_dir.join(&r.final_checkpoint)));
+    if let Some(c) = &r.final_ema_checkpoint {
+        results.policies.push((averaged, run_dir.join(c)));
+    }
+    if let Some(s) = &r.selected {
+        let c = s.checkpoint.as_ref().map(|c| run_dir.join(c)).or(start);
+        results.policies.extend(c.map(|c| (chosen, c)));
+    }
+    results.final_metrics = Some(summary);
     Ok(())
 }
 
 /// The run's `[policy]` with the dataset's vocabulary size: what the actors build, so a
 /// checkpoint of another architecture is refused with both shapes named instead of the section
 /// being ignored.
-fn run_policy(cfg: &RunConfig, dataset: &DatasetConfig) -> Result<learner::PolicyConfig> {
+fn run_policy(cfg: &RunConfig, dataset: &DatasetConfig) -> Result<PolicyConfig> {
     let (train, _) = simcore::datagen::split_files(&dataset.out_dir, "train");
     let vocab = simcore::dataset::EpisodeDataset::read(&train)
         .with_context(|| format!("reading {}", train.display()))?
@@ -283,43 +303,22 @@ fn run_policy(cfg: &RunConfig, dataset: &DatasetConfig) -> Result<learner::Polic
 }
 
 /// The `[eval]` stage: each `(label, checkpoint)` greedily on the split through the actors as
-/// policy versions after `version`, one table row each, and `eval_metrics.json` (label,
-/// checkpoint, step, stage and metrics of each). Returns the labelled metrics.
-#[allow(clippy::too_many_arguments)]
+/// the next policy versions, one table row each, and `eval_metrics.json` (label, checkpoint,
+/// step, stage and metrics of each). Returns the labelled metrics.
 fn run_eval(
-    endpoint: &mut dyn transport::LearnerEndpoint,
-    sched: &mut learner::scheduler::Scheduler,
-    cfg: &RunConfig,
-    dataset: &DatasetConfig,
-    e: &learner::config::EvalSection,
+    ctx: &mut StageCtx,
+    e: &EvalSection,
     policies: &[(String, PathBuf)],
-    mut version: u64,
-    run_dir: &std::path::Path,
-    stop: &dyn Fn() -> bool,
-) -> Result<Vec<(String, learner::collect::CollectSummary)>> {
-    let device = cfg.run.device.device();
-    let config = run_policy(cfg, dataset)?;
-    // Task ids of their own (IL's start at 1,000,000, RL's at 10,000,000).
-    let mut next_task = 100_000_000;
+) -> Result<Vec<(String, CollectSummary)>> {
+    ctx.enter(TaskRange::Eval);
+    let device = ctx.cfg.run.device.device();
+    let config = run_policy(ctx.cfg, ctx.dataset)?;
     let mut rows = Vec::new();
     let mut json = Vec::new();
     for (label, ckpt) in policies {
         let (policy, _, meta) = learner::Checkpoint::load_with_config(ckpt, &config, &device)
             .with_context(|| format!("loading {label} for [eval]: {}", ckpt.display()))?;
-        version += 1;
-        let summary = learner::il::validate(
-            endpoint,
-            sched,
-            cfg,
-            dataset,
-            &e.split,
-            e.episodes,
-            &policy,
-            version,
-            &mut next_task,
-            run_dir,
-            stop,
-        )?;
+        let summary = ctx.validate(&policy, &e.split, e.episodes)?;
         tracing::info!(%label, checkpoint = %ckpt.display(), sr = summary.sr, "evaluated");
         json.push(serde_json::json!({
             "label": label,
@@ -340,7 +339,7 @@ fn run_eval(
     for (label, ckpt) in policies {
         println!("  {label}: {}", ckpt.display());
     }
-    write_json(run_dir, "eval_metrics.json", &json)?;
+    write_json(ctx.run_dir, "eval_metrics.json", &json)?;
     Ok(rows)
 }
 
@@ -352,10 +351,7 @@ fn write_json(dir: &std::path::Path, name: &str, value: &impl serde::Serialize) 
 }
 
 /// Prints a metrics table: one row per `(policy, summary)`.
-fn print_table<'a>(
-    title: &str,
-    rows: impl IntoIterator<Item = (&'a str, &'a learner::collect::CollectSummary)>,
-) {
+fn print_table<'a>(title: &str, rows: impl IntoIterator<Item = (&'a str, &'a CollectSummary)>) {
     println!("\n{title}:");
     println!(
         "  {:<10} {:>6} {:>6} {:>6} {:>6} {:>6}",

@@ -23,7 +23,7 @@
 //! credit. A distance the actor could not compute (negative or non-finite) gives 0 progress
 //! to both turns beside it. The trajectory advantage (and so the logged one) is unchanged.
 
-use super::{AdvantageNorm, group_stats};
+use super::{AdvantageNorm, Normalise, group_stats};
 
 /// Geodesic progress of each turn: `d_k − d_{k+1}`, with `final_distance` after the last
 /// turn; 0 where either distance is unknown (negative or non-finite).

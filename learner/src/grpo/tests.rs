@@ -2,10 +2,10 @@
 //! losses and their gradients, aggregations, k3, sampler accounting, global-norm clipping).
 
 use super::*;
-use crate::actions::{END_OF_TURN, FORWARD_25, LEFT_30, STOP};
-use crate::policy::{Policy, PolicyConfig, Sequence};
 use burn::grad_clipping::GradientClippingConfig;
 use burn::tensor::Device;
+use policy::actions::{END_OF_TURN, FORWARD_25, LEFT_30, STOP};
+use policy::{Policy, PolicyConfig, Sequence};
 
 fn dev() -> Device {
     Device::flex().autodiff()
@@ -372,7 +372,7 @@ fn loss_on_a_real_policy_forward() {
     // token-mean of −A·1 over 3 + 3 tokens: (−1.5 + 1.5) / 6 = 0.
     assert!(s.pg_loss.abs() < 1e-6, "{s:?}");
     let ent = mean_entropy(&out, 1.2);
-    assert!(ent > 0.0 && ent <= (crate::actions::ACTION_VOCAB_SIZE as f32).ln() + 1e-4);
+    assert!(ent > 0.0 && ent <= (policy::actions::ACTION_VOCAB_SIZE as f32).ln() + 1e-4);
     let grads = GradientsParams::from_grads(res.loss.backward(), &policy);
     assert!(!grads.is_empty());
     // Per-token values must match the action-token counts.
@@ -440,7 +440,7 @@ fn reroll_off_and_released_code_counting() {
         dynamic_sampling: false,
         ..GrpoConfig::default()
     };
-    let mut s = cfg.group_sampler().unwrap();
+    let mut s = GroupSampler::for_iteration(&cfg).unwrap();
     assert_eq!(s.pending().len(), 8);
     assert_eq!(s.report(0, false).unwrap(), GroupDecision::Accept);
 }
@@ -555,98 +555,4 @@ fn global_norm_clipping_scales_every_gradient_alike() {
     let (m, mut grads) = two_param_grads([3.0, 4.0], [0.0, 12.0]);
     assert!((clip_global_norm(&m, &mut grads, 20.0) - 13.0).abs() < 1e-5);
     assert_eq!(read(grads.get::<1>(m.b.id).unwrap()), vec![0.0, 12.0]);
-}
-
-// ----- config -----
-
-#[test]
-fn config_defaults_validate_and_parse() {
-    let c = GrpoConfig::default();
-    c.validate().unwrap();
-    assert_eq!((c.group_size, c.prompts_per_iteration), (4, 8));
-    assert_eq!((c.clip_low, c.clip_high, c.kl_coef), (0.2, 0.28, 0.0));
-    assert_eq!(c.loss_agg, LossAgg::TokenMean);
-    assert_eq!(c.advantage_norm, AdvantageNorm::MeanStd);
-    assert!(c.dynamic_sampling && c.max_attempts == 2 && !c.dapo_filter);
-    assert_eq!(c.reward, RewardKind::SoftSuccess);
-    assert_eq!((c.progress_weight, c.progress_discount), (0.0, 0.7));
-
-    let parsed: GrpoConfig = toml::from_str(
-        "loss_agg = \"seq_mean_token_mean\"\nadvantage_norm = \"mean_only\"\n\
-         [reward]\nkind = \"path_alignment\"\nw_succ = 10.0\nw_ndtw = 5.0\n",
-    )
-    .unwrap();
-    assert_eq!(parsed.loss_agg, LossAgg::SeqMeanTokenMean);
-    assert_eq!(parsed.advantage_norm, AdvantageNorm::MeanOnly);
-    parsed.validate().unwrap();
-    assert!(toml::from_str::<GrpoConfig>("clip_hihg = 0.3").is_err());
-    let json = serde_json::to_string(&c).unwrap();
-    assert_eq!(serde_json::from_str::<GrpoConfig>(&json).unwrap(), c);
-}
-
-#[test]
-fn config_validate_lists_every_problem() {
-    let bad = GrpoConfig {
-        group_size: 1,
-        prompts_per_iteration: 0,
-        clip_low: 1.0,
-        clip_high: -0.1,
-        kl_coef: f32::NAN,
-        max_grad_norm: 0.0,
-        lr: 0.0,
-        max_attempts: 0,
-        progress_weight: -0.5,
-        progress_discount: 1.5,
-        reward: RewardKind::PathAlignment {
-            w_succ: 10.0,
-            w_ndtw: 10.0,
-        },
-        ..GrpoConfig::default()
-    };
-    let Err(Error::InvalidConfig(msg)) = bad.validate() else {
-        panic!("expected invalid config");
-    };
-    assert_eq!(msg.split("; ").count(), 11, "{msg}");
-    for key in [
-        "group_size",
-        "prompts_per_iteration",
-        "clip_low",
-        "clip_high",
-        "kl_coef",
-        "max_grad_norm",
-        "lr",
-        "max_attempts",
-        "progress_weight",
-        "progress_discount",
-        "w_succ + reward.w_ndtw",
-    ] {
-        assert!(msg.contains(key), "{key} missing from {msg}");
-    }
-    assert!(!msg.ends_with('.'));
-}
-
-#[test]
-fn rl_lr_is_constant_by_default_and_follows_the_cosine_when_asked() {
-    let mut g = GrpoConfig {
-        lr: 1e-3,
-        ..GrpoConfig::default()
-    };
-    let constant: Vec<f64> = [1, 50, 100].iter().map(|&it| g.lr_at(it, 100)).collect();
-    assert_close(&constant, &[1e-3, 1e-3, 1e-3], 1e-15);
-    // min 1e-4: iteration 1 at the peak, the midpoint (t = 1/2) at (1e-3 + 1e-4) / 2, the last
-    // at the floor; 5 iterations put t = 1/4 at it 2: 1e-4 + 9e-4 * (1 + cos(pi/4)) / 2.
-    g.min_lr_ratio = 0.1;
-    let got: Vec<f64> = (1..=5).map(|it| g.lr_at(it, 5)).collect();
-    let quarter = 1e-4 + 9e-4 * (1.0 + std::f64::consts::FRAC_1_SQRT_2) / 2.0;
-    let three_quarters = 1e-4 + 9e-4 * (1.0 - std::f64::consts::FRAC_1_SQRT_2) / 2.0;
-    assert_close(&got, &[1e-3, quarter, 5.5e-4, three_quarters, 1e-4], 1e-15);
-    // One iteration in all: the peak.
-    assert_close(&[g.lr_at(1, 1)], &[1e-3], 1e-15);
-    g.min_lr_ratio = 1.5;
-    assert!(
-        g.validate()
-            .unwrap_err()
-            .to_string()
-            .contains("min_lr_ratio")
-    );
 }

@@ -8,13 +8,14 @@
 use std::collections::BTreeMap;
 
 use anyhow::Result;
-use rand::{Rng, SeedableRng};
+use rand::Rng;
 use rand_pcg::Pcg64Mcg;
 use shm_schema::TaskAssignment;
 
 use super::{Rollout, outcome_of};
 use crate::collect::EpisodeRecord;
 use crate::grpo::{DapoFilter, DapoStatus, DapoVerdict, GroupDecision, GroupSampler, GrpoConfig};
+use crate::streams::{Purpose, stream};
 
 /// One finished rollout of a group.
 pub(super) struct Member {
@@ -98,13 +99,11 @@ impl BatchGen {
     ) -> Result<(Self, Vec<(TaskAssignment, String)>)> {
         let mut b = Self {
             iteration,
-            rng: Pcg64Mcg::seed_from_u64(
-                (run_seed ^ 0x2222).wrapping_add(iteration.wrapping_mul(0x9e37_79b9_7f4a_7c15)),
-            ),
+            rng: stream(run_seed, Purpose::RlBatch, iteration),
             group_size: g.group_size,
             prompts: g.prompts_per_iteration,
-            sampler: g.group_sampler()?,
-            dapo: g.dapo()?,
+            sampler: GroupSampler::for_iteration(g)?,
+            dapo: DapoFilter::for_iteration(g)?,
             round: Vec::new(),
             waiting: BTreeMap::new(),
             kept: Vec::new(),
@@ -138,7 +137,7 @@ impl BatchGen {
         train_len: usize,
         src: &mut TaskSource,
     ) -> Result<Vec<(TaskAssignment, String)>> {
-        self.sampler = g.group_sampler()?;
+        self.sampler = GroupSampler::for_iteration(g)?;
         self.counts.rounds += 1;
         self.round = (0..self.prompts)
             .map(|k| Group {
@@ -236,13 +235,18 @@ impl BatchGen {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use shm_schema::EpisodeStatus;
 
     fn record(task_id: u64, success: bool) -> EpisodeRecord {
         EpisodeRecord {
             task_id,
             episode_id: "ep".into(),
             actor_id: 0,
-            status: if success { "success" } else { "failed" },
+            status: if success {
+                EpisodeStatus::Success
+            } else {
+                EpisodeStatus::Failed
+            },
             reason: String::new(),
             turns: 1,
             collisions: 0,

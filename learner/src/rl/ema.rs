@@ -7,8 +7,8 @@
 use std::path::Path;
 
 use crate::checkpoint::{Checkpoint, NamedTensor, float_weights, with_float_weights};
-use crate::policy::Policy;
 use anyhow::{Context, Result};
+use policy::Policy;
 
 /// The averaged weights, in name order.
 pub(super) struct WeightEma {
@@ -85,8 +85,8 @@ impl WeightEma {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::policy::PolicyConfig;
     use burn::tensor::Device;
+    use policy::PolicyConfig;
 
     fn tiny() -> PolicyConfig {
         PolicyConfig {

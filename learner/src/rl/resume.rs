@@ -11,7 +11,7 @@ use burn::tensor::Device;
 
 use crate::checkpoint::{Checkpoint, OptimizerState, Stage};
 use crate::collect::CollectSummary;
-use crate::policy::{Policy, PolicyConfig};
+use policy::{Policy, PolicyConfig};
 
 /// The state an RL checkpoint restores.
 pub(super) struct Resumed {

@@ -14,8 +14,8 @@ use super::RolloutTurn;
 use crate::grpo::{
     GrpoConfig, LossAgg, LossBatch, LossStats, clip_global_norm, per_token_tensor, policy_loss,
 };
-use crate::policy::{Paradigm, Policy, PolicyConfig, Sequence, episode_sequences};
 use crate::shards::{shard_ranges, sharded_gradients};
+use policy::{Paradigm, Policy, PolicyConfig, Sequence, episode_sequences};
 
 /// One trajectory ready for the loss: its sequences (frame indices into `frames`), and per
 /// sequence its behaviour log-probs, loss weights (0 for forced tokens) and advantages, one
@@ -121,28 +121,45 @@ pub(super) struct UpdateStats {
     pub ref_kl: Option<f32>,
 }
 
+/// What an update runs with besides the batch.
+#[derive(Clone, Copy)]
+pub(super) struct UpdateSettings<'u> {
+    /// The GRPO numerics (clip, aggregation, epochs, mini-batches, KL weight).
+    pub grpo: &'u GrpoConfig,
+    /// The learning rate of this iteration.
+    pub lr: f64,
+    /// The rollouts' sampling temperature (log-probs are taken at it).
+    pub temperature: f32,
+    /// The frozen IL policy of the k3 KL term, when `kl_coef` > 0.
+    pub reference: Option<&'u Policy>,
+    /// Gradient shards (threads) per mini-batch.
+    pub shards: usize,
+}
+
 /// Runs the update; returns the new policy. Skips it (0 steps) when no loss-carrying token has
 /// a non-zero advantage: such a batch has no policy gradient, only weight decay. With
 /// `kl_coef` > 0, `reference` (the frozen IL policy) gives the log-probs of the k3 KL term.
 /// Each mini-batch's gradient is computed over `shards` shards of its trajectories
 /// ([`crate::shards`]).
-#[allow(clippy::too_many_arguments)]
 pub(super) fn update(
     mut policy: Policy,
     optim: &mut ModuleOptimizer,
     items: &[TrainItem],
-    g: &GrpoConfig,
-    lr: f64,
-    temperature: f32,
-    reference: Option<&Policy>,
-    shards: usize,
+    settings: &UpdateSettings,
     rng: &mut Pcg64Mcg,
 ) -> Result<(Policy, UpdateStats)> {
+    let UpdateSettings {
+        grpo: g,
+        lr,
+        temperature,
+        reference,
+        shards,
+    } = *settings;
     let mut st = UpdateStats::default();
     if !items.iter().any(TrainItem::has_signal) {
         return Ok((policy, st));
     }
-    let lcfg = g.loss_config();
+    let lcfg = crate::grpo::LossConfig::of(g);
     let chunks = g.mini_batches.min(items.len()).max(1);
     let mut order: Vec<usize> = (0..items.len()).collect();
     for _ in 0..g.ppo_epochs {
@@ -259,7 +276,7 @@ mod tests {
     use burn::tensor::{Device, Tensor};
     use rand::SeedableRng;
 
-    use crate::actions::{END_OF_TURN, STOP};
+    use policy::actions::{END_OF_TURN, STOP};
 
     /// Six trajectories of 2-3 turns with mixed advantages, some forced END_OF_TURN tokens.
     fn items(pcfg: &PolicyConfig) -> Vec<TrainItem> {
@@ -355,18 +372,15 @@ mod tests {
             let run = |shards: usize| {
                 let mut optim = SgdConfig::new().init();
                 let mut rng = Pcg64Mcg::seed_from_u64(7);
-                let (p, st) = update(
-                    start.clone(),
-                    &mut optim,
-                    &items,
-                    &g,
-                    0.5,
-                    1.0,
-                    Some(&reference),
+                let settings = UpdateSettings {
+                    grpo: &g,
+                    lr: 0.5,
+                    temperature: 1.0,
+                    reference: Some(&reference),
                     shards,
-                    &mut rng,
-                )
-                .expect("update");
+                };
+                let (p, st) =
+                    update(start.clone(), &mut optim, &items, &settings, &mut rng).expect("update");
                 (weights(&p), st)
             };
             let (w1, s1) = run(1);

@@ -89,7 +89,7 @@ impl EpisodeOutcome {
     }
 }
 
-/// Whether any member of a group succeeded: the test [`crate::grpo::GroupSampler::report`]
+/// Whether any member of a group succeeded: the test the learner's group sampler
 /// wants (ActiveVLN re-rolls on `task_success`, not on a positive reward).
 pub fn any_success(group: &[EpisodeOutcome]) -> bool {
     group.iter().any(EpisodeOutcome::success)

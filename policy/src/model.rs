@@ -163,11 +163,10 @@ impl PolicyConfig {
     }
 }
 
-#[cfg(test)]
 impl PolicyConfig {
-    /// A policy small enough for unit tests of the training code: two layers of width 32,
-    /// 16×16 frames, a 40-word vocabulary and 12 instruction positions.
-    pub(crate) fn tiny_for_tests() -> Self {
+    /// A policy small enough for unit tests of the policy and of the training code: two layers
+    /// of width 32, 16×16 frames, a 40-word vocabulary and 12 instruction positions.
+    pub fn tiny_for_tests() -> Self {
         Self {
             d_model: 32,
             n_heads: 2,

@@ -82,17 +82,6 @@ pub const EXIT_SCHEMA_MISMATCH: i32 = 3;
 /// Exit code of a process that could not start (bad config, missing files).
 pub const EXIT_BAD_SETUP: i32 = 2;
 
-/// Split names as carried in [`shm_schema::EpisodeRef::split`].
-pub const SPLIT_CODES: [&str; 4] = ["train", "val_seen", "val_unseen", "test"];
-
-/// The code of a split name.
-pub fn split_code(name: &str) -> Option<u32> {
-    SPLIT_CODES
-        .iter()
-        .position(|s| *s == name)
-        .map(|i| i as u32)
-}
-
 /// Logs through `tracing` to stderr (colour on a terminal), `RUST_LOG` overriding the default
 /// `info`; every process of a run calls it once at start.
 pub fn init_tracing() {

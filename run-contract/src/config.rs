@@ -50,7 +50,7 @@ pub struct RunSection {
     pub tasks_per_actor: u32,
     /// What the learner trains on (default `flex`, burn's CPU backend; `wgpu` needs the
     /// learner built with `--features wgpu`). Actors always infer on flex.
-    pub device: crate::device::DeviceChoice,
+    pub device: policy::DeviceChoice,
     /// iceoryx2: microseconds a wait polls the queues before blocking. Cuts a round trip from
     /// ~25 µs to ~3 µs, but every wait burns up to this much CPU. Default: 50 when the machine
     /// has a core for each actor and the learner, else 0, which leaves that CPU to the actors
@@ -85,7 +85,7 @@ impl Default for RunSection {
             max_restarts: 3,
             heartbeat_timeout_s: 20.0,
             tasks_per_actor: 2,
-            device: crate::device::DeviceChoice::Flex,
+            device: policy::DeviceChoice::Flex,
             spin_wait_us: None,
             grad_shards: 1,
         }
@@ -290,7 +290,7 @@ pub struct RunConfig {
     /// A fixed-policy collection stage, if any.
     pub collect: Option<CollectSection>,
     /// The policy (its `vocab_size` is replaced by the dataset's vocabulary size).
-    pub policy: crate::policy::PolicyConfig,
+    pub policy: policy::PolicyConfig,
     /// Imitation learning, if any.
     pub il: Option<IlSection>,
     /// GRPO post-training from the IL policy, if any (needs `[il]`).
@@ -301,9 +301,6 @@ pub struct RunConfig {
 
 /// Most gradient shards (threads) a learner step may use.
 const MAX_GRAD_SHARDS: usize = 64;
-
-/// Splits the datasets know.
-const SPLITS: [&str; 4] = ["train", "val_seen", "val_unseen", "test"];
 
 impl RunConfig {
     /// Reads, parses and validates `path`; the error lists every problem and names the file.
@@ -326,6 +323,15 @@ impl RunConfig {
     /// Lists every problem, each naming its field.
     pub fn validate(&self) -> Result<(), Vec<String>> {
         let mut p = Vec::new();
+        self.run_problems(&mut p);
+        self.actor_problems(&mut p);
+        self.stage_problems(&mut p);
+        self.policy_problems(&mut p);
+        if p.is_empty() { Ok(()) } else { Err(p) }
+    }
+
+    /// `[run]`: name, topology, device, timing.
+    fn run_problems(&self, p: &mut Vec<String>) {
         let r = &self.run;
         if r.name.is_empty()
             || !r
@@ -367,6 +373,10 @@ impl RunConfig {
         if r.tasks_per_actor == 0 {
             p.push("run.tasks_per_actor must be at least 1".into());
         }
+    }
+
+    /// `[actor]`: camera, budgets, chunking, cache.
+    fn actor_problems(&self, p: &mut Vec<String>) {
         let a = &self.actor;
         if let Err(e) = a.camera.validate() {
             p.extend(e.into_iter().map(|m| format!("actor.camera.{m}")));
@@ -390,10 +400,15 @@ impl RunConfig {
         if a.scene_cache_mb == 0 {
             p.push("actor.scene_cache_mb must be at least 1".into());
         }
+    }
+
+    /// The stages: `[collect]`, `[il]`, `[rl]`, `[eval]` and how they combine.
+    fn stage_problems(&self, p: &mut Vec<String>) {
+        let splits = crate::splits::split_names();
         if let Some(c) = &self.collect {
-            if !SPLITS.contains(&c.split.as_str()) {
+            if !splits.contains(&c.split.as_str()) {
                 p.push(format!(
-                    "collect.split {:?} is not one of {SPLITS:?}",
+                    "collect.split {:?} is not one of {splits:?}",
                     c.split
                 ));
             }
@@ -421,9 +436,9 @@ impl RunConfig {
                     il.max_grad_norm
                 ));
             }
-            if !SPLITS.contains(&il.val_split.as_str()) {
+            if !splits.contains(&il.val_split.as_str()) {
                 p.push(format!(
-                    "il.val_split {:?} is not one of {SPLITS:?}",
+                    "il.val_split {:?} is not one of {splits:?}",
                     il.val_split
                 ));
             }
@@ -436,17 +451,17 @@ impl RunConfig {
                         .into(),
                 );
             }
-            if !SPLITS.contains(&rl.val_split.as_str()) {
+            if !splits.contains(&rl.val_split.as_str()) {
                 p.push(format!(
-                    "rl.val_split {:?} is not one of {SPLITS:?}",
+                    "rl.val_split {:?} is not one of {splits:?}",
                     rl.val_split
                 ));
             }
         }
         if let Some(e) = &self.eval {
             let trains = self.il.is_some() || self.rl.is_some();
-            if !SPLITS.contains(&e.split.as_str()) {
-                p.push(format!("eval.split {:?} is not one of {SPLITS:?}", e.split));
+            if !splits.contains(&e.split.as_str()) {
+                p.push(format!("eval.split {:?} is not one of {splits:?}", e.split));
             }
             if trains && !e.checkpoints.is_empty() {
                 p.push(
@@ -464,6 +479,10 @@ impl RunConfig {
                 p.push("an [eval] of checkpoints runs alone: no [collect] section".into());
             }
         }
+    }
+
+    /// `[policy]` and its agreement with `[actor]`.
+    fn policy_problems(&self, p: &mut Vec<String>) {
         if let Err(e) = self.policy.validate() {
             p.push(format!("policy: {e}"));
         }
@@ -481,13 +500,12 @@ impl RunConfig {
                 self.policy.image_size, self.actor.camera.width, self.actor.camera.height
             ));
         }
-        if p.is_empty() { Ok(()) } else { Err(p) }
     }
 
     /// The policy configuration for a dataset whose vocabulary has `vocab_len` words (the
     /// learner and every actor derive it the same way).
-    pub fn policy_for_vocab(&self, vocab_len: usize) -> crate::policy::PolicyConfig {
-        crate::policy::PolicyConfig {
+    pub fn policy_for_vocab(&self, vocab_len: usize) -> policy::PolicyConfig {
+        policy::PolicyConfig {
             vocab_size: vocab_len.max(2),
             ..self.policy.clone()
         }

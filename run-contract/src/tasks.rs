@@ -1,0 +1,29 @@
+//! Task ids: every stage of a run numbers its tasks from a base of its own, so an id names one
+//! task across the run's logs (`episodes.jsonl`, `demonstrations.jsonl`, `val_*.jsonl`, ...)
+//! and a late episode end of one stage can never be counted by another.
+
+/// The stages that hand tasks to the actors.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TaskRange {
+    /// `[collect]`: a fixed policy on a split.
+    Collect,
+    /// `[il]`: the random baseline, the expert's demonstrations and IL's validations.
+    Il,
+    /// `[rl]`: GRPO's batches and validations.
+    Rl,
+    /// `[eval]`: greedy evaluation of the run's (or saved) policies.
+    Eval,
+}
+
+impl TaskRange {
+    /// The first task id of the range. Each range holds 9 × its base ids before it would reach
+    /// the next, far more than any stage submits.
+    pub const fn first(self) -> u64 {
+        match self {
+            TaskRange::Collect => 1,
+            TaskRange::Il => 1_000_000,
+            TaskRange::Rl => 10_000_000,
+            TaskRange::Eval => 100_000_000,
+        }
+    }
+}
