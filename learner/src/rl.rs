@@ -948,11 +948,13 @@ fn draw_group(
             width_px: 2.0,
         });
     }
-    let goal = ep.goals[0].position;
+    let Some(goal) = ep.goals.first() else {
+        anyhow::bail!("episode {} has no goal", ep.episode_id);
+    };
     let markers = [MapMarker {
-        position: goal,
+        position: goal.position,
         color: PATH_COLORS[0],
-        radius_m: 3.0,
+        radius_m: SUCCESS_DISTANCE as f32,
         filled: false,
     }];
     save_png(&render_topdown(&world, &lines, &markers, 40.0), out)?;

@@ -27,7 +27,9 @@ fn offences(line: &str) -> Vec<&'static str> {
         .collect();
     let mut found = Vec::new();
     for pair in words.windows(2) {
-        let numbered = pair[1].trim_start_matches('#').starts_with(|c: char| c.is_ascii_digit());
+        let numbered = pair[1]
+            .trim_start_matches('#')
+            .starts_with(|c: char| c.is_ascii_digit());
         if numbered && matches!(pair[0], "session" | "sessions") {
             found.push("a work-period label (session N)");
         }
