@@ -1,6 +1,7 @@
-//! The collection stage: run a fixed policy (expert or random) on the first episodes of a split
-//! through the actors, count each episode end once, and record them. It is the rollout plane's
-//! own end-to-end exercise and gives the baselines the learner is compared with.
+//! The learner's side of the rollout plane: the tasks of a split ([`TaskSpec`], budgets and
+//! seeds), the event loop that hands them to the actors and counts each episode end once
+//! ([`Collector`]), the record of every episode and the summaries of a group of them. Every stage
+//! (collect, IL, RL, eval) runs its episodes through it, via `StageCtx`.
 
 use std::collections::BTreeMap;
 use std::io::Write;
