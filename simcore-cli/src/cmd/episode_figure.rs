@@ -10,17 +10,13 @@ use simcore::expert::ExpertTrajectory;
 use simcore::render::CameraConfig;
 use simcore::topdown::{MapMarker, MapPath, PATH_COLORS, render_topdown};
 
-use super::{dataset_config_of, read_split};
+use super::SplitArgs;
 
 /// Arguments of `simcore episode-figure`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// Dataset directory.
-    #[arg(long)]
-    dataset: PathBuf,
-    /// Split name.
-    #[arg(long, default_value = "val_unseen")]
-    split: String,
+    #[command(flatten)]
+    split: SplitArgs,
     /// Episode id (default: the first).
     #[arg(long)]
     episode: Option<String>,
@@ -34,14 +30,13 @@ pub struct Args {
 
 /// Rolls the expert out on the episode and writes both images.
 pub fn run(args: Args) -> Result<()> {
-    let (ds, _) = read_split(&args.dataset, &args.split)?;
-    let cfg = dataset_config_of(&args.dataset)?;
+    let (ds, _, cfg) = args.split.read()?;
     let ep = match &args.episode {
         Some(id) => ds
             .episodes
             .iter()
             .find(|e| &e.episode_id == id)
-            .with_context(|| format!("no episode {id:?} in {}", args.split))?,
+            .with_context(|| format!("no episode {id:?} in {}", args.split.split))?,
         None => ds.episodes.first().context("the split has no episodes")?,
     };
     let world = cfg.scene_source(None).world(&ep.scene_id, &cfg.navmesh)?;

@@ -8,17 +8,13 @@ use anyhow::{Context, Result};
 use simcore::evaluate::Evaluation;
 use simcore::metrics::{DtwMode, MetricsConfig};
 
-use super::{dataset_config_of, read_split};
+use super::SplitArgs;
 
 /// Arguments of `simcore eval-predictions`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// Dataset directory.
-    #[arg(long)]
-    dataset: PathBuf,
-    /// Split name.
-    #[arg(long, default_value = "val_unseen")]
-    split: String,
+    #[command(flatten)]
+    split: SplitArgs,
     /// Predictions JSON (`{episode_id: [{position, heading, stop}, ...]}`).
     #[arg(long)]
     predictions: PathBuf,
@@ -35,8 +31,7 @@ pub struct Args {
 
 /// Scores the predictions, prints the means and writes the JSON if asked.
 pub fn run(args: Args) -> Result<()> {
-    let (ds, gt) = read_split(&args.dataset, &args.split)?;
-    let cfg = dataset_config_of(&args.dataset)?;
+    let (ds, gt, cfg) = args.split.read()?;
     let preds = simcore::dataset::read_predictions(&args.predictions)?;
     let source = cfg.scene_source(args.scenes_dir.clone());
     let worlds = simcore::evaluate::load_worlds(&ds.episodes, &source, &cfg.navmesh)?;
@@ -63,7 +58,7 @@ fn print_summary(args: &Args, ev: &Evaluation) {
     let s = &ev.summary;
     println!(
         "{}: {} episodes, nDTW by {}",
-        args.split,
+        args.split.split,
         s.episodes,
         if args.fastdtw {
             "fastdtw (radius 1)"

@@ -5,17 +5,13 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 
-use super::{dataset_config_of, read_split};
+use super::SplitArgs;
 
 /// Arguments of `simcore expert-predictions`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// Dataset directory.
-    #[arg(long)]
-    dataset: PathBuf,
-    /// Split name.
-    #[arg(long, default_value = "val_unseen")]
-    split: String,
+    #[command(flatten)]
+    split: SplitArgs,
     /// Directory that file scene ids are relative to.
     #[arg(long)]
     scenes_dir: Option<PathBuf>,
@@ -26,8 +22,7 @@ pub struct Args {
 
 /// Rolls the expert out on every episode of the split and writes the predictions.
 pub fn run(args: Args) -> Result<()> {
-    let (ds, _) = read_split(&args.dataset, &args.split)?;
-    let cfg = dataset_config_of(&args.dataset)?;
+    let (ds, _, cfg) = args.split.read()?;
     let source = cfg.scene_source(args.scenes_dir);
     let worlds = simcore::evaluate::load_worlds(&ds.episodes, &source, &cfg.navmesh)?;
     let preds = simcore::evaluate::expert_predictions(&ds, &worlds, &cfg.motion, &cfg.expert);

@@ -13,7 +13,7 @@ pub mod render;
 pub mod topdown;
 
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -48,6 +48,26 @@ fn load_world(spec: &str) -> Result<World> {
 }
 
 /// A split's episodes and ground truth (by episode id) from a dataset directory.
+/// `--dataset DIR --split NAME`, the split a command reads.
+#[derive(clap::Args)]
+pub struct SplitArgs {
+    /// Dataset directory.
+    #[arg(long)]
+    pub dataset: PathBuf,
+    /// Split name.
+    #[arg(long, default_value = "val_unseen")]
+    pub split: String,
+}
+
+impl SplitArgs {
+    /// The split's episodes, its ground truth (empty without a gt file) and the dataset's
+    /// generation config.
+    pub fn read(&self) -> Result<(EpisodeDataset, BTreeMap<String, GtEpisode>, DatasetConfig)> {
+        let (ds, gt) = read_split(&self.dataset, &self.split)?;
+        Ok((ds, gt, dataset_config_of(&self.dataset)?))
+    }
+}
+
 fn read_split(dir: &Path, split: &str) -> Result<(EpisodeDataset, BTreeMap<String, GtEpisode>)> {
     let (ep, gt) = split_files(dir, split);
     let ds = EpisodeDataset::read(&ep)?;
