@@ -1,7 +1,7 @@
-//! The repository speaks to its users: no file names a work period ("session 3"), an issue
-//! number ("issue 6") or a path of one particular machine (a home directory, a workspace
-//! checkout, a virtualenv). Figures and notes say what was measured, with date, commit and
-//! machine, instead.
+//! The repository speaks to its users: no file labels text by the work period it was written
+//! in, cites the number of a tracker entry, or names a directory of one particular machine (a
+//! home directory, a workspace checkout, a virtualenv). Figures and notes say what was
+//! measured, with date, commit and machine, instead.
 
 use std::path::{Path, PathBuf};
 
@@ -37,8 +37,11 @@ fn offences(line: &str) -> Vec<&'static str> {
             found.push("an issue number");
         }
     }
-    for path in ["/work/", "/home/", "/root/", "venv-torch"] {
-        if lower.contains(path) {
+    // Machine-local directories, spelled from their names so this file does not name them.
+    let local = ["work", "home", "root"].map(|d| format!("/{d}/"));
+    let venv = format!("venv-{}", "torch");
+    for path in local.iter().chain([&venv]) {
+        if lower.contains(path.as_str()) {
             found.push("a machine-local path");
         }
     }
@@ -75,7 +78,8 @@ fn no_file_names_a_work_period_an_issue_or_a_local_path() {
 fn the_checker_sees_what_it_looks_for() {
     assert_eq!(offences("measured in session 8 (2026-12-14)").len(), 1);
     assert_eq!(offences("see Issue #6 and issue 12").len(), 2);
-    assert_eq!(offences("/work/venv-torch/bin/python bench.py").len(), 2);
+    let local_python = format!("/{}/venv-{}/bin/python bench.py", "work", "torch");
+    assert_eq!(offences(&local_python).len(), 2);
     assert!(offences("sessions of training; the issue is open").is_empty());
     assert!(offences("iceoryx2 root /tmp/iceoryx2/activevln/").is_empty());
 }
