@@ -289,7 +289,7 @@ impl<'s> Trainer<'s> {
             il,
             pcfg: pcfg.clone(),
             policy: Policy::new(pcfg, &device)?,
-            optim: AdamWConfig::new().with_weight_decay(il.weight_decay).init(),
+            optim: il_optimizer(il),
             first_step: 0,
             seed: ctx.cfg.run.seed,
             shards: ctx.cfg.run.grad_shards,
@@ -316,12 +316,9 @@ impl<'s> Trainer<'s> {
             return Ok(());
         };
         self.policy = p;
-        let optim = AdamWConfig::new()
-            .with_weight_decay(self.il.weight_decay)
-            .init();
         self.optim = state
             .with_context(|| format!("{}: no optimiser state to resume", dir.display()))?
-            .apply(optim);
+            .apply(il_optimizer(self.il));
         self.first_step = meta.run.step;
         ctx.version = self.first_step.div_ceil(self.il.val_every) + 1;
         println!(
@@ -456,6 +453,11 @@ impl<'s> Trainer<'s> {
         ctx.opts.checkpoint_written(Stage::Il, steps);
         Ok(())
     }
+}
+
+/// IL's AdamW, before any step (a resume applies its saved state to it).
+fn il_optimizer(il: &IlSection) -> ModuleOptimizer {
+    AdamWConfig::new().with_weight_decay(il.weight_decay).init()
 }
 
 /// One shard's sequences and frames: each demonstration's sequences with their frame indices

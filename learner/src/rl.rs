@@ -665,7 +665,7 @@ impl<'c, 'a> RlStage<'c, 'a> {
             trajectories_dropped: scored.dropped,
             policy_lag: scored.lag,
             optimizer_steps: st.steps,
-            lr: self.rl.grpo.lr_at(it, self.rl.iterations),
+            lr: st.lr,
             entropy: st.entropy,
             ref_kl: st.ref_kl,
             loss: st.loss,

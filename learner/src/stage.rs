@@ -110,12 +110,7 @@ impl StageCtx<'_> {
         pb.set_message(log_name.trim_end_matches(".jsonl").to_string());
         let mut records = Vec::new();
         while collector.outstanding() > 0 {
-            if (self.stop)() {
-                anyhow::bail!(
-                    "interrupted with {} of {total} episodes done",
-                    records.len()
-                );
-            }
+            self.check_stop(|| format!("with {} of {total} episodes done", records.len()))?;
             let new = collector.pump(self.endpoint, self.sched, on_turn)?;
             pb.inc(new.len() as u64);
             records.extend(new);

@@ -109,6 +109,8 @@ impl TrainItem {
 /// Means over the update's optimiser steps.
 #[derive(Clone, Copy, Debug, Default)]
 pub(super) struct UpdateStats {
+    /// The learning rate the steps used.
+    pub lr: f64,
     pub steps: usize,
     pub loss: f32,
     pub clip_frac_low: f32,
@@ -155,7 +157,10 @@ pub(super) fn update(
         reference,
         shards,
     } = *settings;
-    let mut st = UpdateStats::default();
+    let mut st = UpdateStats {
+        lr,
+        ..UpdateStats::default()
+    };
     if !items.iter().any(TrainItem::has_signal) {
         return Ok((policy, st));
     }
