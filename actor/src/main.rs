@@ -4,7 +4,7 @@
 //! A task that cannot run (missing scene or episode) ends with an error the learner logs; the
 //! actor keeps serving.
 
-use std::collections::{BTreeMap, HashMap, VecDeque};
+use std::collections::VecDeque;
 
 use std::process::ExitCode;
 use std::sync::Arc;
@@ -17,13 +17,13 @@ use clap::Parser;
 use run_contract::RunConfig;
 use run_contract::process::{EXIT_BAD_SETUP, EXIT_SCHEMA_MISMATCH, ProcessArgs};
 use run_contract::splits::split_name;
+use run_contract::tasks::NAVMESH_REASON_PREFIX;
 use shm_schema::{
     ControlCommand, EpisodeEnd, EpisodeMetrics, EpisodeStatus, Heartbeat, PolicyKind,
     Pose as WirePose, Reason, TaskAssignment, TurnRecordHeader, TurnTokens,
 };
+use simcore::benchmark::{Benchmark, GtSource, SplitData};
 use simcore::cache::{Preloader, SceneCache};
-use simcore::datagen::{DatasetConfig, split_files};
-use simcore::dataset::{EpisodeDataset, GtEpisode};
 use simcore::metrics::MetricsConfig;
 use simcore::motion::Action;
 use transport::{ActorEndpoint, TransportError};
@@ -41,18 +41,10 @@ struct Args {
     actor_id: u32,
 }
 
-/// A dataset split loaded on first use.
-struct SplitData {
-    dataset: EpisodeDataset,
-    gt: BTreeMap<String, GtEpisode>,
-    by_id: HashMap<String, usize>,
-}
-
 struct Actor {
     id: u32,
     cfg: RunConfig,
-    dataset_cfg: DatasetConfig,
-    splits: HashMap<u32, Arc<SplitData>>,
+    dataset: Benchmark,
     cache: Arc<SceneCache>,
     /// Builds a world from a scene id (what the cache calls; used directly without a cache).
     loader: simcore::cache::Loader,
@@ -80,9 +72,9 @@ fn main() -> ExitCode {
 
 fn run(args: Args) -> Result<ExitCode> {
     let p = &args.process;
-    let (cfg, dataset_cfg) = match RunConfig::load(&p.config)
+    let (cfg, dataset) = match RunConfig::load(&p.config)
         .map_err(anyhow::Error::from)
-        .and_then(|c| Ok((DatasetConfig::load(&c.dataset.config)?, c)))
+        .and_then(|c| Ok((c.dataset.open()?, c)))
     {
         Ok((d, c)) => (c, d),
         Err(e) => {
@@ -92,9 +84,7 @@ fn run(args: Args) -> Result<ExitCode> {
     };
     let tcfg = p.transport(&cfg);
     let mut endpoint = connect(&tcfg, args.actor_id)?;
-    let loader = dataset_cfg
-        .scene_source(None)
-        .loader(dataset_cfg.navmesh.clone());
+    let loader = dataset.scenes.clone().loader(dataset.navmesh.clone());
     let cache = Arc::new(SceneCache::new(
         cfg.actor.scene_cache_mb << 20,
         loader.clone(),
@@ -104,8 +94,7 @@ fn run(args: Args) -> Result<ExitCode> {
     let mut actor = Actor {
         id: args.actor_id,
         cfg,
-        dataset_cfg,
-        splits: HashMap::new(),
+        dataset,
         cache,
         loader,
         preloader,
@@ -247,22 +236,8 @@ impl Actor {
     }
 
     fn split(&mut self, code: u32) -> Result<Arc<SplitData>, String> {
-        if let Some(s) = self.splits.get(&code) {
-            return Ok(s.clone());
-        }
         let name = split_name(code).ok_or_else(|| format!("unknown split code {code}"))?;
-        let (ep, gt) = split_files(&self.dataset_cfg.out_dir, name);
-        let dataset = EpisodeDataset::read(&ep).map_err(|e| e.to_string())?;
-        let gt = simcore::dataset::read_gt(&gt).map_err(|e| e.to_string())?;
-        let by_id = dataset
-            .episodes
-            .iter()
-            .enumerate()
-            .map(|(i, e)| (e.episode_id.clone(), i))
-            .collect();
-        let s = Arc::new(SplitData { dataset, gt, by_id });
-        self.splits.insert(code, s.clone());
-        Ok(s)
+        self.dataset.split(name).map_err(|e| e.to_string())
     }
 
     fn locate(&mut self, task: &TaskAssignment) -> Result<(Arc<SplitData>, usize), String> {
@@ -309,10 +284,6 @@ impl Actor {
     ) -> Result<(), String> {
         let (split, idx) = self.locate(task)?;
         let episode = &split.dataset.episodes[idx];
-        let gt = split
-            .gt
-            .get(&episode.episode_id)
-            .ok_or_else(|| format!("episode {} has no ground truth", episode.episode_id))?;
         // Without the cache (the efficiency ablation) every episode builds its world anew.
         let world = if self.cfg.actor.scene_cache {
             self.cache.get(&episode.scene_id)
@@ -320,6 +291,35 @@ impl Actor {
             (self.loader)(&episode.scene_id).map(Arc::new)
         }
         .map_err(|e| format!("scene {}: {e}", episode.scene_id))?;
+        // An episode starting or ending off simcore's navmesh still runs (habitat would snap
+        // it too), but says so: the learner names it and counts it.
+        if let Some(problem) = simcore::evaluate::Reachability::of(&world, episode).problem() {
+            end.reason = Reason::truncated(&format!("{NAVMESH_REASON_PREFIX}{problem}"));
+        }
+        // Datasets without ground truth (R2R_VLNCE_v1-3, test splits): the expert's trajectory
+        // on this world stands in (its actions drive demonstrations, its path is nDTW's
+        // reference).
+        let expert_gt;
+        let gt = match split.gt.get(&episode.episode_id) {
+            Some(g) => g,
+            // A gt file that lacks the episode is an inconsistent dataset, not a missing file.
+            None if split.gt_source == GtSource::Dataset => {
+                return Err(format!(
+                    "episode {} has no ground truth",
+                    episode.episode_id
+                ));
+            }
+            None => {
+                expert_gt = simcore::evaluate::expert_gt(
+                    &world,
+                    episode,
+                    &self.dataset.motion,
+                    &self.dataset.expert,
+                )
+                .map_err(|e| e.to_string())?;
+                &expert_gt
+            }
+        };
         let max_chunk = self.cfg.actor.max_chunk;
         // The version that actually acts: the newest snapshot at least as new as the task's
         // (RL with staleness > 0 may find a newer one than it asked for).
@@ -362,7 +362,7 @@ impl Actor {
             &EpisodeRules {
                 budget: task.step_budget,
                 camera: &cam,
-                motion: &self.dataset_cfg.motion,
+                motion: &self.dataset.motion,
                 metrics: MetricsConfig::default(),
             },
             |turn| {

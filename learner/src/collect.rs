@@ -10,8 +10,7 @@ use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
 use shm_schema::{EpisodeEnd, EpisodeRef, EpisodeStatus, PolicyKind, SceneId, TaskAssignment};
-use simcore::datagen::{DatasetConfig, split_files};
-use simcore::dataset::EpisodeDataset;
+use simcore::benchmark::Benchmark;
 use transport::{LearnerEndpoint, LearnerEvent};
 
 use crate::scheduler::Scheduler;
@@ -124,7 +123,13 @@ pub struct CollectSummary {
     /// Environment steps per wall-clock second (rendering, motion, policy, transport).
     #[serde(deserialize_with = "f64_or_nan")]
     pub env_steps_per_s: f64,
+    /// Episodes whose start or goal is off simcore's navmesh, or whose goal is unreachable
+    /// (each named in the learner's log as it ends).
+    #[serde(default)]
+    pub off_navmesh: usize,
 }
+
+use run_contract::tasks::NAVMESH_REASON_PREFIX;
 
 /// An `f64` that JSON wrote as `null` (serde_json's spelling of NaN) reads back as NaN.
 fn f64_or_nan<'de, D: serde::Deserializer<'de>>(d: D) -> std::result::Result<f64, D::Error> {
@@ -158,10 +163,20 @@ impl CollectSummary {
             .map(|r| r.distance_to_goal as f64)
             .filter(|d| d.is_finite())
             .collect();
+        // No finite distance at all (every goal unreachable) is not an NE of 0.
+        let ne = if finite.is_empty() && !ok.is_empty() {
+            f64::INFINITY
+        } else {
+            finite.iter().sum::<f64>() / finite.len().max(1) as f64
+        };
         Self {
             episodes: records.len(),
             errors: records.len() - ok.len(),
-            ne: finite.iter().sum::<f64>() / finite.len().max(1) as f64,
+            off_navmesh: ok
+                .iter()
+                .filter(|r| r.reason.starts_with(NAVMESH_REASON_PREFIX))
+                .count(),
+            ne,
             osr: mean(&|r| r.oracle_success as u8 as f64),
             sr: mean(&|r| r.success as u8 as f64),
             spl: mean(&|r| r.spl as f64),
@@ -191,7 +206,7 @@ pub struct TaskSpec<'s> {
 /// from the run seed and the task id.
 pub fn episode_tasks(
     cfg: &RunConfig,
-    dataset: &DatasetConfig,
+    dataset: &Benchmark,
     spec: &TaskSpec,
     first_id: u64,
 ) -> crate::Result<(Vec<TaskAssignment>, Vec<String>)> {
@@ -202,10 +217,9 @@ pub fn episode_tasks(
         policy_version,
         flags,
     } = *spec;
-    let (ep_path, gt_path) = split_files(&dataset.out_dir, split);
     let bad = |e: simcore::Error| crate::Error::InvalidConfig(e.to_string());
-    let ds = EpisodeDataset::read(&ep_path).map_err(bad)?;
-    let gt = simcore::dataset::read_gt(&gt_path).map_err(bad)?;
+    let data = dataset.split(split).map_err(bad)?;
+    let (ds, gt) = (&data.dataset, &data.gt);
     let code = split_code(split)
         .ok_or_else(|| crate::Error::InvalidConfig(format!("unknown split {split}")))?;
     let n = if n == 0 { ds.episodes.len() } else { n };
@@ -245,7 +259,7 @@ pub fn episode_tasks(
 
 /// A scheduler for a whole run (it remembers the actors across stages), with the scene of
 /// every episode of `dataset`'s splits, so that a scene's episodes go to one actor.
-pub fn run_scheduler(cfg: &RunConfig, dataset: &DatasetConfig) -> Scheduler {
+pub fn run_scheduler(cfg: &RunConfig, dataset: &Benchmark) -> Scheduler {
     let mut s = Scheduler::new(
         cfg.run.tasks_per_actor as usize,
         Duration::from_secs_f64(cfg.run.heartbeat_timeout_s),
@@ -256,14 +270,17 @@ pub fn run_scheduler(cfg: &RunConfig, dataset: &DatasetConfig) -> Scheduler {
 
 /// A key per (split code, episode index) naming the episode's scene (FNV-1a of its id); splits
 /// whose files are missing are skipped (their tasks then go anywhere).
-pub fn scene_keys(dataset: &DatasetConfig) -> BTreeMap<(u32, u64), u64> {
+pub fn scene_keys(dataset: &Benchmark) -> BTreeMap<(u32, u64), u64> {
     let mut keys = BTreeMap::new();
+    let present = dataset.present_splits();
     for (code, split) in split_names().iter().enumerate() {
-        let (ep_path, _) = split_files(&dataset.out_dir, split);
-        let Ok(ds) = EpisodeDataset::read(&ep_path) else {
+        if !present.contains(split) {
+            continue;
+        }
+        let Ok(data) = dataset.split(split) else {
             continue;
         };
-        for (i, e) in ds.episodes.iter().enumerate() {
+        for (i, e) in data.dataset.episodes.iter().enumerate() {
             let key = e.scene_id.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
                 (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
             });
@@ -366,6 +383,8 @@ impl Collector {
                         let rec = EpisodeRecord::new(&end, id_of.get(&end.task_id).map_or("?", |s| s.as_str()));
                         if rec.status == EpisodeStatus::Error {
                             tracing::warn!(task = end.task_id, episode = %rec.episode_id, actor = end.actor_id, "episode failed: {}", rec.reason);
+                        } else if rec.reason.starts_with(NAVMESH_REASON_PREFIX) {
+                            tracing::warn!(task = end.task_id, episode = %rec.episode_id, actor = end.actor_id, "{}", rec.reason);
                         }
                         new_records.push(rec);
                     }
@@ -410,5 +429,18 @@ impl Collector {
         self.log
             .flush()
             .with_context(|| format!("writing {}", self.log_path.display()))
+    }
+}
+
+/// `", N off the navmesh or unreachable (named in logs/learner.log)"` when any, else nothing:
+/// what a printed summary line adds so such episodes never pass unremarked.
+pub fn off_navmesh_note(s: &CollectSummary) -> String {
+    if s.off_navmesh == 0 {
+        String::new()
+    } else {
+        format!(
+            ", {} off the navmesh or unreachable (named in logs/learner.log)",
+            s.off_navmesh
+        )
     }
 }

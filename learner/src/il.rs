@@ -16,7 +16,6 @@ use rand::Rng;
 use rand_pcg::Pcg64Mcg;
 use serde::Serialize;
 use shm_schema::{EpisodeStatus, PolicyKind, TaskAssignment, TurnRecordHeader};
-use simcore::datagen::split_files;
 use simcore::dataset::EpisodeDataset;
 
 use crate::checkpoint::{Checkpoint, RunState, Stage};
@@ -147,12 +146,12 @@ fn step_rng(seed: u64, step: u64) -> Pcg64Mcg {
 /// training steps with a validation and checkpoint every `il.val_every`.
 pub fn run_il(ctx: &mut StageCtx, il: &IlSection) -> Result<IlOutcome> {
     ctx.enter(TaskRange::Il);
-    let (ep_path, _) = split_files(&ctx.dataset.out_dir, "train");
-    let train = EpisodeDataset::read(&ep_path)?;
-    let pcfg = ctx.cfg.policy_for_vocab(train.instruction_vocab.len());
+    let train = ctx.dataset.split("train")?;
+    let train = &train.dataset;
+    let pcfg = ctx.cfg.policy_for_vocab(ctx.dataset.vocab()?.len());
     let mut log = IlLog::open(ctx.run_dir)?;
     let random = random_baseline(ctx, il, &mut log)?;
-    let demos = demonstrations(ctx, il, &train)?;
+    let demos = demonstrations(ctx, il, train)?;
     let trainer = Trainer::start(ctx, il, &pcfg, &mut log)?;
     let t_train = Instant::now();
     let (policy, last_val) = trainer.train(ctx, &demos, &mut log)?;
@@ -428,8 +427,16 @@ impl<'s> Trainer<'s> {
         let il = self.il;
         let v = ctx.validate(&self.policy, &il.val_split, il.val_episodes)?;
         println!(
-            "IL step {steps}: val ({}, greedy) SR {:.3} OSR {:.3} SPL {:.3} nDTW {:.3} NE {:.2} ({} episodes, {:.1} s)",
-            il.val_split, v.sr, v.osr, v.spl, v.ndtw, v.ne, v.episodes, v.seconds
+            "IL step {steps}: val ({}, greedy) SR {:.3} OSR {:.3} SPL {:.3} nDTW {:.3} NE {:.2} ({} episodes{}, {:.1} s)",
+            il.val_split,
+            v.sr,
+            v.osr,
+            v.spl,
+            v.ndtw,
+            v.ne,
+            v.episodes,
+            crate::collect::off_navmesh_note(&v),
+            v.seconds
         );
         Ok(v)
     }

@@ -26,7 +26,7 @@ use run_contract::reward::{EpisodeOutcome, SUCCESS_DISTANCE};
 use run_contract::tasks::TaskRange;
 use serde::Serialize;
 use shm_schema::{EpisodeStatus, PolicyKind, TaskAssignment, TurnRecordHeader};
-use simcore::datagen::{DatasetConfig, split_files};
+use simcore::benchmark::Benchmark;
 use simcore::dataset::EpisodeDataset;
 
 use crate::checkpoint::{Checkpoint, RunState, Stage};
@@ -336,8 +336,7 @@ impl<'c, 'a> RlStage<'c, 'a> {
         if rl.freeze_encoder {
             policy = policy.with_frozen_encoder(true);
         }
-        let (ep_path, _) = split_files(&ctx.dataset.out_dir, "train");
-        let train = EpisodeDataset::read(&ep_path)?;
+        let train = ctx.dataset.split("train")?.dataset.clone();
         let pcfg = policy.config().clone();
         let pool = match rl.train_episodes {
             0 => train.episodes.len(),
@@ -441,8 +440,11 @@ impl<'c, 'a> RlStage<'c, 'a> {
     fn validate_start(&mut self) -> Result<()> {
         let v = self.validate_logged(0, None)?;
         println!(
-            "RL start: val ({}, greedy) SR {:.3} SPL {:.3}",
-            self.rl.val_split, v.summary.sr, v.summary.spl
+            "RL start: val ({}, greedy) SR {:.3} SPL {:.3}{}",
+            self.rl.val_split,
+            v.summary.sr,
+            v.summary.spl,
+            crate::collect::off_navmesh_note(&v.summary)
         );
         self.vals.push(v);
         Ok(())
@@ -927,15 +929,13 @@ fn submit(collector: &mut Collector, sched: &mut Scheduler, tasks: Vec<(TaskAssi
 /// A top-down map of one group's rollouts (turn start positions, colours 2–5) against the
 /// episode's reference path (green, thick), with the 3 m success circle around the goal.
 fn draw_group(
-    dataset: &DatasetConfig,
+    dataset: &Benchmark,
     ep: &simcore::dataset::Episode,
     paths: &[Vec<glam::Vec3>],
     out: &Path,
 ) -> Result<()> {
     use simcore::topdown::{MapMarker, MapPath, PATH_COLORS, render_topdown, save_png};
-    let world = dataset
-        .scene_source(None)
-        .world(&ep.scene_id, &dataset.navmesh)?;
+    let world = dataset.scenes.world(&ep.scene_id, &dataset.navmesh)?;
     let mut lines = vec![MapPath {
         points: ep.reference_path.clone(),
         color: PATH_COLORS[0],

@@ -10,7 +10,7 @@ use anyhow::{Context, Result};
 use run_contract::RunConfig;
 use run_contract::tasks::TaskRange;
 use shm_schema::{PolicyKind, TaskAssignment, TurnRecordHeader};
-use simcore::datagen::DatasetConfig;
+use simcore::benchmark::Benchmark;
 use transport::LearnerEndpoint;
 
 use crate::checkpoint::Stage;
@@ -50,8 +50,8 @@ pub struct StageCtx<'a> {
     pub sched: &'a mut Scheduler,
     /// The run's resolved config.
     pub cfg: &'a RunConfig,
-    /// The dataset's generation config (its `out_dir` holds the split files).
-    pub dataset: &'a DatasetConfig,
+    /// The dataset: split files, scenes and agent settings.
+    pub dataset: &'a Benchmark,
     /// Where logs, results and checkpoints go.
     pub run_dir: &'a Path,
     /// Polled between events: true once Ctrl-C (or SIGTERM) arrived.

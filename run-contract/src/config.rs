@@ -7,6 +7,8 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use simcore::render::CameraConfig;
 
+pub use crate::dataset::DatasetSection;
+
 /// Which transport carries the rollout plane.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -88,23 +90,6 @@ impl Default for RunSection {
             device: policy::DeviceChoice::Flex,
             spin_wait_us: None,
             grad_shards: 1,
-        }
-    }
-}
-
-/// The dataset a run uses.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct DatasetSection {
-    /// A dataset generation config (default `configs/dataset_quickstart.toml`), relative to the
-    /// working directory; `launch` generates the dataset when its files are missing.
-    pub config: PathBuf,
-}
-
-impl Default for DatasetSection {
-    fn default() -> Self {
-        Self {
-            config: PathBuf::from("configs/dataset_quickstart.toml"),
         }
     }
 }
@@ -324,6 +309,7 @@ impl RunConfig {
     pub fn validate(&self) -> Result<(), Vec<String>> {
         let mut p = Vec::new();
         self.run_problems(&mut p);
+        self.dataset.problems(&mut p);
         self.actor_problems(&mut p);
         self.stage_problems(&mut p);
         self.policy_problems(&mut p);

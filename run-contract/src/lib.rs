@@ -3,6 +3,8 @@
 //!
 //! - [`config`]: the run's TOML ([`RunConfig`]): topology, dataset, actors, policy, and the
 //!   collect / IL / RL / eval stages, loaded with every problem listed at once;
+//! - [`dataset`]: the `[dataset]` section — the generator or an existing R2R-CE / RxR-CE
+//!   directory, opened as a `simcore::benchmark::Benchmark`;
 //! - [`rl`], [`grpo`], [`reward`]: the RL stage's settings, GRPO's hyper-parameters and the
 //!   reward designs (what counts as success, [`reward::SUCCESS_DISTANCE`]);
 //! - [`process`]: the command line launch gives each process, the transport configuration all
@@ -13,6 +15,7 @@
 //! It holds data and validation only; nothing here trains or simulates.
 
 pub mod config;
+pub mod dataset;
 pub mod error;
 pub mod grpo;
 pub mod process;

@@ -27,3 +27,7 @@ impl TaskRange {
         }
     }
 }
+
+/// How an actor marks the reason of an episode that ran but whose start or goal is off
+/// simcore's navmesh, or whose goal is unreachable; the learner names and counts such episodes.
+pub const NAVMESH_REASON_PREFIX: &str = "navmesh: ";

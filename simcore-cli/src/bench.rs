@@ -1,11 +1,13 @@
 //! Throughput benchmarks of the simulator (`simcore bench`): navmesh build time, RGB frames per
 //! CPU-second at two resolutions (one thread and all threads), motion steps and geodesic queries
-//! per second, and the measured accuracy of the grid distance fields. Prints measured figures
-//! only; BENCHMARKS.md records them with the machine.
+//! per second, and the measured accuracy of the grid distance fields, on generated apartments
+//! or on scene files (any mesh `load_scene` reads, e.g. a scan or `simcore make-scan-fixture`'s
+//! output). Prints measured figures only; BENCHMARKS.md records them with the machine.
 //!
 //! Each measurement is one step function below, run in a fixed order on the same worlds, each
 //! with its own seeded random stream, so the work measured is identical from run to run.
 
+use std::path::PathBuf;
 use std::time::Instant;
 
 use cpu_time::{ProcessTime, ThreadTime};
@@ -19,13 +21,17 @@ use simcore::navmesh::NavMeshSettings;
 use simcore::procgen::{ProcgenConfig, Split, generate_split_scene};
 use simcore::render::{CameraConfig, RenderTarget};
 use simcore::scene::{Mesh, Scene};
+use simcore::source::SceneSource;
 use simcore::{Pose, World};
 
 /// What to run.
 #[derive(Clone, Debug)]
 pub struct BenchConfig {
-    /// Number of generated train apartments to run on.
+    /// Number of generated train apartments to run on (when `files` is empty).
     pub scenes: u32,
+    /// Scene files (or scene ids) to run on instead of the generated apartments; the
+    /// tessellated rendering is skipped for them.
+    pub files: Vec<PathBuf>,
     /// Frames rendered per resolution per scene.
     pub frames: usize,
     /// Random actions per scene for the motion benchmark.
@@ -43,6 +49,7 @@ impl Default for BenchConfig {
     fn default() -> Self {
         Self {
             scenes: 5,
+            files: Vec::new(),
             frames: 2000,
             steps: 20_000,
             pairs: 200,
@@ -89,7 +96,7 @@ pub fn run(cfg: &BenchConfig, mut progress: impl FnMut(&str)) -> Result<Vec<Figu
         progress(&format!("rendering {res}x{res}"));
         bench_render(&worlds, cfg, res, &mut out);
     }
-    if cfg.tessellate > 1 {
+    if cfg.tessellate > 1 && cfg.files.is_empty() {
         progress("rendering tessellated scenes");
         bench_tessellated(&worlds, cfg, &nav_settings, &mut out)?;
     }
@@ -100,23 +107,33 @@ pub fn run(cfg: &BenchConfig, mut progress: impl FnMut(&str)) -> Result<Vec<Figu
     Ok(out)
 }
 
-/// The train apartments `0..cfg.scenes` as worlds; their mean triangle count, navmesh build
-/// time and navigable area.
+/// The scene files, else the train apartments `0..cfg.scenes`, as worlds; their mean triangle
+/// count, navmesh build time and navigable area.
 fn build_worlds(
     cfg: &BenchConfig,
     nav_settings: &NavMeshSettings,
     out: &mut Vec<Figure>,
 ) -> Result<Vec<World>> {
+    let scenes: Vec<Scene> = if cfg.files.is_empty() {
+        (0..cfg.scenes)
+            .map(|i| generate_split_scene(Split::Train, i, &ProcgenConfig::default()))
+            .collect()
+    } else {
+        let source = SceneSource::default();
+        cfg.files
+            .iter()
+            .map(|f| source.load(&f.to_string_lossy()))
+            .collect::<Result<_>>()?
+    };
+    let n = scenes.len().max(1) as f64;
     let mut worlds = Vec::new();
     let (mut nav_s, mut tris) = (0.0, 0usize);
-    for i in 0..cfg.scenes {
-        let scene = generate_split_scene(Split::Train, i, &ProcgenConfig::default());
+    for scene in scenes {
         tris += scene.mesh.triangles.len();
         let w = World::build(scene, nav_settings)?;
         nav_s += w.navmesh_time.as_secs_f64();
         worlds.push(w);
     }
-    let n = cfg.scenes.max(1) as f64;
     out.push(fig("scene triangles (mean)", tris as f64 / n, "tris"));
     out.push(fig("navmesh build time (mean)", nav_s / n * 1e3, "ms"));
     let area: f64 = worlds
@@ -187,7 +204,7 @@ fn bench_tessellated(
     nav_settings: &NavMeshSettings,
     out: &mut Vec<Figure>,
 ) -> Result<()> {
-    let n = cfg.scenes.max(1) as f64;
+    let n = worlds.len().max(1) as f64;
     let k = cfg.tessellate;
     let heavy: Vec<World> = worlds
         .iter()
@@ -346,7 +363,7 @@ fn bench_geodesics(worlds: &[World], cfg: &BenchConfig, out: &mut Vec<Figure>) {
 
 /// The same scene with every triangle split into `k²` smaller ones (UVs interpolated), so it
 /// renders the same image with many more triangles.
-fn tessellate(scene: &Scene, k: u32) -> Scene {
+pub(crate) fn tessellate(scene: &Scene, k: u32) -> Scene {
     let m = &scene.mesh;
     let mut mesh = Mesh::default();
     let mut segments = scene.segments.clone();

@@ -6,6 +6,7 @@
 
 mod bench;
 mod cmd;
+mod scan_fixture;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -41,8 +42,13 @@ enum Command {
     /// Draw one episode: a top-down map with its reference path and the expert's trajectory,
     /// and a strip of the RGB frames the expert sees.
     EpisodeFigure(cmd::episode_figure::Args),
-    /// Measure render, motion and geodesic throughput on generated apartments.
+    /// Measure render, motion and geodesic throughput on generated apartments or mesh files.
     Bench(cmd::bench::Args),
+    /// Write a deterministic scan-like mesh (tessellated apartment, vertex colours,
+    /// double-sided) for benchmarking on real-size meshes.
+    MakeScanFixture(cmd::make_scan_fixture::Args),
+    /// Measure our geodesic distances against exact shortest paths on the same cells.
+    BenchGeodesic(cmd::bench_geodesic::Args),
 }
 
 fn main() -> Result<()> {
@@ -62,5 +68,7 @@ fn main() -> Result<()> {
         Command::EvalPredictions(args) => cmd::eval_predictions::run(args),
         Command::EpisodeFigure(args) => cmd::episode_figure::run(args),
         Command::Bench(args) => cmd::bench::run(args),
+        Command::MakeScanFixture(args) => cmd::make_scan_fixture::run(args),
+        Command::BenchGeodesic(args) => cmd::bench_geodesic::run(args),
     }
 }

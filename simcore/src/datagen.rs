@@ -1,7 +1,10 @@
-//! Dataset generation: turns procedural scenes into a VLN-CE-format benchmark
+//! Dataset generation: turns procedural scenes, or a directory of the user's own meshes
+//! (`[meshes]`: `.glb`, `.gltf`, `.obj`), into a VLN-CE-format benchmark
 //! (`{out}/{split}/{split}.json.gz` and `{split}_gt.json.gz`), from a TOML config, with
 //! R2R's shape: one sampled path per trajectory, several instructions per path, one episode per
-//! instruction, a word vocabulary built from the training instructions.
+//! instruction, a word vocabulary built from the training instructions. On meshes without
+//! object annotations the goals are random floor points and the instructions speak of
+//! directions and distances only (`dataset-stats` counts them).
 //!
 //! Output is a pure function of the config: scenes and paths are seeded per split and index,
 //! scenes are processed in parallel and collected in order.
@@ -65,6 +68,64 @@ pub struct DatasetConfig {
     pub procgen: ProcgenConfig,
     /// Navmesh settings.
     pub navmesh: NavMeshSettings,
+    /// The user's meshes instead of procedural apartments (default: none).
+    pub meshes: Option<MeshScenes>,
+}
+
+/// Mesh files to generate episodes on: train takes the first `scenes` files (sorted by path),
+/// val_seen reuses train's, val_unseen and test take the next ones, in the order of `splits`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MeshScenes {
+    /// Directory searched (recursively) for `.glb`, `.gltf` and `.obj` files; scene ids are
+    /// paths relative to it, so it is the dataset's `scenes_dir`.
+    pub dir: PathBuf,
+    /// Only these files (relative to `dir`), in this order (default: every mesh found).
+    pub files: Vec<PathBuf>,
+    /// Up axis of the files: `auto` (default; simcore's `frame.rs`), `y` or `z`.
+    pub up_axis: crate::frame::UpAxisChoice,
+}
+
+impl MeshScenes {
+    /// The scene ids: `files`, or every mesh under `dir`, as `/`-separated relative paths.
+    pub fn scene_ids(&self) -> Result<Vec<String>> {
+        let mut ids = Vec::new();
+        if self.files.is_empty() {
+            collect_meshes(&self.dir, &self.dir, &mut ids)?;
+            ids.sort();
+        } else {
+            for f in &self.files {
+                if !self.dir.join(f).is_file() {
+                    return Err(Error::io(
+                        self.dir.join(f),
+                        std::io::Error::new(std::io::ErrorKind::NotFound, "no such mesh file"),
+                    ));
+                }
+                ids.push(f.to_string_lossy().replace('\\', "/"));
+            }
+        }
+        Ok(ids)
+    }
+}
+
+fn collect_meshes(root: &Path, dir: &Path, out: &mut Vec<String>) -> Result<()> {
+    let entries = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
+    for entry in entries {
+        let path = entry.map_err(|e| Error::io(dir, e))?.path();
+        if path.is_dir() {
+            collect_meshes(root, &path, out)?;
+            continue;
+        }
+        let ext = path
+            .extension()
+            .map(|e| e.to_string_lossy().to_ascii_lowercase());
+        if matches!(ext.as_deref(), Some("glb" | "gltf" | "obj"))
+            && let Ok(rel) = path.strip_prefix(root)
+        {
+            out.push(rel.to_string_lossy().replace('\\', "/"));
+        }
+    }
+    Ok(())
 }
 
 impl Default for DatasetConfig {
@@ -91,11 +152,15 @@ impl Default for DatasetConfig {
             expert: ExpertConfig::default(),
             procgen: ProcgenConfig::default(),
             navmesh: NavMeshSettings::default(),
+            meshes: None,
         }
     }
 }
 
 impl DatasetConfig {
+    /// The file beside a generated dataset holding the config that made it.
+    pub const STAMP_FILE: &'static str = "dataset_config.toml";
+
     /// Reads and validates a TOML config; every problem is listed, naming its field.
     pub fn load(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
@@ -152,6 +217,11 @@ impl DatasetConfig {
         nested("motion", self.motion.validate());
         nested("procgen", self.procgen.validate());
         nested("navmesh", self.navmesh.validate());
+        if let Some(m) = &self.meshes
+            && m.dir.as_os_str().is_empty()
+        {
+            p.push("meshes.dir: the directory of mesh files is required".into());
+        }
         if p.is_empty() { Ok(()) } else { Err(p) }
     }
 
@@ -164,20 +234,64 @@ impl DatasetConfig {
     /// [`procgen`](Self::procgen) settings, file ids resolved against `scenes_dir` (`None`: the
     /// working directory). Build worlds with [`SceneSource::world`] and [`Self::navmesh`].
     pub fn scene_source(&self, scenes_dir: Option<PathBuf>) -> SceneSource {
+        let meshes = self.meshes.as_ref();
         SceneSource {
-            scenes_dir,
+            scenes_dir: scenes_dir.or_else(|| meshes.map(|m| m.dir.clone())),
             procgen: self.procgen.clone(),
+            up_axis: meshes.map(|m| m.up_axis).unwrap_or_default(),
         }
+    }
+
+    /// The scene ids of each split, in `splits` order: procedural apartment ids, or mesh files
+    /// assigned as [`MeshScenes`] says. Too few mesh files is an error giving the counts.
+    pub fn split_scene_ids(&self) -> Result<Vec<(Split, Vec<String>)>> {
+        let mut out = Vec::new();
+        let meshes = match &self.meshes {
+            Some(m) => Some(m.scene_ids()?),
+            None => None,
+        };
+        let mut next = 0usize;
+        let mut train: Vec<String> = Vec::new();
+        for spec in &self.splits {
+            let split: Split = spec.split.parse().map_err(|e| Error::BadConfig {
+                origin: "dataset config".into(),
+                problems: vec![format!("{e}")],
+            })?;
+            let ids: Vec<String> = match &meshes {
+                None => (0..spec.scenes).map(|i| scene_id(split, i)).collect(),
+                Some(_) if split == Split::ValSeen => {
+                    train.iter().take(spec.scenes as usize).cloned().collect()
+                }
+                Some(files) => {
+                    let want = spec.scenes as usize;
+                    let Some(slice) = files.get(next..next + want) else {
+                        return Err(Error::BadConfig {
+                            origin: "dataset config".into(),
+                            problems: vec![format!(
+                                "splits ({}): needs {want} mesh files after the {next} used by \
+                                 earlier splits, but meshes.dir holds {}",
+                                spec.split,
+                                files.len()
+                            )],
+                        });
+                    };
+                    next += want;
+                    slice.to_vec()
+                }
+            };
+            if split == Split::Train {
+                train = ids.clone();
+            }
+            out.push((split, ids));
+        }
+        Ok(out)
     }
 }
 
 /// Where a split's files live under a dataset directory.
 pub fn split_files(dir: &Path, split: &str) -> (PathBuf, PathBuf) {
-    let d = dir.join(split);
-    (
-        d.join(format!("{split}.json.gz")),
-        d.join(format!("{split}_gt.json.gz")),
-    )
+    let f = crate::benchmark::split_files_in(dir, &crate::benchmark::Layout::R2r, split);
+    (f.episodes, f.gt)
 }
 
 /// One generated split, before tokenisation.
@@ -205,7 +319,7 @@ pub fn generate(
     force: bool,
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<GenerationReport> {
-    let stamp = cfg.out_dir.join("dataset_config.toml");
+    let stamp = cfg.out_dir.join(DatasetConfig::STAMP_FILE);
     let all_there = cfg.splits.iter().all(|s| {
         let (a, b) = split_files(&cfg.out_dir, &s.split);
         a.exists() && b.exists()
@@ -230,19 +344,17 @@ pub fn generate(
             cached: true,
         });
     }
+    // Never into a directory simcore did not make (a copy of a released dataset, say).
+    crate::benchmark::check_writable(&cfg.out_dir)?;
     let total: u64 = cfg.splits.iter().map(|s| s.scenes as u64).sum();
     let done = std::sync::atomic::AtomicU64::new(0);
     let mut raw = Vec::new();
     let mut trajectory_base = 0u64;
-    for spec in &cfg.splits {
-        let split: Split = spec.split.parse().map_err(|e| Error::BadConfig {
-            origin: "dataset config".into(),
-            problems: vec![format!("{e}")],
-        })?;
-        let per_scene: Vec<Result<Vec<(Episode, GtEpisode)>>> = (0..spec.scenes)
+    for (spec, (split, ids)) in cfg.splits.iter().zip(cfg.split_scene_ids()?) {
+        let per_scene: Vec<Result<Vec<(Episode, GtEpisode)>>> = (0..ids.len() as u32)
             .into_par_iter()
             .map(|index| {
-                let out = scene_episodes(cfg, split, index, trajectory_base);
+                let out = scene_episodes(cfg, split, index, &ids[index as usize], trajectory_base);
                 progress(
                     done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1,
                     total,
@@ -278,6 +390,8 @@ pub fn generate(
         })
         .collect();
     let vocab = Vocab::from_corpus(corpus, cfg.min_word_count);
+    std::fs::create_dir_all(&cfg.out_dir).map_err(|e| Error::io(&cfg.out_dir, e))?;
+    crate::benchmark::mark_created(&cfg.out_dir)?;
     let mut splits = Vec::new();
     for (r, spec) in raw.into_iter().zip(&cfg.splits) {
         let mut episodes = r.episodes;
@@ -315,9 +429,10 @@ fn scene_episodes(
     cfg: &DatasetConfig,
     split: Split,
     index: u32,
+    id: &str,
     trajectory_base: u64,
 ) -> Result<Vec<(Episode, GtEpisode)>> {
-    let id = scene_id(split, index);
+    let id = id.to_string();
     let world = cfg.scene_source(None).world(&id, &cfg.navmesh)?;
     let lookup = ObjectLookup::new(&world.scene);
     let icfg = InstructionConfig::default();
@@ -363,6 +478,8 @@ fn scene_episodes(
                 instruction: Instruction {
                     instruction_text: text.text,
                     instruction_tokens: Vec::new(),
+                    instruction_id: None,
+                    language: None,
                 },
                 reference_path: path.reference_path.clone(),
             };
@@ -423,6 +540,68 @@ mod tests {
         assert_eq!(EpisodeDataset::read(&ep_path).unwrap(), a);
         // Same config again: nothing regenerated.
         assert!(generate(&cfg, false, &|_, _| {}).unwrap().cached);
+    }
+
+    #[test]
+    fn episodes_on_a_directory_of_the_users_meshes() {
+        use crate::procgen::{ProcgenConfig, generate_split_scene};
+        let dir = tempfile::tempdir().unwrap();
+        let scans = dir.path().join("scans");
+        for i in 0..3 {
+            let scene = generate_split_scene(Split::Train, i, &ProcgenConfig::default());
+            let file = scans.join(format!("mp3d/scan{i}/scan{i}.glb"));
+            std::fs::create_dir_all(file.parent().unwrap()).unwrap();
+            std::fs::write(&file, crate::fixtures::habitat_style_glb(&scene)).unwrap();
+        }
+        let spec = |split: &str, scenes, paths_per_scene| SplitSpec {
+            split: split.into(),
+            scenes,
+            paths_per_scene,
+        };
+        let cfg = DatasetConfig {
+            out_dir: dir.path().join("out"),
+            splits: vec![spec("train", 2, 2), spec("val_unseen", 1, 2)],
+            meshes: Some(MeshScenes {
+                dir: scans.clone(),
+                ..Default::default()
+            }),
+            ..Default::default()
+        };
+        generate(&cfg, false, &|_, _| {}).unwrap();
+        let b = crate::benchmark::Benchmark::generated(&cfg, None);
+        let train = b.split("train").unwrap();
+        let val = b.split("val_unseen").unwrap();
+        assert!(!train.dataset.episodes.is_empty() && !val.dataset.episodes.is_empty());
+        for e in &train.dataset.episodes {
+            assert!(e.scene_id == "mp3d/scan0/scan0.glb" || e.scene_id == "mp3d/scan1/scan1.glb");
+        }
+        for e in train.dataset.episodes.iter().chain(&val.dataset.episodes) {
+            let world = b.scenes.world(&e.scene_id, &b.navmesh).unwrap();
+            let r = crate::evaluate::Reachability::of(&world, e);
+            assert_eq!(r.problem(), None, "{e:?}");
+            // No annotations survive the MP3D-style export: directions and distances only.
+            assert!(
+                !crate::instruction::names_landmark(&e.instruction.instruction_text),
+                "{}",
+                e.instruction.instruction_text
+            );
+        }
+        assert!(
+            val.dataset
+                .episodes
+                .iter()
+                .all(|e| e.scene_id == "mp3d/scan2/scan2.glb")
+        );
+        // More scenes asked for than there are files: the counts are named.
+        let too_many = DatasetConfig {
+            splits: vec![spec("train", 3, 1), spec("val_unseen", 1, 1)],
+            out_dir: dir.path().join("out2"),
+            ..cfg
+        };
+        let e = generate(&too_many, false, &|_, _| {})
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("holds 3"), "{e}");
     }
 
     #[test]

@@ -86,8 +86,16 @@ pub struct Instruction {
     /// The instruction text.
     pub instruction_text: String,
     /// Token ids indexing the dataset's `word_list`, zero-padded (to [`VLNCE_PAD_LEN`] in
-    /// VLN-CE).
+    /// VLN-CE). Empty when the file has none (RxR-CE): [`crate::benchmark`] then tokenises the
+    /// text with the vocabulary built from the train split.
+    #[serde(default)]
     pub instruction_tokens: Vec<u32>,
+    /// RxR's instruction id (what its leaderboard predictions are keyed by); `None` in R2R.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub instruction_id: Option<String>,
+    /// RxR's language tag (`en-US`, `en-IN`, `hi-IN`, `te-IN`); `None` in R2R.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub language: Option<String>,
 }
 
 impl Instruction {
@@ -123,8 +131,37 @@ impl EpisodeDataset {
         write_json(path.as_ref(), &self.to_json_value())
     }
 
+    /// Reads an RxR-CE role file (`{split}_{role}.json.gz`): like [`read`](Self::read), but
+    /// without `instruction_vocab` (RxR has none; the result's vocabulary is then empty but for
+    /// `<unk>`) and with `instruction.instruction_id` required.
+    pub fn read_rxr(path: impl AsRef<Path>) -> Result<Self> {
+        let path = path.as_ref();
+        let value = read_json(path)?;
+        let ds = Self::from_json_value_with(&value, VocabRule::Optional)
+            .map_err(|problem| bad(path, problem))?;
+        if let Some(e) = ds
+            .episodes
+            .iter()
+            .find(|e| e.instruction.instruction_id.is_none())
+        {
+            return Err(bad(
+                path,
+                format!(
+                    "episode {:?}: missing field `instruction.instruction_id` (an RxR-CE file \
+                     keys its predictions by it)",
+                    e.episode_id
+                ),
+            ));
+        }
+        Ok(ds)
+    }
+
     /// Decodes a parsed episode file; the error names the episode and field.
     pub fn from_json_value(value: &Value) -> Result<Self, String> {
+        Self::from_json_value_with(value, VocabRule::Required)
+    }
+
+    fn from_json_value_with(value: &Value, vocab: VocabRule) -> Result<Self, String> {
         let top = value
             .as_object()
             .ok_or_else(|| format!("expected a JSON object at the top, got {}", kind(value)))?;
@@ -138,12 +175,17 @@ impl EpisodeDataset {
             .enumerate()
             .map(|(i, e)| episode_from_value(i, e))
             .collect::<Result<Vec<_>, _>>()?;
-        let vocab = top.get("instruction_vocab").ok_or(
-            "missing field `instruction_vocab` (synthetic files need \
-             \"instruction_vocab\": {\"word_list\": []})",
-        )?;
-        let instruction_vocab =
-            Vocab::from_json_value(vocab).map_err(|e| format!("field `instruction_vocab`: {e}"))?;
+        let instruction_vocab = match (top.get("instruction_vocab"), vocab) {
+            (Some(v), _) => {
+                Vocab::from_json_value(v).map_err(|e| format!("field `instruction_vocab`: {e}"))?
+            }
+            (None, VocabRule::Optional) => Vocab::new(Vec::new()),
+            (None, VocabRule::Required) => {
+                return Err("missing field `instruction_vocab` (synthetic files need \
+                     \"instruction_vocab\": {\"word_list\": []})"
+                    .into());
+            }
+        };
         Ok(Self {
             episodes,
             instruction_vocab,
@@ -161,6 +203,14 @@ impl EpisodeDataset {
         );
         Value::Object(top)
     }
+}
+
+/// Whether an episode file must carry `instruction_vocab` (VLN-CE's R2R loader requires it;
+/// RxR files have none).
+#[derive(Clone, Copy)]
+enum VocabRule {
+    Required,
+    Optional,
 }
 
 fn episode_from_value(index: usize, value: &Value) -> Result<Episode, String> {
@@ -214,9 +264,20 @@ fn episode_from_value(index: usize, value: &Value) -> Result<Episode, String> {
         .map_err(with_ctx)?;
 
     let instr = object(obj, "", "instruction").map_err(with_ctx)?;
+    let optional_id = |key: &str| match instr.get(key) {
+        None | Some(Value::Null) => Ok(None),
+        Some(v) => id_from_value(v)
+            .map(Some)
+            .map_err(|e| with_ctx(format!("field `instruction.{key}`: {e}"))),
+    };
     let instruction = Instruction {
         instruction_text: take(instr, "instruction.", "instruction_text").map_err(with_ctx)?,
-        instruction_tokens: take(instr, "instruction.", "instruction_tokens").map_err(with_ctx)?,
+        instruction_tokens: match instr.get("instruction_tokens") {
+            None => Vec::new(),
+            Some(_) => take(instr, "instruction.", "instruction_tokens").map_err(with_ctx)?,
+        },
+        instruction_id: optional_id("instruction_id")?,
+        language: optional_id("language")?,
     };
     let reference_path: Vec<Vec3> = take(obj, "", "reference_path").map_err(with_ctx)?;
     Ok(Episode {
@@ -393,6 +454,79 @@ pub fn write_predictions(
     predictions: &BTreeMap<String, Vec<PredictionStep>>,
 ) -> Result<()> {
     write_json(path.as_ref(), &to_value(predictions))
+}
+
+/// Reads RxR-CE leaderboard predictions: JSON lines `{"instruction_id": id, "path": [[x, y,
+/// z], ...]}` (blank lines skipped), as instruction id → positions. Errors name the file, the
+/// line and the field; an instruction id given twice is an error.
+pub fn read_rxr_predictions(path: impl AsRef<Path>) -> Result<BTreeMap<String, Vec<Vec3>>> {
+    let path = path.as_ref();
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let mut out = BTreeMap::new();
+    for (n, line) in text.lines().enumerate() {
+        if line.trim().is_empty() {
+            continue;
+        }
+        let ctx = |e: String| bad(path, format!("line {}: {e}", n + 1));
+        let value: Value =
+            serde_json::from_str(line).map_err(|e| ctx(format!("invalid JSON: {e}")))?;
+        let obj = value
+            .as_object()
+            .ok_or_else(|| ctx(format!("expected an object, got {}", kind(&value))))?;
+        let id = obj
+            .get("instruction_id")
+            .ok_or_else(|| ctx("missing field `instruction_id`".into()))
+            .and_then(|v| {
+                id_from_value(v).map_err(|e| ctx(format!("field `instruction_id`: {e}")))
+            })?;
+        let positions: Vec<Vec3> = take(obj, "", "path").map_err(ctx)?;
+        if out.insert(id.clone(), positions).is_some() {
+            return Err(ctx(format!("instruction_id {id:?} appears twice")));
+        }
+    }
+    Ok(out)
+}
+
+/// Writes RxR-CE leaderboard predictions (JSON lines, one per instruction, in id order), with
+/// consecutive repeated positions removed as the leaderboard expects.
+pub fn write_rxr_predictions(
+    path: impl AsRef<Path>,
+    predictions: &BTreeMap<String, Vec<Vec3>>,
+) -> Result<()> {
+    let path = path.as_ref();
+    let mut text = String::new();
+    for (id, positions) in predictions {
+        let mut path_points: Vec<Vec3> = Vec::with_capacity(positions.len());
+        for p in positions {
+            if path_points.last() != Some(p) {
+                path_points.push(*p);
+            }
+        }
+        let mut m = Map::new();
+        m.insert("instruction_id".into(), id_to_value(id));
+        m.insert("path".into(), to_value(&path_points));
+        text.push_str(&Value::Object(m).to_string());
+        text.push('\n');
+    }
+    std::fs::write(path, text).map_err(|e| Error::io(path, e))
+}
+
+/// An RxR path (positions) as submission steps: heading 0, then a STOP entry repeating the
+/// last position (RxR paths end where the agent stopped).
+pub fn steps_of_rxr_path(positions: &[Vec3]) -> Vec<PredictionStep> {
+    let step = |&position: &Vec3| PredictionStep {
+        position,
+        heading: 0.0,
+        stop: false,
+    };
+    let mut steps: Vec<PredictionStep> = positions.iter().map(step).collect();
+    if let Some(last) = positions.last() {
+        steps.push(PredictionStep {
+            stop: true,
+            ..step(last)
+        });
+    }
+    steps
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -89,8 +89,8 @@ pub struct SampledPath {
     pub start: Pose,
     /// Goal position (on the navmesh).
     pub goal: Vec3,
-    /// The object the goal stands beside.
-    pub goal_object: u32,
+    /// The object the goal stands beside (`None` on a mesh without object annotations).
+    pub goal_object: Option<u32>,
     /// Geodesic start–goal distance.
     pub geodesic: f32,
     /// Sparse reference path: start, nodes about `reference_spacing` apart along the shortest
@@ -111,17 +111,22 @@ pub fn sample_path(
     let mut rng = Pcg64Mcg::seed_from_u64(seed);
     let nav = world.navmesh();
     let objects = &world.scene.objects;
-    if objects.is_empty() {
-        return None;
-    }
     for _ in 0..cfg.max_attempts {
-        let obj = &objects[rng.random_range(0..objects.len())];
-        let Some(goal) = goal_beside(world, obj, cfg.goal_object_distance, &mut rng) else {
-            continue;
+        // R2R's paths end at a landmark: beside an annotated object. A mesh without annotations
+        // (a user's scan) gets a random point of its main floor instead.
+        let (goal, goal_object) = if objects.is_empty() {
+            (nav.random_navigable_point(&mut rng), None)
+        } else {
+            let obj = &objects[rng.random_range(0..objects.len())];
+            let Some(goal) = goal_beside(world, obj, cfg.goal_object_distance, &mut rng) else {
+                continue;
+            };
+            (goal, Some(obj.id))
         };
         let start = nav.random_navigable_point(&mut rng);
         let need_room_change = rng.random_bool(cfg.room_change_prob as f64);
-        if need_room_change {
+        // Without room annotations there are no rooms to change between.
+        if need_room_change && !world.scene.rooms.is_empty() {
             let (a, b) = (
                 world.scene.room_at(start).map(|r| r.id),
                 world.scene.room_at(goal).map(|r| r.id),
@@ -146,7 +151,7 @@ pub fn sample_path(
         return Some(SampledPath {
             start: start_pose,
             goal,
-            goal_object: obj.id,
+            goal_object,
             geodesic: path.length,
             reference_path,
             expert: traj,
@@ -184,7 +189,7 @@ fn goal_beside(
         let Some(cell) = nav.locate(p, 0.5) else {
             continue;
         };
-        if nav.island_of(cell) == nav.largest_island() {
+        if nav.island_of(cell) == nav.main_island() {
             best = Some((d, Vec3::new(p.x, nav.cell_y(cell), p.z)));
         }
     }
@@ -251,7 +256,8 @@ mod tests {
                 n += 1;
                 assert!((4.0..=16.0).contains(&p.geodesic));
                 assert!(p.expert.reached);
-                let obj = &world.scene.objects[p.goal_object as usize];
+                let obj =
+                    &world.scene.objects[p.goal_object.expect("apartments have objects") as usize];
                 let lo = obj.aabb_min - Vec3::splat(1.01);
                 let hi = obj.aabb_max + Vec3::splat(1.01);
                 assert!(

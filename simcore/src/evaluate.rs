@@ -69,8 +69,10 @@ pub fn score_episode(
     tracker.finish()
 }
 
-/// Scores `predictions` against every episode of `dataset`. A missing or unknown episode is an
-/// error naming it and the predictions file.
+/// Scores `predictions` against every episode of `dataset`. A missing or unknown episode, or a
+/// trajectory that fails [`check_trajectory`], is an error naming it and the predictions file.
+/// Episodes without ground truth are an error unless `fallback` gives the motion and expert
+/// whose trajectory then stands in (nDTW's reference).
 pub fn evaluate(
     dataset: &EpisodeDataset,
     gt: &BTreeMap<String, GtEpisode>,
@@ -78,6 +80,7 @@ pub fn evaluate(
     predictions_path: &Path,
     worlds: &BTreeMap<String, Arc<World>>,
     cfg: MetricsConfig,
+    fallback: Option<(&MotionConfig, &ExpertConfig)>,
 ) -> Result<Evaluation> {
     let bad = |problem: String| Error::BadDataset {
         path: predictions_path.to_path_buf(),
@@ -96,17 +99,24 @@ pub fn evaluate(
         let steps = predictions
             .get(&e.episode_id)
             .ok_or_else(|| bad(format!("episode {:?} has no prediction", e.episode_id)))?;
-        if steps.is_empty() {
-            return Err(bad(format!(
-                "episode {:?}: empty trajectory (the first entry is the start state)",
-                e.episode_id
-            )));
-        }
-        let g = gt.get(&e.episode_id).ok_or_else(|| Error::BadDataset {
-            path: predictions_path.to_path_buf(),
-            problem: format!("episode {:?} has no ground truth", e.episode_id),
-        })?;
+        check_trajectory(e, steps).map_err(bad)?;
         let world = &worlds[&e.scene_id];
+        let expert;
+        let g = match gt.get(&e.episode_id) {
+            Some(g) => g,
+            None => match fallback {
+                Some((motion, expert_cfg)) => {
+                    expert = expert_gt(world, e, motion, expert_cfg)?;
+                    &expert
+                }
+                None => {
+                    return Err(bad(format!(
+                        "episode {:?} has no ground truth",
+                        e.episode_id
+                    )));
+                }
+            },
+        };
         episodes.insert(e.episode_id.clone(), score_episode(world, e, g, steps, cfg));
     }
     let all: Vec<EpisodeMetrics> = episodes.values().copied().collect();
@@ -114,6 +124,139 @@ pub fn evaluate(
         summary: MetricsSummary::mean(&all),
         episodes,
     })
+}
+
+/// The expert's trajectory on `episode` as ground truth (what stands in where a dataset has no
+/// `_gt` file): dense locations, actions and forward steps. An episode without goals is an
+/// error naming it.
+pub fn expert_gt(
+    world: &World,
+    episode: &Episode,
+    motion: &MotionConfig,
+    expert: &ExpertConfig,
+) -> Result<GtEpisode> {
+    let goal = first_goal(episode)?;
+    let t = rollout(&world.paths, episode.start_pose(), goal, motion, expert);
+    Ok(GtEpisode {
+        locations: t.locations(),
+        actions: t.actions.iter().map(|a| a.id() as u32).collect(),
+        forward_steps: t.forward_steps() as u32,
+    })
+}
+
+/// The episode's first goal position; an error naming the episode when it has none.
+pub fn first_goal(episode: &Episode) -> Result<glam::Vec3> {
+    episode
+        .goals
+        .first()
+        .map(|g| g.position)
+        .ok_or_else(|| Error::BadDataset {
+            path: episode.scene_id.clone().into(),
+            problem: format!("episode {:?} has no goals", episode.episode_id),
+        })
+}
+
+/// Where an episode stands relative to simcore's navmesh of its scene.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Reachability {
+    /// Episode id.
+    pub episode_id: String,
+    /// Horizontal distance from the start to the nearest navigable point (0 on the navmesh;
+    /// `None`: nothing navigable within habitat's snap extents, 2 m across and 4 m up/down).
+    pub start_offset: Option<f32>,
+    /// The same for the (first) goal.
+    pub goal_offset: Option<f32>,
+    /// Geodesic start–goal distance (`+inf`: no path).
+    pub geodesic: f32,
+}
+
+impl Reachability {
+    /// Checks `episode` on `world`.
+    pub fn of(world: &World, episode: &Episode) -> Self {
+        let nav = world.navmesh();
+        let offset = |p: glam::Vec3| {
+            if nav.is_navigable(p) {
+                return Some(0.0);
+            }
+            nav.snap_point(p)
+                .map(|q| glam::Vec2::new(q.x - p.x, q.z - p.z).length())
+        };
+        let goals: Vec<_> = episode.goals.iter().map(|g| g.position).collect();
+        Self {
+            episode_id: episode.episode_id.clone(),
+            start_offset: offset(episode.start_position),
+            goal_offset: goals.first().and_then(|&g| offset(g)),
+            geodesic: world
+                .paths
+                .geodesic_distance_multi(episode.start_position, &goals),
+        }
+    }
+
+    /// What is wrong, in words, or `None` for an episode that starts and ends on the navmesh
+    /// with a path between.
+    pub fn problem(&self) -> Option<String> {
+        let mut p = Vec::new();
+        let where_ = |o: Option<f32>| match o {
+            None => "off the navmesh (nothing navigable within 2 m)".to_string(),
+            Some(d) => format!("off the navmesh ({d:.2} m from it)"),
+        };
+        if self.start_offset != Some(0.0) {
+            p.push(format!("start {}", where_(self.start_offset)));
+        }
+        if self.goal_offset != Some(0.0) {
+            p.push(format!("goal {}", where_(self.goal_offset)));
+        }
+        if !self.geodesic.is_finite() {
+            p.push("goal unreachable from the start".into());
+        }
+        (!p.is_empty()).then(|| format!("episode {:?}: {}", self.episode_id, p.join(", ")))
+    }
+}
+
+/// The reachability of every episode whose start or goal is off the navmesh or whose goal is
+/// unreachable, in dataset order.
+pub fn unreachable_episodes(
+    episodes: &[Episode],
+    worlds: &BTreeMap<String, Arc<World>>,
+) -> Vec<Reachability> {
+    episodes
+        .par_iter()
+        .filter_map(|e| {
+            let r = Reachability::of(worlds.get(&e.scene_id)?, e);
+            r.problem().is_some().then_some(r)
+        })
+        .collect()
+}
+
+/// How far a prediction entry may sit from where it must be (the start, or the previous entry
+/// for a STOP) before it is refused: a tenth of a forward step.
+pub const PREDICTION_TOLERANCE: f32 = 0.025;
+
+/// Checks a trajectory the way VLN-CE writes one: the first entry is the state at reset (the
+/// episode's start), and STOP does not move (its entry repeats the previous position).
+pub fn check_trajectory(episode: &Episode, steps: &[PredictionStep]) -> Result<(), String> {
+    let id = &episode.episode_id;
+    let first = steps.first().ok_or_else(|| {
+        format!("episode {id:?}: empty trajectory (the first entry is the start state)")
+    })?;
+    let off = first.position.distance(episode.start_position);
+    if off > PREDICTION_TOLERANCE {
+        return Err(format!(
+            "episode {id:?}: the first entry {:?} is {off:.3} m from the episode's start {:?}              (it must be the state at reset)",
+            first.position.to_array(),
+            episode.start_position.to_array()
+        ));
+    }
+    for (i, w) in steps.windows(2).enumerate() {
+        let moved = w[1].position.distance(w[0].position);
+        if w[1].stop && moved > PREDICTION_TOLERANCE {
+            return Err(format!(
+                "episode {id:?}, step {}: a STOP entry {moved:.3} m from the previous position                  (VLN-CE's STOP does not move)",
+                i + 1
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// The expert's trajectories on every episode, as predictions.
@@ -128,13 +271,9 @@ pub fn expert_predictions(
         .par_iter()
         .map(|e| {
             let world = &worlds[&e.scene_id];
-            let t = rollout(
-                &world.paths,
-                e.start_pose(),
-                e.goals[0].position,
-                motion,
-                expert,
-            );
+            // An episode without goals stands still: the expert has nowhere to go.
+            let goal = first_goal(e).unwrap_or(e.start_position);
+            let t = rollout(&world.paths, e.start_pose(), goal, motion, expert);
             let mut steps = vec![PredictionStep {
                 position: t.poses[0].position,
                 heading: t.poses[0].yaw,
@@ -157,6 +296,19 @@ mod tests {
     use super::*;
     use crate::datagen::{DatasetConfig, SplitSpec, generate, split_files};
 
+    fn ev_full_success(
+        ds: &EpisodeDataset,
+        gt: &BTreeMap<String, GtEpisode>,
+        preds: &BTreeMap<String, Vec<PredictionStep>>,
+        path: &Path,
+        worlds: &BTreeMap<String, Arc<World>>,
+    ) -> f64 {
+        evaluate(ds, gt, preds, path, worlds, MetricsConfig::default(), None)
+            .unwrap()
+            .summary
+            .success
+    }
+
     #[test]
     fn expert_scores_near_perfect_and_bad_predictions_are_named() {
         let dir = tempfile::tempdir().unwrap();
@@ -176,7 +328,16 @@ mod tests {
         let worlds = load_worlds(&ds.episodes, &SceneSource::default(), &cfg.navmesh).unwrap();
         let preds = expert_predictions(&ds, &worlds, &cfg.motion, &cfg.expert);
         let path = dir.path().join("preds.json");
-        let ev = evaluate(&ds, &gt, &preds, &path, &worlds, MetricsConfig::default()).unwrap();
+        let ev = evaluate(
+            &ds,
+            &gt,
+            &preds,
+            &path,
+            &worlds,
+            MetricsConfig::default(),
+            None,
+        )
+        .unwrap();
         assert!(
             ev.summary.success >= 0.99 && ev.summary.spl >= 0.95,
             "{:?}",
@@ -200,14 +361,94 @@ mod tests {
             ];
             let _ = id;
         }
-        let ev = evaluate(&ds, &gt, &lazy, &path, &worlds, MetricsConfig::default()).unwrap();
+        let ev = evaluate(
+            &ds,
+            &gt,
+            &lazy,
+            &path,
+            &worlds,
+            MetricsConfig::default(),
+            None,
+        )
+        .unwrap();
         assert_eq!(ev.summary.success, 0.0);
+        // A STOP that moves, or a first entry away from the start, is refused by name.
+        let e0 = &ds.episodes[0];
+        let mut moved = preds.clone();
+        let steps = moved.get_mut(&e0.episode_id).unwrap();
+        let n = steps.len();
+        steps[n - 1].position += glam::Vec3::new(1.0, 0.0, 0.0);
+        let e = evaluate(
+            &ds,
+            &gt,
+            &moved,
+            &path,
+            &worlds,
+            MetricsConfig::default(),
+            None,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains(&format!("{:?}", e0.episode_id)) && e.contains("STOP"),
+            "{e}"
+        );
+        let mut teleport = preds.clone();
+        teleport.get_mut(&e0.episode_id).unwrap()[0].position = e0.goals[0].position;
+        let e = evaluate(
+            &ds,
+            &gt,
+            &teleport,
+            &path,
+            &worlds,
+            MetricsConfig::default(),
+            None,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("first entry"), "{e}");
+        // Without ground truth the expert stands in when asked to, and is required otherwise.
+        let none = BTreeMap::new();
+        let e = evaluate(
+            &ds,
+            &none,
+            &preds,
+            &path,
+            &worlds,
+            MetricsConfig::default(),
+            None,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("no ground truth"), "{e}");
+        let fb = evaluate(
+            &ds,
+            &none,
+            &preds,
+            &path,
+            &worlds,
+            MetricsConfig::default(),
+            Some((&cfg.motion, &cfg.expert)),
+        )
+        .unwrap();
+        assert_eq!(
+            fb.summary.success,
+            ev_full_success(&ds, &gt, &preds, &path, &worlds)
+        );
         let mut missing = preds.clone();
         let gone = missing.keys().next().unwrap().clone();
         missing.remove(&gone);
-        let e = evaluate(&ds, &gt, &missing, &path, &worlds, MetricsConfig::default())
-            .unwrap_err()
-            .to_string();
+        let e = evaluate(
+            &ds,
+            &gt,
+            &missing,
+            &path,
+            &worlds,
+            MetricsConfig::default(),
+            None,
+        )
+        .unwrap_err()
+        .to_string();
         assert!(
             e.contains(&format!("{gone:?}")) && e.contains("preds.json"),
             "{e}"

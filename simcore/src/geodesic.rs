@@ -152,6 +152,9 @@ pub struct ShortestPath {
 /// Geodesic queries over a navmesh with a cache of per-goal distance fields.
 pub struct PathFinder {
     nav: NavMesh,
+    /// Per cell, bit `k` set when corner `k` of [`CORNERS`] is a reflex corner of the navigable
+    /// area (where taut paths turn).
+    reflex: Vec<u8>,
     cache: Mutex<FieldCache>,
 }
 
@@ -181,8 +184,16 @@ impl PathFinder {
             hits: 0,
             misses: 0,
         };
+        let reflex = (0..nav.num_cells() as u32)
+            .map(|t| {
+                (0..4).fold(0u8, |bits, k| {
+                    bits | (u8::from(reflex_into(&nav, t, k).is_some()) << k)
+                })
+            })
+            .collect();
         Self {
             nav,
+            reflex,
             cache: Mutex::new(cache),
         }
     }
@@ -275,16 +286,37 @@ impl PathFinder {
             chain.push((s, nav.cell_center(s)));
         }
         chain.push((field.goal_cell, field.goal));
-        let points = string_pull(nav, &chain);
+        let mut corners = string_pull(nav, &chain);
+        if corners.len() > 2 {
+            let turns = self.reflex_along(&chain);
+            tighten(nav, &mut corners, &turns);
+        }
+        let points: Vec<Vec3> = corners.into_iter().map(|c| c.p).collect();
         let length = points.windows(2).map(|w| w[0].distance(w[1])).sum();
         Some(ShortestPath { points, length })
     }
 }
 
+/// A corner of a path: where it lies on the cell chain, its cell and point; for a reflex
+/// corner of the navigable area, also the diagonal `(x, z)` pointing into the missing cell.
+#[derive(Clone, Copy, Debug)]
+struct Corner {
+    at: usize,
+    cell: u32,
+    p: Vec3,
+    into: (f32, f32),
+}
+
 /// Greedy funnel-free string pulling: from each corner, skip ahead along the chain while the
 /// straight segment stays on the navmesh; the last visible point becomes the next corner.
-fn string_pull(nav: &NavMesh, chain: &[(u32, Vec3)]) -> Vec<Vec3> {
-    let mut out = vec![chain[0].1];
+fn string_pull(nav: &NavMesh, chain: &[(u32, Vec3)]) -> Vec<Corner> {
+    let corner = |at: usize| Corner {
+        at,
+        cell: chain[at].0,
+        p: chain[at].1,
+        into: (0.0, 0.0),
+    };
+    let mut out = vec![corner(0)];
     let mut anchor = 0;
     let mut i = 1;
     while i + 1 < chain.len() {
@@ -293,16 +325,175 @@ fn string_pull(nav: &NavMesh, chain: &[(u32, Vec3)]) -> Vec<Vec3> {
         if nav.walk_line(cell, p, q) == Some(target_cell) {
             i += 1;
         } else {
-            out.push(chain[i].1);
+            out.push(corner(i));
             anchor = i;
             i += 1;
         }
     }
-    let last = chain[chain.len() - 1].1;
-    if out.last() != Some(&last) || out.len() == 1 {
-        out.push(last);
+    let last = chain.len() - 1;
+    if out.last().map(|c| c.p) != Some(chain[last].1) || out.len() == 1 {
+        out.push(corner(last));
     }
     out
+}
+
+/// A cell's corners as (x sign, z sign, x direction, z direction), directions indexing `DIRS`.
+const CORNERS: [(f32, f32, usize, usize); 4] = [
+    (1.0, 1.0, 0, 2),
+    (-1.0, 1.0, 4, 2),
+    (-1.0, -1.0, 4, 6),
+    (1.0, -1.0, 0, 6),
+];
+
+/// How far inside its cell a tightened corner stays (in cells): the navmesh's own line of
+/// sight then decides, with no segment ending exactly on a cell boundary.
+const CORNER_INSET: f32 = 0.01;
+
+/// Passes of [`tighten`] at most; a path settles in two or three.
+const TIGHTEN_PASSES: usize = 6;
+
+/// Two reflex corners replace one path corner only when this close (in cells): the two ends
+/// of an eroded (chamfered) obstacle corner.
+const PAIR_SPAN: f32 = 4.0;
+
+/// Whether corner `k` of cell `t` is a reflex corner of the navigable area: exactly one of the
+/// three other cells round it is missing (or not linked). Its diagonal into that cell if so.
+fn reflex_into(nav: &NavMesh, t: u32, k: usize) -> Option<(f32, f32)> {
+    let (sx, sz, dx, dz) = CORNERS[k];
+    let (x, z) = (nav.neighbor(t, dx), nav.neighbor(t, dz));
+    let diagonal =
+        (x != NONE && nav.neighbor(x, dz) != NONE) || (z != NONE && nav.neighbor(z, dx) != NONE);
+    match (x == NONE, z == NONE, !diagonal) {
+        (true, false, false) => Some((sx, -sz)),
+        (false, true, false) => Some((-sx, sz)),
+        (false, false, true) => Some((sx, sz)),
+        _ => None,
+    }
+}
+
+/// Whether a path `a → v → b` turns round the missing cell at reflex corner `v` (inside the
+/// angle it makes): only such turns are ever taut.
+fn wraps(a: Vec3, v: &Corner, b: Vec3) -> bool {
+    let cross = |u: (f32, f32), w: (f32, f32)| u.0 * w.1 - u.1 * w.0;
+    let (va, vb) = ((a.x - v.p.x, a.z - v.p.z), (b.x - v.p.x, b.z - v.p.z));
+    let turn = cross(va, vb);
+    turn != 0.0
+        && cross(va, v.into).signum() == turn.signum()
+        && cross(v.into, vb).signum() == turn.signum()
+}
+
+impl PathFinder {
+    /// The reflex corners of the chain's cells and their neighbours, as candidate turning
+    /// points `(chain index, cell, point)` in chain order, each once.
+    fn reflex_along(&self, chain: &[(u32, Vec3)]) -> Vec<Corner> {
+        let nav = &self.nav;
+        let h = (0.5 - CORNER_INSET) * nav.settings().cell_size;
+        // (cell, corner, chain index), first sighting kept.
+        let mut found: Vec<(u32, usize, usize)> = Vec::new();
+        for (at, &(s, _)) in chain.iter().enumerate() {
+            for t in std::iter::once(s).chain((0..8).map(|d| nav.neighbor(s, d))) {
+                if t == NONE {
+                    continue;
+                }
+                let bits = self.reflex[t as usize];
+                for k in (0..4).filter(|k| bits & (1 << k) != 0) {
+                    found.push((t, k, at));
+                }
+            }
+        }
+        found.sort_unstable();
+        found.dedup_by_key(|f| (f.0, f.1));
+        found.sort_unstable_by_key(|f| (f.2, f.0, f.1));
+        found
+            .into_iter()
+            .map(|(t, k, at)| {
+                let (sx, sz, _, _) = CORNERS[k];
+                let c = nav.cell_center(t);
+                Corner {
+                    at,
+                    cell: t,
+                    p: Vec3::new(c.x + sx * h, c.y, c.z + sz * h),
+                    into: reflex_into(nav, t, k).expect("flagged reflex"),
+                }
+            })
+            .collect()
+    }
+}
+
+/// The second taut pass. String pulling turns at cell centres, half a cell inside the corners
+/// of the navigable area that the path really wraps, and sometimes at a chain cell well past
+/// the corner that blocks; that made paths 0.56% long on average on our apartments, 2.2% at the
+/// 99th percentile (BENCHMARKS.md, "Geodesic fidelity"). Here each interior corner is replaced
+/// by the shortest visible one or two of the reflex corners `turns` found along the chain
+/// between its neighbours, and corners whose neighbours see each other are dropped, until
+/// nothing changes. Start and goal stay, and every segment still passes `walk_line`, so the
+/// path stays on the navmesh and its length an upper bound.
+fn tighten(nav: &NavMesh, pts: &mut Vec<Corner>, turns: &[Corner]) {
+    let span = PAIR_SPAN * nav.settings().cell_size;
+    let sees = |a: &Corner, b: &Corner| nav.walk_line(a.cell, a.p, b.p) == Some(b.cell);
+    // Candidate replacements: cost, then one or two corners.
+    let mut cands: Vec<(f32, Corner, Option<Corner>)> = Vec::new();
+    // Corners to (re)consider: all at first, then those next to a change. Visiting them in
+    // passes keeps the result independent of how a change ripples.
+    let mut dirty = vec![true; pts.len()];
+    for _ in 0..TIGHTEN_PASSES {
+        if !dirty.contains(&true) {
+            break;
+        }
+        let mut i = 1;
+        while i + 1 < pts.len() {
+            if !dirty[i] {
+                i += 1;
+                continue;
+            }
+            dirty[i] = false;
+            let (a, b) = (pts[i - 1], pts[i + 1]);
+            if sees(&a, &b) {
+                pts.remove(i);
+                dirty.remove(i);
+                dirty[i - 1] = true;
+                dirty[i] = true;
+                continue;
+            }
+            let current = a.p.distance(pts[i].p) + pts[i].p.distance(b.p);
+            let lo = turns.partition_point(|t| t.at < a.at);
+            let hi = turns.partition_point(|t| t.at <= b.at);
+            let near = &turns[lo..hi];
+            cands.clear();
+            for (j, q) in near.iter().enumerate() {
+                let to_q = a.p.distance(q.p);
+                let cost = to_q + q.p.distance(b.p);
+                if cost < current - 1e-6 && wraps(a.p, q, b.p) {
+                    cands.push((cost, *q, None));
+                }
+                for r in &near[j + 1..] {
+                    let qr = q.p.distance(r.p);
+                    if qr > span {
+                        continue;
+                    }
+                    let cost = to_q + qr + r.p.distance(b.p);
+                    if cost < current - 1e-6 && wraps(a.p, q, r.p) && wraps(q.p, r, b.p) {
+                        cands.push((cost, *q, Some(*r)));
+                    }
+                }
+            }
+            cands.sort_by(|x, y| x.0.total_cmp(&y.0));
+            let found = cands.iter().find(|(_, q, r)| match r {
+                None => sees(&a, q) && sees(q, &b),
+                Some(r) => sees(q, r) && sees(&a, q) && sees(r, &b),
+            });
+            if let Some(&(_, q, r)) = found {
+                pts[i] = q;
+                dirty[i - 1] = true;
+                dirty[i + 1] = true;
+                if let Some(r) = r {
+                    pts.insert(i + 1, r);
+                    dirty.insert(i + 1, true);
+                }
+            }
+            i += 1;
+        }
+    }
 }
 
 /// The column offset of a knight move (tests check the decomposition covers all eight).

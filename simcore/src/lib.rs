@@ -7,6 +7,7 @@
 //! simcore knows nothing of shared memory, the actor or the learner. Its command line (`simcore
 //! gen-scenes`, `render`, ..., `bench`) is the `simcore-cli` package.
 
+pub mod benchmark;
 pub mod cache;
 pub mod catalog;
 pub mod datagen;
@@ -16,7 +17,9 @@ pub mod error;
 pub mod evaluate;
 pub mod expert;
 pub mod fixtures;
+pub mod frame;
 pub mod geodesic;
+pub mod geodesic_exact;
 pub mod instruction;
 pub mod metrics;
 pub mod motion;
@@ -35,5 +38,5 @@ pub mod world;
 pub use error::{Error, Result};
 pub use pose::Pose;
 pub use scene::{Material, Mesh, Object, Room, Scene, Segment, SegmentLabel, Texture};
-pub use scene_io::{load_scene, save_scene};
+pub use scene_io::{load_scene, load_scene_in_frame, save_scene};
 pub use world::World;

@@ -10,6 +10,24 @@
 //!
 //! Like Recast, we trust triangle winding for "upward facing" and rely on closed geometry:
 //! a box without a top face is hollow to this code.
+//!
+//! **Floors.** A real mesh has walkable surfaces no agent should start on: the top of a closed
+//! ceiling (modelled rooms and some scans are closed boxes, so the roof is walkable and often
+//! the largest island), furniture tops, shelves. Islands (connected components) are therefore
+//! classified, and random points, episode sampling and top-down maps use the floors only:
+//! 1. an island is a floor candidate when its radius (largest horizontal distance of a cell
+//!    from the island's centroid) is at least [`ISLAND_RADIUS_LIMIT`] = 1.5 m — habitat-lab's
+//!    limit for episode starts (`island_radius`), which drops furniture tops and ledges;
+//! 2. an island is *covered* when at least half its cells have solid geometry somewhere above
+//!    them. If any candidate is covered the mesh is closed, and only covered candidates are
+//!    floors (roofs and ceiling tops have nothing above); on an open mesh (no ceilings) every
+//!    candidate is a floor;
+//! 3. if no island passes 1, the largest island is the only floor.
+//!
+//! [`NavMesh::main_island`] is the largest floor (where episodes are sampled: start and goal
+//! must be connected); [`NavMesh::floor_islands`] lists them all (multi-storey maps).
+//! Measured on the closed and open fixtures in `navmesh/tests`; an outdoor patio that is its
+//! own island in a closed scan is, by rule 2, not a floor.
 
 use glam::{IVec2, Vec2, Vec3};
 use rand::Rng;
@@ -84,6 +102,24 @@ impl NavMeshSettings {
 /// No neighbour in that direction.
 pub const NONE: u32 = u32::MAX;
 
+/// Smallest island radius that counts as a floor (habitat-lab's `ISLAND_RADIUS_LIMIT`, m).
+pub const ISLAND_RADIUS_LIMIT: f32 = 1.5;
+
+/// What is known of one island (connected component of cells).
+#[derive(Clone, Debug, PartialEq)]
+pub struct IslandInfo {
+    /// Number of cells.
+    pub cells: u32,
+    /// Largest horizontal distance of a cell centre from the island's centroid (m).
+    pub radius: f32,
+    /// Share of its cells with solid geometry above them.
+    pub covered: f32,
+    /// Mean surface height (m).
+    pub mean_y: f32,
+    /// Whether it is a floor by the rules in the module docs.
+    pub floor: bool,
+}
+
 /// Column offsets of the 8 neighbour directions, counter-clockwise from +X: E, NE, N, NW, W, SW,
 /// S, SE (with "north" = +Z). Even directions are axis-aligned, odd ones diagonal.
 pub const DIRS: [IVec2; 8] = [
@@ -117,9 +153,13 @@ pub struct NavMesh {
     span_y: Vec<f32>,
     span_col: Vec<u32>,
     links: Vec<[u32; 8]>,
+    /// Whether solid geometry lies above each cell (for the floor rule).
+    covered: Vec<bool>,
     island: Vec<u32>,
     island_size: Vec<u32>,
     largest_island: u32,
+    islands: Vec<IslandInfo>,
+    main_island: u32,
 }
 
 impl NavMesh {
@@ -168,6 +208,7 @@ impl NavMesh {
         let mut col_start = Vec::with_capacity(columns.len() + 1);
         let mut span_y = Vec::new();
         let mut span_col = Vec::new();
+        let mut covered = Vec::new();
         for (c, spans) in columns.iter().enumerate() {
             col_start.push(span_y.len() as u32);
             for (i, s) in spans.iter().enumerate() {
@@ -175,6 +216,7 @@ impl NavMesh {
                 if s.walkable && ceiling - s.top >= settings.agent_height {
                     span_y.push(s.top);
                     span_col.push(c as u32);
+                    covered.push(ceiling.is_finite());
                 }
             }
         }
@@ -188,9 +230,12 @@ impl NavMesh {
             span_y,
             span_col,
             links: Vec::new(),
+            covered,
             island: Vec::new(),
             island_size: Vec::new(),
             largest_island: 0,
+            islands: Vec::new(),
+            main_island: 0,
         };
         nav.link();
         nav
@@ -280,13 +325,14 @@ impl NavMesh {
             .map(|&d| d >= self.settings.agent_radius - 1e-4)
             .collect();
         let mut col_start = Vec::with_capacity(self.col_start.len());
-        let (mut span_y, mut span_col) = (Vec::new(), Vec::new());
+        let (mut span_y, mut span_col, mut covered) = (Vec::new(), Vec::new(), Vec::new());
         for c in 0..self.col_start.len() - 1 {
             col_start.push(span_y.len() as u32);
             for s in self.col_start[c]..self.col_start[c + 1] {
                 if keep[s as usize] {
                     span_y.push(self.span_y[s as usize]);
                     span_col.push(c as u32);
+                    covered.push(self.covered[s as usize]);
                 }
             }
         }
@@ -294,6 +340,7 @@ impl NavMesh {
         self.col_start = col_start;
         self.span_y = span_y;
         self.span_col = span_col;
+        self.covered = covered;
         self.link();
     }
 
@@ -329,6 +376,59 @@ impl NavMesh {
             .map_or(0, |(i, _)| i as u32);
         self.island = island;
         self.island_size = sizes;
+        self.classify_islands();
+    }
+
+    /// Island radius, coverage and height, then the floor rule of the module docs.
+    fn classify_islands(&mut self) {
+        let k = self.island_size.len();
+        let mut sum = vec![(0.0f64, 0.0f64, 0.0f64, 0u32); k];
+        for s in 0..self.span_y.len() as u32 {
+            let c = self.cell_center(s);
+            let e = &mut sum[self.island[s as usize] as usize];
+            e.0 += c.x as f64;
+            e.1 += c.z as f64;
+            e.2 += c.y as f64;
+            e.3 += self.covered[s as usize] as u32;
+        }
+        let mut radius = vec![0.0f32; k];
+        for s in 0..self.span_y.len() as u32 {
+            let i = self.island[s as usize] as usize;
+            let n = self.island_size[i] as f64;
+            let c = self.cell_center(s);
+            let d = glam::Vec2::new(c.x - (sum[i].0 / n) as f32, c.z - (sum[i].1 / n) as f32);
+            radius[i] = radius[i].max(d.length());
+        }
+        let mut islands: Vec<IslandInfo> = (0..k)
+            .map(|i| {
+                let n = self.island_size[i];
+                IslandInfo {
+                    cells: n,
+                    radius: radius[i],
+                    covered: sum[i].3 as f32 / n as f32,
+                    mean_y: (sum[i].2 / n as f64) as f32,
+                    floor: false,
+                }
+            })
+            .collect();
+        let candidate = |i: &IslandInfo| i.radius >= ISLAND_RADIUS_LIMIT;
+        let closed = islands.iter().any(|i| candidate(i) && i.covered >= 0.5);
+        for i in &mut islands {
+            i.floor = candidate(i) && (!closed || i.covered >= 0.5);
+        }
+        if !islands.iter().any(|i| i.floor)
+            && let Some(i) = islands.get_mut(self.largest_island as usize)
+        {
+            i.floor = true;
+        }
+        // The largest floor; ties to the lowest id.
+        self.main_island = islands
+            .iter()
+            .enumerate()
+            .filter(|(_, i)| i.floor)
+            .max_by(|a, b| a.1.cells.cmp(&b.1.cells).then(b.0.cmp(&a.0)))
+            .map_or(0, |(i, _)| i as u32);
+        self.islands = islands;
     }
 
     /// The settings it was built with.
@@ -421,9 +521,67 @@ impl NavMesh {
         self.island[s as usize]
     }
 
-    /// The largest connected component (where episodes are sampled).
+    /// The largest connected component, floor or not.
     pub fn largest_island(&self) -> u32 {
         self.largest_island
+    }
+
+    /// The largest floor island (module docs): where random points and episodes are drawn.
+    pub fn main_island(&self) -> u32 {
+        self.main_island
+    }
+
+    /// Every island's radius, coverage, height and floor verdict, by island id.
+    pub fn islands(&self) -> &[IslandInfo] {
+        &self.islands
+    }
+
+    /// The ids of the floor islands, largest first.
+    pub fn floor_islands(&self) -> Vec<u32> {
+        let mut f: Vec<u32> = (0..self.islands.len() as u32)
+            .filter(|&i| self.islands[i as usize].floor)
+            .collect();
+        f.sort_by(|a, b| {
+            let (x, y) = (&self.islands[*a as usize], &self.islands[*b as usize]);
+            y.cells.cmp(&x.cells).then(a.cmp(b))
+        });
+        f
+    }
+
+    /// The storeys: heights where floor cells concentrate (10 cm bins holding at least a tenth
+    /// of the fullest bin's cells, merged when less than the agent height apart, each merged
+    /// group at its fullest bin), lowest first. One entry for a single-storey scene.
+    pub fn floor_levels(&self) -> Vec<f32> {
+        let mut bins: std::collections::BTreeMap<i32, u32> = Default::default();
+        for s in 0..self.span_y.len() as u32 {
+            if self.on_floor(s) {
+                *bins
+                    .entry((self.span_y[s as usize] / 0.1).floor() as i32)
+                    .or_default() += 1;
+            }
+        }
+        let max = bins.values().copied().max().unwrap_or(0);
+        let mut levels: Vec<(f32, u32)> = Vec::new();
+        for (&b, &n) in &bins {
+            if n * 10 < max {
+                continue;
+            }
+            let y = (b as f32 + 0.5) * 0.1;
+            match levels.last_mut() {
+                Some(last) if y - last.0 < self.settings.agent_height => {
+                    if n > last.1 {
+                        *last = (y, n);
+                    }
+                }
+                _ => levels.push((y, n)),
+            }
+        }
+        levels.into_iter().map(|(y, _)| y).collect()
+    }
+
+    /// Whether cell `s` lies on a floor island.
+    pub fn on_floor(&self, s: u32) -> bool {
+        self.islands[self.island[s as usize] as usize].floor
     }
 
     /// Cell count of island `i`.
@@ -498,9 +656,9 @@ impl NavMesh {
         best.map(|(_, s)| s)
     }
 
-    /// A uniformly random navigable point of the largest island.
+    /// A uniformly random navigable point of the [main island](Self::main_island).
     pub fn random_navigable_point(&self, rng: &mut impl Rng) -> Vec3 {
-        let island = self.largest_island;
+        let island = self.main_island;
         let target = rng.random_range(0..self.island_size[island as usize]);
         let s = (0..self.island.len() as u32)
             .filter(|&s| self.island[s as usize] == island)
@@ -677,7 +835,9 @@ impl NavMesh {
 
     /// Heap bytes held, for the scene cache's budget.
     pub fn byte_size(&self) -> usize {
-        self.col_start.len() * 4 + self.span_y.len() * (4 + 4 + 32 + 4) + self.island_size.len() * 4
+        self.col_start.len() * 4
+            + self.span_y.len() * (4 + 4 + 32 + 4 + 1)
+            + self.island_size.len() * (4 + std::mem::size_of::<IslandInfo>())
     }
 }
 

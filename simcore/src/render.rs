@@ -8,7 +8,8 @@
 //! clipping), where each triangle's ray-hit test and inverse hit distance are affine functions
 //! of the pixel position, and a per-pixel nearest-hit buffer keeps the closest. The shading
 //! pass then evaluates the exact hit (perspective-correct barycentrics) of the winning triangle
-//! on each pixel's ray. The result matches per-pixel ray casting (tested against parry).
+//! on each pixel's ray, which also interpolates vertex colours where the mesh has them. The
+//! result matches per-pixel ray casting (tested against parry).
 //!
 //! A frame is rendered by one thread, so output is bit-for-bit identical for any rayon thread
 //! count; batches of frames are spread over rayon.
@@ -153,6 +154,9 @@ pub struct Renderer {
     tris: Vec<Tri>,
     nodes: Vec<Node>,
     textures: Vec<(u32, u32, Vec<[u8; 3]>)>,
+    /// Linear vertex colours of each render triangle (empty when the mesh has none); kept
+    /// apart from `tris` so that visibility, which never reads them, touches less memory.
+    colors: Vec<[[f32; 3]; 3]>,
     /// Scene triangle index of each render triangle (for tests and picking).
     order: Vec<u32>,
 }
@@ -255,10 +259,18 @@ impl Renderer {
             .iter()
             .map(|t| (t.width, t.height, t.pixels.clone()))
             .collect();
+        let colors = if m.colors.len() == m.positions.len() {
+            idx.iter()
+                .map(|&t| m.triangles[t as usize].map(|v| m.colors[v as usize]))
+                .collect()
+        } else {
+            Vec::new()
+        };
         Self {
             tris,
             nodes,
             textures,
+            colors,
             order: idx,
         }
     }
@@ -268,6 +280,7 @@ impl Renderer {
         self.tris.len() * std::mem::size_of::<Tri>()
             + self.nodes.len() * std::mem::size_of::<Node>()
             + self.order.len() * 4
+            + self.colors.len() * std::mem::size_of::<[[f32; 3]; 3]>()
             + self.textures.iter().map(|t| t.2.len() * 3).sum::<usize>()
     }
 
@@ -365,6 +378,7 @@ impl Renderer {
 
     fn shade(&self, t: &RenderTarget, rgb: &mut [u8], mut depth: Option<&mut [f32]>, w: usize) {
         let lin = srgb_to_linear_table();
+        let colored = !self.colors.is_empty();
         for (i, &id) in t.ids.iter().enumerate() {
             if id == NO_HIT {
                 continue;
@@ -376,7 +390,7 @@ impl Renderer {
                 d[i] = 1.0 / t.inv_depth[i];
             }
             let out = &mut rgb[i * 3..i * 3 + 3];
-            if tri.tex == NO_TEX {
+            if tri.tex == NO_TEX && !colored {
                 out.copy_from_slice(&tri.flat[side]);
                 continue;
             }
@@ -384,6 +398,23 @@ impl Renderer {
             let l = [0, 1, 2].map(|k| s.a[k] * x + s.b[k] * y + s.c[k]);
             let inv = 1.0 / (l[0] + l[1] + l[2]);
             let (b1, b2) = (l[1] * inv, l[2] * inv);
+            let sh = tri.shade[side];
+            // Vertex colours multiply the lit albedo (glTF: factor × texture × COLOR_0). Meshes
+            // without them take the paths below unchanged, so their pixels stay bit-identical.
+            let sh = if colored {
+                let c = &self.colors[s.tri as usize];
+                std::array::from_fn(|k| {
+                    sh[k] * (c[0][k] + b1 * (c[1][k] - c[0][k]) + b2 * (c[2][k] - c[0][k]))
+                })
+            } else {
+                sh
+            };
+            if tri.tex == NO_TEX {
+                for k in 0..3 {
+                    out[k] = encode(sh[k]);
+                }
+                continue;
+            }
             let u = tri.uv[0][0]
                 + b1 * (tri.uv[1][0] - tri.uv[0][0])
                 + b2 * (tri.uv[2][0] - tri.uv[0][0]);
@@ -394,7 +425,6 @@ impl Renderer {
             let tx = ((u * *tw as f32).floor() as i32).rem_euclid(*tw as i32) as usize;
             let ty = ((v * *th as f32).floor() as i32).rem_euclid(*th as i32) as usize;
             let texel = px[ty * *tw as usize + tx];
-            let sh = tri.shade[side];
             for k in 0..3 {
                 out[k] = encode(lin[texel[k] as usize] * sh[k]);
             }
@@ -686,6 +716,76 @@ mod tests {
         let d = f.depth.unwrap()[16 * 33 + 16];
         assert!((d - 1.95).abs() < 1e-3, "{d}");
         assert!(f.rgb.iter().any(|&c| c > 0), "image is not black");
+    }
+
+    /// Views of the two-room fixture that see floors, walls, the box and the ceiling.
+    fn views() -> Vec<Pose> {
+        [
+            (1.0, 2.0, -1.57),
+            (2.0, 3.0, 0.4),
+            (6.0, 3.0, 2.5),
+            (3.5, 0.5, -2.0),
+        ]
+        .iter()
+        .map(|&(x, z, yaw)| Pose::new(Vec3::new(x, 0.0, z), yaw))
+        .collect()
+    }
+
+    #[test]
+    fn white_vertex_colours_render_bit_identically() {
+        let plain = two_rooms();
+        let mut white = plain.clone();
+        white.mesh.colors = vec![[1.0; 3]; white.mesh.positions.len()];
+        let cam = CameraConfig {
+            depth: true,
+            ..Default::default()
+        };
+        let (a, b) = (Renderer::new(&plain), Renderer::new(&white));
+        for p in views() {
+            assert_eq!(a.render(&p, &cam), b.render(&p, &cam), "{p:?}");
+        }
+    }
+
+    #[test]
+    fn vertex_colours_tint_what_they_colour() {
+        let mut s = two_rooms();
+        // Red floor vertices (the floors' y is 0), white elsewhere.
+        s.mesh.colors = s
+            .mesh
+            .positions
+            .iter()
+            .map(|p| {
+                if p.y == 0.0 {
+                    [1.0, 0.0, 0.0]
+                } else {
+                    [1.0; 3]
+                }
+            })
+            .collect();
+        let cam = CameraConfig::default();
+        let r = Renderer::new(&s);
+        let plain = Renderer::new(&two_rooms());
+        let pose = Pose::new(Vec3::new(1.0, 0.0, 2.0), -1.57);
+        let (f, g) = (r.render(&pose, &cam), plain.render(&pose, &cam));
+        let ids = r.triangle_ids(&pose, &cam);
+        let mut floor_pixels = 0;
+        for (i, &t) in ids.iter().enumerate() {
+            let (px, qx) = (&f.rgb[i * 3..i * 3 + 3], &g.rgb[i * 3..i * 3 + 3]);
+            if t == NO_HIT {
+                continue;
+            }
+            let [a, b, c] = s.mesh.triangles[t as usize].map(|v| s.mesh.positions[v as usize].y);
+            if a == 0.0 && b == 0.0 && c == 0.0 {
+                floor_pixels += 1;
+                assert!(
+                    px[0] > 0 && px[1] == 0 && px[2] == 0,
+                    "floor pixel {i}: {px:?}"
+                );
+            } else if a > 0.0 && b > 0.0 && c > 0.0 {
+                assert_eq!(px, qx, "pixel {i} away from the floor");
+            }
+        }
+        assert!(floor_pixels > 100, "{floor_pixels} floor pixels");
     }
 
     #[test]

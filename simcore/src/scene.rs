@@ -44,7 +44,8 @@ pub struct Material {
     pub double_sided: bool,
 }
 
-/// Indexed triangle geometry. All per-vertex arrays have the same length.
+/// Indexed triangle geometry. All per-vertex arrays have the same length (`colors` may also be
+/// empty).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Mesh {
     /// Vertex positions in metres.
@@ -55,11 +56,37 @@ pub struct Mesh {
     pub triangles: Vec<[u32; 3]>,
     /// Material index per triangle, into [`Scene::materials`].
     pub tri_material: Vec<u32>,
+    /// Linear RGB colour per vertex (glTF `COLOR_0`), multiplying the material's colour and
+    /// texture; empty when the mesh has none (scans often carry these instead of textures).
+    pub colors: Vec<[f32; 3]>,
 }
 
 impl Mesh {
     /// Appends a triangle with its own three vertices and returns its index.
     pub fn push_triangle(&mut self, p: [Vec3; 3], uv: [[f32; 2]; 3], material: u32) -> u32 {
+        let base = self.positions.len() as u32;
+        self.positions.extend_from_slice(&p);
+        self.uvs.extend_from_slice(&uv);
+        self.triangles.push([base, base + 1, base + 2]);
+        self.tri_material.push(material);
+        if !self.colors.is_empty() {
+            // White leaves the material's colour as it is.
+            self.colors.extend_from_slice(&[[1.0; 3]; 3]);
+        }
+        (self.triangles.len() - 1) as u32
+    }
+
+    /// Appends a triangle with its own three vertices and their colours; a mesh without
+    /// colours so far gets white ones for its earlier vertices. Returns the triangle's index.
+    pub fn push_colored_triangle(
+        &mut self,
+        p: [Vec3; 3],
+        uv: [[f32; 2]; 3],
+        colors: [[f32; 3]; 3],
+        material: u32,
+    ) -> u32 {
+        self.colors.resize(self.positions.len(), [1.0; 3]);
+        self.colors.extend_from_slice(&colors);
         let base = self.positions.len() as u32;
         self.positions.extend_from_slice(&p);
         self.uvs.extend_from_slice(&uv);
@@ -226,6 +253,13 @@ impl Scene {
                 m.positions.len()
             ));
         }
+        if !m.colors.is_empty() && m.colors.len() != m.positions.len() {
+            problems.push(format!(
+                "{} vertex colours for {} vertices",
+                m.colors.len(),
+                m.positions.len()
+            ));
+        }
         if m.tri_material.len() != m.triangles.len() {
             problems.push(format!(
                 "{} triangle materials for {} triangles",
@@ -303,6 +337,7 @@ impl Scene {
         let m = &self.mesh;
         m.positions.len() * 12
             + m.uvs.len() * 8
+            + m.colors.len() * 12
             + m.triangles.len() * 16
             + self
                 .textures
@@ -356,5 +391,31 @@ mod tests {
         };
         let problems = s.validate().unwrap_err();
         assert_eq!(problems.len(), 2, "{problems:?}");
+    }
+
+    #[test]
+    fn vertex_colours_stay_one_per_vertex() {
+        let mut mesh = Mesh::default();
+        mesh.push_triangle([Vec3::ZERO, Vec3::X, Vec3::Z], [[0.0; 2]; 3], 0);
+        assert!(mesh.colors.is_empty());
+        let red = [[1.0, 0.0, 0.0]; 3];
+        mesh.push_colored_triangle([Vec3::ZERO, Vec3::X, Vec3::Y], [[0.0; 2]; 3], red, 0);
+        mesh.push_triangle([Vec3::ZERO, Vec3::Y, Vec3::Z], [[0.0; 2]; 3], 0);
+        assert_eq!(mesh.colors.len(), mesh.positions.len());
+        assert_eq!(mesh.colors[..3], [[1.0; 3]; 3]);
+        assert_eq!(mesh.colors[3..6], red);
+        assert_eq!(mesh.colors[6..], [[1.0; 3]; 3]);
+        let mut s = Scene {
+            id: "coloured".into(),
+            mesh,
+            materials: vec![crate::scene_io::default_material()],
+            textures: vec![],
+            segments: vec![],
+            rooms: vec![],
+            objects: vec![],
+        };
+        s.validate().unwrap();
+        s.mesh.colors.pop();
+        assert_eq!(s.validate().unwrap_err().len(), 1);
     }
 }

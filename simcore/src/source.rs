@@ -2,6 +2,10 @@
 //! (`procgen/<split>/<index>`, generated on demand from its seed) or a mesh file (`.glb`,
 //! `.gltf`, `.obj`) resolved against a scenes directory like VLN-CE's `SCENES_DIR`.
 //!
+//! Mesh files are brought into habitat's Y-up frame on load (`frame.rs`: the up axis per file,
+//! by [`SceneSource::up_axis`]), so everything built from a scene lives in the frame of the
+//! episode files.
+//!
 //! [`SceneSource::world`] is the one recipe "scene id → [`World`]" (load, then build the navmesh
 //! and renderer); [`SceneSource::loader`] wraps it for the scene cache.
 
@@ -10,10 +14,11 @@ use std::sync::Arc;
 
 use crate::cache::Loader;
 use crate::error::{Error, Result};
+use crate::frame::UpAxisChoice;
 use crate::navmesh::NavMeshSettings;
 use crate::procgen::{ProcgenConfig, Split, generate_split_scene};
 use crate::scene::Scene;
-use crate::scene_io::load_scene;
+use crate::scene_io::load_scene_in_frame;
 use crate::world::World;
 
 /// How to turn scene ids into scenes.
@@ -23,19 +28,28 @@ pub struct SceneSource {
     pub scenes_dir: Option<PathBuf>,
     /// Generator settings for `procgen/...` ids.
     pub procgen: ProcgenConfig,
+    /// How each mesh file's up axis is chosen (default: per file, `frame.rs`).
+    pub up_axis: UpAxisChoice,
 }
 
 impl SceneSource {
+    /// The file a (non-procedural) scene id names.
+    pub fn resolve(&self, id: &str) -> PathBuf {
+        match &self.scenes_dir {
+            Some(dir) => crate::dataset::resolve_scene_path(dir, id),
+            None => PathBuf::from(id),
+        }
+    }
+
     /// Loads the scene `id`.
     pub fn load(&self, id: &str) -> Result<Scene> {
         if let Some((split, index)) = parse_procgen_id(id)? {
             return Ok(generate_split_scene(split, index, &self.procgen));
         }
-        let path = match &self.scenes_dir {
-            Some(dir) => crate::dataset::resolve_scene_path(dir, id),
-            None => PathBuf::from(id),
-        };
-        load_scene(&path)
+        let path = self.resolve(id);
+        let (scene, decision) = load_scene_in_frame(&path, self.up_axis)?;
+        tracing::debug!(scene = id, up = ?decision.up, rule = %decision.rule, "scene frame");
+        Ok(scene)
     }
 
     /// Loads the scene `id` and builds its [`World`] with `navmesh` settings.

@@ -69,12 +69,28 @@ fn room_tint(room_type: &str) -> [u8; 3] {
     [c(0), c(8), c(16)]
 }
 
-/// Draws the map of `world` at `px_per_m` pixels per metre.
+/// Draws the map of `world` at `px_per_m` pixels per metre: every floor island
+/// (`navmesh.rs`), so roofs and furniture tops do not hide the floors under them.
 pub fn render_topdown(
     world: &World,
     paths: &[MapPath],
     markers: &[MapMarker],
     px_per_m: f32,
+) -> RgbImage {
+    render_topdown_level(world, paths, markers, px_per_m, None)
+}
+
+/// Cells within this height of a level belong to its map (half a storey).
+const LEVEL_BAND: f32 = 1.0;
+
+/// [`render_topdown`] restricted to one storey: floor cells within 1 m of height `level` (see
+/// [`crate::navmesh::NavMesh::floor_levels`]); `None` draws every floor.
+pub fn render_topdown_level(
+    world: &World,
+    paths: &[MapPath],
+    markers: &[MapMarker],
+    px_per_m: f32,
+    level: Option<f32>,
 ) -> RgbImage {
     let (lo, hi) = world.scene.mesh.bounds().unwrap_or((Vec3::ZERO, Vec3::ONE));
     let margin = 0.3;
@@ -82,7 +98,8 @@ pub fn render_topdown(
     let w = (((hi.x - lo.x) + 2.0 * margin) * px_per_m).ceil().max(1.0) as u32;
     let h = (((hi.z - lo.z) + 2.0 * margin) * px_per_m).ceil().max(1.0) as u32;
     let nav = world.navmesh();
-    let main = nav.largest_island();
+    let shown =
+        |s: u32| nav.on_floor(s) && level.is_none_or(|y| (nav.cell_y(s) - y).abs() <= LEVEL_BAND);
     let mut img = RgbImage::from_pixel(w, h, Rgb([48, 48, 52]));
     for v in 0..h {
         for u in 0..w {
@@ -92,7 +109,7 @@ pub fn render_topdown(
                 z0 + (v as f32 + 0.5) / px_per_m,
             );
             let cells = nav.cells_in_column(nav.column_of(p));
-            let on_main = cells.clone().any(|s| nav.island_of(s) == main);
+            let on_main = cells.clone().any(shown);
             let tint = world.scene.room_at(p).map(|r| room_tint(&r.room_type));
             let c = match (on_main, !cells.is_empty(), tint) {
                 (true, _, Some(t)) => t,

@@ -32,7 +32,10 @@ fn an_unannotated_obj_scan_is_navigable() {
     let (a, b) = (Vec3::new(1.0, 0.0, 0.5), Vec3::new(7.0, 0.0, 0.5));
     assert!(world.navmesh().is_navigable(a) && world.navmesh().is_navigable(b));
     let d = world.paths.geodesic_distance(a, b);
-    assert!(d > 6.5 && d < 8.0, "around the wall through the door: {d}");
+    assert!(
+        d > 6.3 && d < 8.0,
+        "around the wall through the door (straight line 6.0): {d}"
+    );
     let mut pose = Pose::new(a, -std::f32::consts::FRAC_PI_2);
     for _ in 0..40 {
         pose = step(

@@ -16,7 +16,6 @@ use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use run_contract::config::{RunConfig, TransportChoice};
 use run_contract::process::{EXIT_BAD_SETUP, EXIT_SCHEMA_MISMATCH, ProcessArgs};
-use simcore::datagen::DatasetConfig;
 
 #[derive(Parser)]
 #[command(
@@ -190,23 +189,73 @@ fn sibling_binaries() -> Result<PathBuf> {
     Ok(bin)
 }
 
-/// The dataset: generated once, then reused while its config is unchanged. Makes the dataset
-/// config's path absolute (every process reads it from the run directory's config).
+/// The dataset, checked before any process starts. A generated one is generated once, then
+/// reused while its config is unchanged; an existing one (R2R-CE / RxR-CE) is opened, its splits
+/// and ground truth listed, and every scene file its episodes name must exist. Makes the
+/// section's paths absolute (every process reads them from the run directory's config).
 fn prepare_dataset(cfg: &mut RunConfig) -> Result<()> {
-    cfg.dataset.config = std::fs::canonicalize(&cfg.dataset.config)
-        .with_context(|| format!("dataset config {}", cfg.dataset.config.display()))?;
-    let dataset = DatasetConfig::load(&cfg.dataset.config)?;
-    let total: u64 = dataset.splits.iter().map(|s| s.scenes as u64).sum();
-    let pb = indicatif::ProgressBar::new(total);
-    pb.set_message("dataset scenes");
-    let report = simcore::datagen::generate(&dataset, false, &|done, _| pb.set_position(done))?;
-    pb.finish_and_clear();
-    let episodes: usize = report.splits.iter().map(|s| s.3).sum();
+    cfg.dataset.canonicalize()?;
+    if let Some(gen_cfg) = cfg.dataset.generator()? {
+        let total: u64 = gen_cfg.splits.iter().map(|s| s.scenes as u64).sum();
+        let pb = indicatif::ProgressBar::new(total);
+        pb.set_message("dataset scenes");
+        let report = simcore::datagen::generate(&gen_cfg, false, &|done, _| pb.set_position(done))?;
+        pb.finish_and_clear();
+        let episodes: usize = report.splits.iter().map(|s| s.3).sum();
+        println!(
+            "dataset {} {} ({episodes} episodes) at {}",
+            gen_cfg.name,
+            if report.cached { "cached" } else { "generated" },
+            gen_cfg.out_dir.display()
+        );
+        return Ok(());
+    }
+    let b = cfg.dataset.open()?;
+    let mut missing = std::collections::BTreeSet::new();
+    let mut lines = Vec::new();
+    for split in b.present_splits() {
+        let data = b.split(split)?;
+        for e in &data.dataset.episodes {
+            if simcore::source::parse_procgen_id(&e.scene_id)?.is_none() {
+                let file = b.scenes.resolve(&e.scene_id);
+                if !file.is_file() {
+                    missing.insert(file);
+                }
+            }
+        }
+        lines.push(format!(
+            "{split} {} episodes{}",
+            data.dataset.episodes.len(),
+            match data.gt_source {
+                simcore::benchmark::GtSource::Dataset => "",
+                simcore::benchmark::GtSource::Expert => " (no gt: simcore's expert stands in)",
+            }
+        ));
+    }
+    if !missing.is_empty() {
+        let list: Vec<String> = missing
+            .iter()
+            .take(5)
+            .map(|p| p.display().to_string())
+            .collect();
+        bail!(
+            "{} scene files the dataset's episodes need are missing (dataset.scenes_dir {}): {}{}",
+            missing.len(),
+            b.scenes
+                .scenes_dir
+                .as_deref()
+                .unwrap_or(Path::new("."))
+                .display(),
+            list.join(", "),
+            if missing.len() > 5 { ", ..." } else { "" }
+        );
+    }
     println!(
-        "dataset {} {} ({episodes} episodes) at {}",
-        dataset.name,
-        if report.cached { "cached" } else { "generated" },
-        dataset.out_dir.display()
+        "dataset {} ({:?}): {}; vocabulary {} words",
+        b.dir.display(),
+        b.layout,
+        lines.join(", "),
+        b.vocab()?.len()
     );
     Ok(())
 }

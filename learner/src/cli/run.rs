@@ -18,7 +18,7 @@ use run_contract::process::{EXIT_BAD_SETUP, ProcessArgs};
 use run_contract::rl::RlSection;
 use run_contract::tasks::TaskRange;
 use shm_schema::{ControlCommand, PolicyKind};
-use simcore::datagen::DatasetConfig;
+use simcore::benchmark::Benchmark;
 
 /// Arguments of `learner run`.
 #[derive(Debug, clap::Args)]
@@ -58,8 +58,14 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
             return Ok(ExitCode::from(EXIT_BAD_SETUP as u8));
         }
     };
-    let dataset = DatasetConfig::load(&cfg.dataset.config)
-        .with_context(|| format!("loading {}", cfg.dataset.config.display()))?;
+    let dataset = cfg.dataset.open().context("opening the dataset")?;
+    // The vocabulary the policy's token ids index, beside the checkpoints (for a dataset
+    // without one, such as RxR-CE, it was built from the train split).
+    write_json(
+        &p.run_dir,
+        "vocab.json",
+        dataset.vocab().context("the dataset's vocabulary")?,
+    )?;
     let interrupted = Arc::new(AtomicBool::new(false));
     {
         let flag = interrupted.clone();
@@ -293,12 +299,8 @@ fn rl_stage(
 /// The run's `[policy]` with the dataset's vocabulary size: what the actors build, so a
 /// checkpoint of another architecture is refused with both shapes named instead of the section
 /// being ignored.
-fn run_policy(cfg: &RunConfig, dataset: &DatasetConfig) -> Result<PolicyConfig> {
-    let (train, _) = simcore::datagen::split_files(&dataset.out_dir, "train");
-    let vocab = simcore::dataset::EpisodeDataset::read(&train)
-        .with_context(|| format!("reading {}", train.display()))?
-        .instruction_vocab
-        .len();
+fn run_policy(cfg: &RunConfig, dataset: &Benchmark) -> Result<PolicyConfig> {
+    let vocab = dataset.vocab().context("the dataset's vocabulary")?.len();
     Ok(cfg.policy_for_vocab(vocab))
 }
 
@@ -357,10 +359,18 @@ fn print_table<'a>(title: &str, rows: impl IntoIterator<Item = (&'a str, &'a Col
         "  {:<10} {:>6} {:>6} {:>6} {:>6} {:>6}",
         "policy", "NE", "OSR", "SR", "SPL", "nDTW"
     );
+    let mut notes = Vec::new();
     for (name, s) in rows {
         println!(
             "  {name:<10} {:>6.2} {:>6.3} {:>6.3} {:>6.3} {:>6.3}",
             s.ne, s.osr, s.sr, s.spl, s.ndtw
         );
+        let note = learner::collect::off_navmesh_note(s);
+        if !note.is_empty() {
+            notes.push(format!("{name}{note}"));
+        }
+    }
+    for n in notes {
+        println!("  ({n})");
     }
 }

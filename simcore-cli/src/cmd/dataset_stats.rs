@@ -3,42 +3,61 @@
 
 use std::collections::BTreeSet;
 use std::fmt::Write;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
-use anyhow::{Context, Result, bail};
-use simcore::datagen::split_files;
-
-use super::read_split;
+use anyhow::{Result, bail};
+use simcore::benchmark::{Benchmark, GtSource};
+use simcore::frame::UpAxisChoice;
 
 /// Arguments of `simcore dataset-stats`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// Dataset directory (holding `<split>/<split>.json.gz`).
+    /// Dataset directory: simcore's, R2R_VLNCE_v1-3[_preprocessed] or RxR_VLNCE_v0.
     #[arg(long)]
     dataset: PathBuf,
+    /// Directory file scene ids are relative to (habitat's SCENES_DIR).
+    #[arg(long)]
+    scenes_dir: Option<PathBuf>,
+    /// Up axis of the scene files: auto, y or z.
+    #[arg(long, default_value_t = UpAxisChoice::Auto)]
+    up_axis: UpAxisChoice,
+    /// Skip loading the scenes (no navmesh check of starts and goals).
+    #[arg(long)]
+    no_scenes: bool,
 }
 
 /// Prints the statistics of every split found.
 pub fn run(args: Args) -> Result<()> {
-    print!("{}", dataset_stats(&args.dataset)?);
+    let b = Benchmark::open(&args.dataset, args.scenes_dir.clone(), args.up_axis)?;
+    print!("{}", dataset_stats(&b, !args.no_scenes)?);
     Ok(())
 }
 
-/// Counts and distributions of every split found under `dir`.
-fn dataset_stats(dir: &Path) -> Result<String> {
+/// Counts and distributions of every split of `b`; with `check_scenes`, every episode whose
+/// start or goal is off the navmesh or unreachable is named.
+fn dataset_stats(b: &Benchmark, check_scenes: bool) -> Result<String> {
     let mut out = String::new();
-    let splits = find_splits(dir)?;
-    for split in &splits {
-        let (ds, gt) = read_split(dir, split)?;
+    let splits = b.present_splits();
+    if splits.is_empty() {
+        bail!("{}: no split files", b.dir.display());
+    }
+    writeln!(out, "{}: layout {:?}", b.dir.display(), b.layout)?;
+    for split in splits {
+        let data = b.split(split)?;
+        let ds = &data.dataset;
         let scenes: BTreeSet<_> = ds.episodes.iter().map(|e| &e.scene_id).collect();
         let paths: BTreeSet<_> = ds.episodes.iter().map(|e| &e.trajectory_id).collect();
         writeln!(
             out,
-            "{split}: {} episodes, {} paths, {} scenes, vocabulary {} words",
+            "{split}: {} episodes, {} paths, {} scenes, vocabulary {} words, ground truth: {}",
             ds.episodes.len(),
             paths.len(),
             scenes.len(),
-            ds.instruction_vocab.len()
+            ds.instruction_vocab.len(),
+            match data.gt_source {
+                GtSource::Dataset => "dataset file",
+                GtSource::Expert => "none (simcore's expert stands in)",
+            }
         )?;
         let mut geo: Vec<f64> = ds
             .episodes
@@ -48,7 +67,7 @@ fn dataset_stats(dir: &Path) -> Result<String> {
         let mut steps: Vec<f64> = ds
             .episodes
             .iter()
-            .filter_map(|e| gt.get(&e.episode_id))
+            .filter_map(|e| data.gt.get(&e.episode_id))
             .map(|g| g.actions.len() as f64)
             .collect();
         let mut words: Vec<f64> = ds
@@ -57,26 +76,72 @@ fn dataset_stats(dir: &Path) -> Result<String> {
             .map(|e| simcore::dataset::split_words(&e.instruction.instruction_text).len() as f64)
             .collect();
         writeln!(out, "  geodesic path length (m)  {}", stats(&mut geo))?;
-        writeln!(out, "  expert actions |tau*|     {}", stats(&mut steps))?;
+        if steps.is_empty() {
+            writeln!(
+                out,
+                "  expert actions |tau*|     n/a (no ground-truth file)"
+            )?;
+        } else {
+            writeln!(out, "  expert actions |tau*|     {}", stats(&mut steps))?;
+        }
         writeln!(out, "  instruction words         {}", stats(&mut words))?;
+        let plain = ds
+            .episodes
+            .iter()
+            .filter(|e| !simcore::instruction::names_landmark(&e.instruction.instruction_text))
+            .count();
+        writeln!(
+            out,
+            "  instructions naming no landmark (directions and distances only): {plain} of {}",
+            ds.episodes.len()
+        )?;
+        if check_scenes {
+            write_reachability(&mut out, b, ds)?;
+        }
     }
     Ok(out)
 }
 
-/// The split names under `dir` (subdirectories holding `<split>/<split>.json.gz`), sorted.
-fn find_splits(dir: &Path) -> Result<Vec<String>> {
-    let mut splits: Vec<String> = std::fs::read_dir(dir)
-        .with_context(|| format!("reading {}", dir.display()))?
-        .filter_map(|e| e.ok())
-        .filter(|e| e.path().is_dir())
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .filter(|s| split_files(dir, s).0.exists())
-        .collect();
-    splits.sort();
-    if splits.is_empty() {
-        bail!("{}: no <split>/<split>.json.gz files", dir.display());
+/// The navmesh check of one split: how many episodes are fine, and each one that is not.
+fn write_reachability(
+    out: &mut String,
+    b: &Benchmark,
+    ds: &simcore::dataset::EpisodeDataset,
+) -> Result<()> {
+    let worlds = simcore::evaluate::load_worlds(&ds.episodes, &b.scenes, &b.navmesh)?;
+    let bad = simcore::evaluate::unreachable_episodes(&ds.episodes, &worlds);
+    writeln!(
+        out,
+        "  on the navmesh and reachable: {} of {}",
+        ds.episodes.len() - bad.len(),
+        ds.episodes.len()
+    )?;
+    for r in &bad {
+        writeln!(out, "    {}", r.problem().unwrap_or_default())?;
     }
-    Ok(splits)
+    // The dataset's own `info.geodesic_distance` (habitat's navmesh, for released files) against
+    // simcore's geodesic on the same start and goal.
+    let mut rel: Vec<f64> = ds
+        .episodes
+        .iter()
+        .filter(|e| e.info.geodesic_distance > 0.5)
+        .filter_map(|e| {
+            let ours = simcore::evaluate::Reachability::of(worlds.get(&e.scene_id)?, e).geodesic;
+            ours.is_finite()
+                .then(|| (ours as f64 / e.info.geodesic_distance - 1.0) * 100.0)
+        })
+        .collect();
+    if !rel.is_empty() {
+        let mut abs: Vec<f64> = rel.iter().map(|r| r.abs()).collect();
+        writeln!(
+            out,
+            "  simcore's geodesic vs info.geodesic_distance (%): |diff| {}; most under {:.2}",
+            stats(&mut abs),
+            rel.iter().copied().fold(f64::INFINITY, f64::min)
+        )?;
+        rel.clear();
+    }
+    Ok(())
 }
 
 /// Mean, min, quartiles and max of `v` (sorted in place) on one line.

@@ -30,7 +30,8 @@ pub struct Args {
 
 /// Rolls the expert out on the episode and writes both images.
 pub fn run(args: Args) -> Result<()> {
-    let (ds, _, cfg) = args.split.read()?;
+    let (b, split) = args.split.read()?;
+    let ds = &split.dataset;
     let ep = match &args.episode {
         Some(id) => ds
             .episodes
@@ -39,14 +40,12 @@ pub fn run(args: Args) -> Result<()> {
             .with_context(|| format!("no episode {id:?} in {}", args.split.split))?,
         None => ds.episodes.first().context("the split has no episodes")?,
     };
-    let world = cfg.scene_source(None).world(&ep.scene_id, &cfg.navmesh)?;
-    let t = simcore::expert::rollout(
-        &world.paths,
-        ep.start_pose(),
-        ep.goals[0].position,
-        &cfg.motion,
-        &cfg.expert,
-    );
+    let world = b.scenes.world(&ep.scene_id, &b.navmesh)?;
+    if let Some(problem) = simcore::evaluate::Reachability::of(&world, ep).problem() {
+        eprintln!("warning: {problem}");
+    }
+    let goal = simcore::evaluate::first_goal(ep)?;
+    let t = simcore::expert::rollout(&world.paths, ep.start_pose(), goal, &b.motion, &b.expert);
     let map_path = PathBuf::from(format!("{}_topdown.png", args.out.display()));
     save_map(&world, ep, &t, &map_path)?;
     let strip_path = PathBuf::from(format!("{}_frames.png", args.out.display()));

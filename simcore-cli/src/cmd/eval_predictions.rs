@@ -1,10 +1,15 @@
-//! `simcore eval-predictions`: R2R-CE predictions scored against a dataset split with the
-//! VLN-CE metrics (NE, OSR, SR, SPL, nDTW, SDTW, path length), printed and optionally written
-//! per episode as JSON.
+//! `simcore eval-predictions`: R2R-CE predictions (`{episode_id: [{position, heading, stop}]}`)
+//! or RxR-CE leaderboard predictions (JSON lines `{instruction_id, path}`, told by the `.jsonl`
+//! extension) scored against a dataset split with the VLN-CE metrics (NE, OSR, SR, SPL, nDTW,
+//! SDTW, path length), printed and optionally written per episode as JSON. Episodes off the
+//! navmesh or unreachable are named; splits without ground truth score nDTW against simcore's
+//! expert and say so.
 
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
+use simcore::dataset::PredictionStep;
 use simcore::evaluate::Evaluation;
 use simcore::metrics::{DtwMode, MetricsConfig};
 
@@ -15,12 +20,10 @@ use super::SplitArgs;
 pub struct Args {
     #[command(flatten)]
     split: SplitArgs,
-    /// Predictions JSON (`{episode_id: [{position, heading, stop}, ...]}`).
+    /// Predictions: R2R-CE JSON (`{episode_id: [{position, heading, stop}, ...]}`) or RxR-CE
+    /// JSON lines (`.jsonl`: `{"instruction_id", "path"}`).
     #[arg(long)]
     predictions: PathBuf,
-    /// Directory that file scene ids are relative to.
-    #[arg(long)]
-    scenes_dir: Option<PathBuf>,
     /// Use VLN-CE's approximate fastdtw (radius 1) for nDTW instead of exact DTW.
     #[arg(long)]
     fastdtw: bool,
@@ -31,10 +34,10 @@ pub struct Args {
 
 /// Scores the predictions, prints the means and writes the JSON if asked.
 pub fn run(args: Args) -> Result<()> {
-    let (ds, gt, cfg) = args.split.read()?;
-    let preds = simcore::dataset::read_predictions(&args.predictions)?;
-    let source = cfg.scene_source(args.scenes_dir.clone());
-    let worlds = simcore::evaluate::load_worlds(&ds.episodes, &source, &cfg.navmesh)?;
+    let (b, split) = args.split.read()?;
+    let ds = &split.dataset;
+    let preds = read_any_predictions(&args.predictions, ds)?;
+    let (worlds, unreachable) = super::worlds_checked(&b, &ds.episodes)?;
     let mcfg = MetricsConfig {
         dtw_mode: if args.fastdtw {
             DtwMode::VLNCE
@@ -43,7 +46,21 @@ pub fn run(args: Args) -> Result<()> {
         },
         ..Default::default()
     };
-    let ev = simcore::evaluate::evaluate(&ds, &gt, &preds, &args.predictions, &worlds, mcfg)?;
+    let ev = simcore::evaluate::evaluate(
+        ds,
+        &split.gt,
+        &preds,
+        &args.predictions,
+        &worlds,
+        mcfg,
+        Some((&b.motion, &b.expert)),
+    )?;
+    if !unreachable.is_empty() {
+        println!(
+            "  {} episodes start or end off the navmesh or cannot reach the goal (named above)",
+            unreachable.len()
+        );
+    }
     print_summary(&args, &ev);
     if let Some(path) = &args.out {
         let text = serde_json::to_string_pretty(&ev).context("encoding results")?;
@@ -51,6 +68,40 @@ pub fn run(args: Args) -> Result<()> {
         println!("wrote {}", path.display());
     }
     Ok(())
+}
+
+/// R2R-CE predictions, or RxR-CE JSON lines mapped from instruction ids to episode ids.
+fn read_any_predictions(
+    path: &std::path::Path,
+    ds: &simcore::dataset::EpisodeDataset,
+) -> Result<BTreeMap<String, Vec<PredictionStep>>> {
+    if path.extension().is_none_or(|e| e != "jsonl") {
+        return Ok(simcore::dataset::read_predictions(path)?);
+    }
+    let by_instruction: BTreeMap<&str, &str> = ds
+        .episodes
+        .iter()
+        .filter_map(|e| {
+            Some((
+                e.instruction.instruction_id.as_deref()?,
+                e.episode_id.as_str(),
+            ))
+        })
+        .collect();
+    let mut out = BTreeMap::new();
+    for (iid, positions) in simcore::dataset::read_rxr_predictions(path)? {
+        let eid = by_instruction.get(iid.as_str()).with_context(|| {
+            format!(
+                "{}: instruction_id {iid:?} is not in the split",
+                path.display()
+            )
+        })?;
+        out.insert(
+            eid.to_string(),
+            simcore::dataset::steps_of_rxr_path(&positions),
+        );
+    }
+    Ok(out)
 }
 
 /// The table of means, in the README's layout.
@@ -70,16 +121,15 @@ fn print_summary(args: &Args, ev: &Evaluation) {
         "  {:>6} {:>6} {:>6} {:>6} {:>6} {:>6} {:>7} {:>6}",
         "NE", "OSR", "SR", "SPL", "nDTW", "SDTW", "PL", "steps"
     );
+    // NE over no finite distance is not 0: print it as unreachable.
+    let ne = if s.episodes > 0 && s.distance_to_goal_infinite == s.episodes {
+        "inf".to_string()
+    } else {
+        format!("{:.2}", s.distance_to_goal)
+    };
     println!(
-        "  {:>6.2} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>7.2} {:>6.1}",
-        s.distance_to_goal,
-        s.oracle_success,
-        s.success,
-        s.spl,
-        s.ndtw,
-        s.sdtw,
-        s.path_length,
-        s.steps_taken
+        "  {:>6} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>7.2} {:>6.1}",
+        ne, s.oracle_success, s.success, s.spl, s.ndtw, s.sdtw, s.path_length, s.steps_taken
     );
     if s.distance_to_goal_infinite > 0 {
         println!(

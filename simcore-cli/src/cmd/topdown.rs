@@ -1,5 +1,6 @@
-//! `simcore topdown`: a top-down map of a scene with paths from a JSON file and/or the shortest
-//! path between two random navigable points.
+//! `simcore topdown`: a top-down map of a scene's floors with paths from a JSON file and/or the
+//! shortest path between two random navigable points; a multi-storey scene also gets one map
+//! per storey (`<out>_level<k>.png`, lowest first), or only the storey `--level` names.
 
 use std::path::{Path, PathBuf};
 
@@ -7,9 +8,7 @@ use anyhow::{Context, Result};
 use glam::Vec3;
 use rand::SeedableRng;
 use simcore::World;
-use simcore::topdown::{MapMarker, MapPath, PATH_COLORS, render_topdown};
-
-use super::load_world;
+use simcore::topdown::{MapMarker, MapPath, PATH_COLORS, render_topdown_level};
 
 /// Arguments of `simcore topdown`.
 #[derive(clap::Args)]
@@ -26,6 +25,12 @@ pub struct Args {
     /// Pixels per metre.
     #[arg(long, default_value_t = 40.0)]
     scale: f32,
+    /// Draw only the storey at this height (metres; floors within 1 m of it).
+    #[arg(long)]
+    level: Option<f32>,
+    /// Up axis of a mesh file: auto, y or z.
+    #[arg(long, default_value_t = simcore::frame::UpAxisChoice::Auto)]
+    up_axis: simcore::frame::UpAxisChoice,
     /// Output PNG.
     #[arg(long)]
     out: PathBuf,
@@ -33,7 +38,7 @@ pub struct Args {
 
 /// Draws the map and writes the PNG.
 pub fn run(args: Args) -> Result<()> {
-    let world = load_world(&args.scene)?;
+    let world = super::load_world_in(&args.scene, args.up_axis)?;
     let mut lines: Vec<MapPath> = Vec::new();
     let mut markers = Vec::new();
     if let Some(file) = &args.paths {
@@ -50,9 +55,19 @@ pub fn run(args: Args) -> Result<()> {
         markers.push(goal);
         lines.push(line);
     }
-    let img = render_topdown(&world, &lines, &markers, args.scale);
+    let img = render_topdown_level(&world, &lines, &markers, args.scale, args.level);
     simcore::topdown::save_png(&img, &args.out)?;
     println!("wrote {}", args.out.display());
+    let levels = world.navmesh().floor_levels();
+    if args.level.is_none() && levels.len() > 1 {
+        let stem = args.out.with_extension("");
+        for (k, y) in levels.iter().enumerate() {
+            let img = render_topdown_level(&world, &lines, &markers, args.scale, Some(*y));
+            let out = PathBuf::from(format!("{}_level{k}.png", stem.display()));
+            simcore::topdown::save_png(&img, &out)?;
+            println!("wrote {} (storey at {y:.1} m)", out.display());
+        }
+    }
     Ok(())
 }
 

@@ -25,6 +25,8 @@ fn episode(i: usize) -> Episode {
         instruction: Instruction {
             instruction_text: format!("Walk past the table number {i} and stop."),
             instruction_tokens: pad_tokens(vec![5, 6, 7 + i as u32], 12),
+            instruction_id: None,
+            language: None,
         },
         reference_path: vec![
             Vec3::new(-16.267, 0.152, 0.721),

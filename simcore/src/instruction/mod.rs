@@ -96,3 +96,15 @@ impl Default for InstructionConfig {
         }
     }
 }
+
+/// Whether `text` names a landmark: a furniture category or a room type of the catalogue
+/// (whole words). Instructions on meshes without annotations name none and speak of
+/// directions and distances only; `dataset-stats` counts them.
+pub fn names_landmark(text: &str) -> bool {
+    let words = format!(" {} ", crate::dataset::split_words(text).join(" "));
+    let named = |name: &str| words.contains(&format!(" {name} "));
+    crate::catalog::CATEGORIES.iter().any(|c| named(c.name))
+        || crate::catalog::FURNISHINGS
+            .iter()
+            .any(|f| named(f.room_type))
+}

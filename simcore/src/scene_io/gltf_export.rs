@@ -1,6 +1,7 @@
 //! glTF 2.0 export: a [`Scene`] as a glTF document with one node per [`Segment`] (named after
 //! it, its label and annotation in the node `extras`), one primitive per run of same-material
-//! triangles, u32 indices, `POSITION` and `TEXCOORD_0`, and materials with embedded PNG
+//! triangles, u32 indices, `POSITION`, `TEXCOORD_0` and (for meshes with vertex colours) float
+//! RGB `COLOR_0`, and materials with embedded PNG
 //! textures. The glTF scene's `extras` carry the scene id and the complete room / object lists
 //! under a format marker (`"simcore": 1`), so importing a file written here reproduces the scene
 //! exactly (given vertices in first-use order per primitive, which
@@ -24,12 +25,14 @@ use super::common::{
 };
 use crate::scene::{Mesh, Scene, Segment, SegmentLabel, Texture};
 
-/// Accumulates the binary buffer: positions, uvs and indices in three buffer views, then images.
+/// Accumulates the binary buffer: positions, uvs, indices and colours (when the mesh has them)
+/// in their own buffer views, then images.
 #[derive(Default)]
 struct BinBuilder {
     positions: Vec<u8>,
     uvs: Vec<u8>,
     indices: Vec<u8>,
+    colors: Vec<u8>,
 }
 
 fn pad4(v: &mut Vec<u8>, byte: u8) {
@@ -82,11 +85,13 @@ fn accessor(
     }
 }
 
-// Views are numbered 0 positions, 1 uvs, 2 indices; images follow. Empty views are dropped
-// at the end (they can only be empty when there are no triangles, hence no accessors).
+// Views are numbered 0 positions, 1 uvs, 2 indices, 3 colours (only for meshes with colours);
+// images follow. Empty views are dropped at the end (they can only be empty when there are no
+// triangles, hence no accessors, or, for colours, when the mesh has none).
 const POS_VIEW: u32 = 0;
 const UV_VIEW: u32 = 1;
 const IDX_VIEW: u32 = 2;
+const COLOR_VIEW: u32 = 3;
 
 /// Builds the glTF document and its binary buffer (the buffer's `uri` is left unset).
 pub(super) fn build_document(scene: &Scene) -> (gj::Root, Vec<u8>) {
@@ -140,6 +145,8 @@ struct RunSpans {
     pos_start: usize,
     uv_start: usize,
     idx_start: usize,
+    /// Where the run's colours start, when the mesh has colours.
+    color_start: Option<usize>,
     vertices: usize,
     indices: usize,
     lo: Vec3,
@@ -193,11 +200,13 @@ impl Geometry {
         let used = self.remap(&m.triangles[t..e]);
         let pos_start = self.bin.positions.len();
         let uv_start = self.bin.uvs.len();
+        let color_start = (!m.colors.is_empty()).then_some(self.bin.colors.len());
         let (lo, hi) = self.write_vertices(m, &used);
         RunSpans {
             pos_start,
             uv_start,
             idx_start,
+            color_start,
             vertices: used.len(),
             indices: (e - t) * 3,
             lo,
@@ -232,7 +241,7 @@ impl Geometry {
         used
     }
 
-    /// Appends the positions and UVs of the `used` vertices, resets their slots and returns
+    /// Appends the positions, UVs and colours (if any) of the `used` vertices, resets their slots and returns
     /// their bounding box.
     fn write_vertices(&mut self, m: &Mesh, used: &[u32]) -> (Vec3, Vec3) {
         let (mut lo, mut hi) = (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY));
@@ -246,6 +255,12 @@ impl Geometry {
             }
             for c in uv {
                 self.bin.uvs.extend_from_slice(&c.to_le_bytes());
+            }
+            if !m.colors.is_empty() {
+                let rgb = m.colors.get(v as usize).copied().unwrap_or([1.0; 3]);
+                for c in rgb {
+                    self.bin.colors.extend_from_slice(&c.to_le_bytes());
+                }
             }
             if let Some(s) = self.slot.get_mut(v as usize) {
                 *s = u32::MAX;
@@ -267,7 +282,8 @@ fn vec3_json(v: Vec3) -> gj::Value {
     )
 }
 
-/// Pushes the run's position, UV and index accessors and returns its triangle primitive.
+/// Pushes the run's position, UV, index and colour accessors and returns its triangle
+/// primitive.
 fn run_primitive(root: &mut gj::Root, run: &RunSpans, mat: u32) -> gj::mesh::Primitive {
     use gj::accessor::{ComponentType, Type};
     let pos_acc = root.push(accessor(
@@ -297,6 +313,17 @@ fn run_primitive(root: &mut gj::Root, run: &RunSpans, mat: u32) -> gj::mesh::Pri
     let mut attributes = BTreeMap::new();
     attributes.insert(Checked::Valid(gj::mesh::Semantic::Positions), pos_acc);
     attributes.insert(Checked::Valid(gj::mesh::Semantic::TexCoords(0)), uv_acc);
+    if let Some(start) = run.color_start {
+        let color_acc = root.push(accessor(
+            COLOR_VIEW,
+            start,
+            run.vertices,
+            Type::Vec3,
+            ComponentType::F32,
+            None,
+        ));
+        attributes.insert(Checked::Valid(gj::mesh::Semantic::Colors(0)), color_acc);
+    }
     gj::mesh::Primitive {
         attributes,
         extensions: None,
@@ -427,6 +454,9 @@ fn lay_out_buffer(root: &mut gj::Root, bin: &BinBuilder, scene: &Scene) -> Vec<u
             None,
             Some(gj::buffer::Target::ElementArrayBuffer),
         );
+        if !bin.colors.is_empty() {
+            layout.view(&bin.colors, Some(12), Some(gj::buffer::Target::ArrayBuffer));
+        }
     }
     for (i, tex) in scene.textures.iter().enumerate() {
         let png = encode_png(tex);

@@ -1,7 +1,8 @@
 //! glTF 2.0 import of any file (`.glb` or `.gltf` with embedded, data-URI or sibling-file
 //! buffers and images): it walks the node hierarchy composing transforms, bakes triangles into
 //! world space (flipping the winding under mirroring transforms), converts materials and
-//! base-colour textures to RGB8, and makes one segment per node with geometry. Files simcore
+//! base-colour textures to RGB8, reads per-vertex `COLOR_0` (which multiplies the material's
+//! colour and texture, as the spec says), and makes one segment per node with geometry. Files simcore
 //! wrote come back exactly (rooms and objects from the `extras`); foreign files (Matterport /
 //! HM3D / Replica exports, metres, Y up) become unannotated scenes. Every accessor read is
 //! bounds-checked here rather than in the `gltf` crate, so bad input gives
@@ -318,6 +319,12 @@ fn load_image(
 /// [`Error::Io`]; anything malformed, unsupported or inconsistent gives [`Error::BadScene`]
 /// naming the path and the problem.
 pub fn import_gltf(path: &Path) -> Result<Scene> {
+    import_gltf_marked(path).map(|(scene, _)| scene)
+}
+
+/// [`import_gltf`], also telling whether the file carries simcore's format marker (which
+/// decides its up axis, `frame.rs`).
+pub(crate) fn import_gltf_marked(path: &Path) -> Result<(Scene, bool)> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     let base = path.parent().unwrap_or(Path::new("."));
     let is_glb = extension(path).as_deref() == Some("glb");
@@ -338,7 +345,7 @@ fn import_bytes(
     base: &Path,
     expect_glb: bool,
     stem: &str,
-) -> std::result::Result<Scene, String> {
+) -> std::result::Result<(Scene, bool), String> {
     let (json, blob) = split_container(bytes, expect_glb)?;
     let doc = parse_document(json)?;
     let buffers = load_buffers(&doc, blob, base)?;
@@ -346,6 +353,7 @@ fn import_bytes(
     // Scene-level extras: ours, or not.
     let gscene = doc.default_scene().or_else(|| doc.scenes().next());
     let ours = our_scene_extras(gscene.as_ref());
+    let marked = ours.is_some();
 
     // Materials (all, in glTF order) and the images they use.
     let (textures, image_slot) = load_textures(&doc, &buffers, base, ours.is_some())?;
@@ -378,7 +386,7 @@ fn import_bytes(
     scene
         .validate()
         .map_err(|p| format!("imported scene is inconsistent: {}", p.join("; ")))?;
-    Ok(scene)
+    Ok((scene, marked))
 }
 
 /// Tells GLB from JSON glTF by the magic and returns the JSON text and the GLB BIN chunk.
@@ -593,11 +601,12 @@ struct Placement {
     identity: bool,
 }
 
-/// One triangle primitive, decoded: positions (xyz), UVs (uv), vertex indices, vertex count
-/// and material.
+/// One triangle primitive, decoded: positions (xyz), UVs (uv), linear RGB colours (when it has
+/// `COLOR_0`), vertex indices, vertex count and material.
 struct PrimitiveData {
     pos: Vec<f64>,
     uvs: Vec<f64>,
+    colors: Option<Vec<f64>>,
     indices: Vec<u32>,
     nv: usize,
     mat: u32,
@@ -718,6 +727,7 @@ impl Baked {
         };
         let set = src.uv_set.get(mat as usize).copied().unwrap_or(0);
         let uvs = read_uvs(prim, set, nv, src.buffers, what)?;
+        let colors = read_colors(prim, nv, src.buffers, what)?;
         let indices = read_indices(prim, nv, src.buffers, what)?;
         if !indices.len().is_multiple_of(3) {
             tracing::warn!(
@@ -729,6 +739,7 @@ impl Baked {
         let data = PrimitiveData {
             pos,
             uvs,
+            colors,
             indices,
             nv,
             mat,
@@ -737,7 +748,8 @@ impl Baked {
     }
 
     /// Appends a decoded primitive's vertices (to world space) and triangles (winding flipped
-    /// under mirroring).
+    /// under mirroring). Once any primitive has colours the mesh has them for every vertex:
+    /// white (no change to the material) for primitives without.
     fn append(
         &mut self,
         data: &PrimitiveData,
@@ -766,6 +778,17 @@ impl Baked {
                 .chunks_exact(2)
                 .map(|uv| [uv[0] as f32, uv[1] as f32]),
         );
+        match &data.colors {
+            Some(c) => {
+                mesh.colors.resize(base, [1.0; 3]);
+                mesh.colors.extend(
+                    c.chunks_exact(3)
+                        .map(|c| [c[0] as f32, c[1] as f32, c[2] as f32]),
+                );
+            }
+            None if !mesh.colors.is_empty() => mesh.colors.resize(base + data.nv, [1.0; 3]),
+            None => {}
+        }
         let base = base as u32;
         for t in data.indices.chunks_exact(3) {
             let (a, b, c) = (base + t[0], base + t[1], base + t[2]);
@@ -827,6 +850,60 @@ fn read_uvs(
         }
         None => Ok(vec![0.0; nv * 2]),
     }
+}
+
+/// The primitive's `COLOR_0` as linear RGB triples (alpha dropped), or `None` without one.
+/// The spec allows float, normalized u8 and normalized u16, RGB or RGBA; integers without the
+/// `normalized` flag (a writer's slip) are read as normalized all the same.
+fn read_colors(
+    prim: &gltf::Primitive,
+    nv: usize,
+    buffers: &[Vec<u8>],
+    what: &dyn Fn() -> String,
+) -> std::result::Result<Option<Vec<f64>>, String> {
+    use gltf::accessor::{DataType as D, Dimensions};
+    let Some(acc) = prim.get(&gltf::Semantic::Colors(0)) else {
+        return Ok(None);
+    };
+    let n = match acc.dimensions() {
+        Dimensions::Vec3 => 3,
+        Dimensions::Vec4 => 4,
+        other => {
+            return Err(format!(
+                "{}: COLOR_0 has type {other:?}, expected Vec3 or Vec4",
+                what()
+            ));
+        }
+    };
+    let scale = match (acc.data_type(), acc.normalized()) {
+        (D::F32, _) | (D::U8 | D::U16, true) => 1.0,
+        (D::U8, false) => 1.0 / 255.0,
+        (D::U16, false) => 1.0 / 65535.0,
+        (other, _) => {
+            return Err(format!(
+                "{}: COLOR_0 holds {other:?}, expected F32, U8 or U16",
+                what()
+            ));
+        }
+    };
+    let raw = read_accessor(&acc, buffers, acc.dimensions(), false)
+        .map_err(|e| format!("{}: COLOR_0 {e}", what()))?;
+    if acc.count() != nv {
+        return Err(format!(
+            "{}: COLOR_0 has {} elements for {nv} vertices",
+            what(),
+            acc.count()
+        ));
+    }
+    let mut out = Vec::with_capacity(nv * 3);
+    for (v, c) in raw.chunks_exact(n).enumerate() {
+        let rgb = [c[0] * scale, c[1] * scale, c[2] * scale];
+        if !rgb.iter().all(|x| x.is_finite()) {
+            return Err(format!("{}: vertex {v} has a non-finite colour", what()));
+        }
+        out.extend_from_slice(&rgb);
+    }
+    Ok(Some(out))
 }
 
 /// The primitive's vertex indices, each checked against its `nv` vertices (`0..nv` when it has

@@ -25,6 +25,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use crate::error::{Error, Result};
+use crate::frame::{FrameDecision, UpAxisChoice, decide_up_axis, to_y_up};
 use crate::scene::Scene;
 
 use common::extension;
@@ -54,6 +55,19 @@ pub fn load_scene(path: &Path) -> Result<Scene> {
             format!("no file extension to tell the scene format (supported: {SUPPORTED_LOAD})"),
         )),
     }
+}
+
+/// Loads a scene like [`load_scene`] and brings it into habitat's Y-up frame, choosing the up
+/// axis by `choice` (see `frame.rs` for the rules of [`UpAxisChoice::Auto`]). Returns the
+/// decision with the scene so callers can report it.
+pub fn load_scene_in_frame(path: &Path, choice: UpAxisChoice) -> Result<(Scene, FrameDecision)> {
+    let (mut scene, marked) = match extension(path).as_deref() {
+        Some("glb") | Some("gltf") => gltf_import::import_gltf_marked(path)?,
+        _ => (load_scene(path)?, false),
+    };
+    let decision = decide_up_axis(path, choice, marked)?;
+    to_y_up(&mut scene, decision.up);
+    Ok((scene, decision))
 }
 
 /// Saves a scene as binary glTF (`.glb`) or glTF with an embedded buffer (`.gltf`), atomically.

@@ -1,8 +1,10 @@
 //! Wavefront OBJ import (via `tobj`): triangulated geometry, `.mtl` materials with `Kd` base
 //! colours and `map_Kd` textures, one `Structure` segment per OBJ model. Units are taken as
 //! metres, Y up. OBJ texture coordinates have their origin at the bottom left, ours (glTF's) at
-//! the top left, so `v` becomes `1 - v`.
+//! the top left, so `v` becomes `1 - v`. Per-vertex colours in the common `v x y z r g b`
+//! extension (0..1, taken as linear like `Kd`) are kept when every vertex has one.
 
+use std::borrow::Cow;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
@@ -52,21 +54,28 @@ fn texture_path(dir: &Path, map: &str) -> PathBuf {
 /// are double-sided (OBJ winding is not reliable). A missing file gives [`Error::Io`]; a
 /// malformed file, a missing texture or an inconsistent result gives [`Error::BadScene`].
 pub fn import_obj(path: &Path) -> Result<Scene> {
-    // tobj reports a missing file without the OS error; check first to report it properly.
-    std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
+    // Read here rather than by tobj, which reports a missing file without the OS error.
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let (colored, text) = vertex_colours(&bytes, path);
     let options = tobj::LoadOptions {
         triangulate: true,
         single_index: true,
         ..Default::default()
     };
-    let (models, mtl) = tobj::load_obj(path, &options)
-        .map_err(|e| Error::bad_scene(path, format!("cannot parse OBJ: {e}")))?;
     let dir = path.parent().unwrap_or(Path::new("."));
+    // Material libraries are found as `tobj::load_obj` finds them: beside the OBJ.
+    let (models, mtl) = tobj::load_obj_buf(&mut &text[..], &options, |mtl| {
+        tobj::load_mtl(dir.join(mtl))
+    })
+    .map_err(|e| Error::bad_scene(path, format!("cannot parse OBJ: {e}")))?;
 
     let obj_materials = material_library(path, mtl);
     let (mut materials, textures) = convert_materials(&obj_materials, dir, path)?;
     let default_index = materials.len() as u32;
-    let mut baked = BakedModels::default();
+    let mut baked = BakedModels {
+        colored,
+        ..Default::default()
+    };
     for model in &models {
         baked.add_model(model, obj_materials.len(), default_index, path)?;
     }
@@ -92,6 +101,43 @@ pub fn import_obj(path: &Path) -> Result<Scene> {
         )
     })?;
     Ok(scene)
+}
+
+/// Whether every `v` line carries a colour (`v x y z r g b`), and the text to parse. tobj
+/// collects the colours of the vertices that have one into a list of their own, so with only
+/// some coloured it would pair vertices with the wrong colours or fail: then the colours are
+/// cut from the text and none are used.
+fn vertex_colours<'a>(bytes: &'a [u8], path: &Path) -> (bool, Cow<'a, [u8]>) {
+    let is_vertex = |line: &[u8]| {
+        line.trim_ascii_start().starts_with(b"v ") || line.trim_ascii_start().starts_with(b"v\t")
+    };
+    let words = |line: &'a [u8]| {
+        line.split(|b| b.is_ascii_whitespace())
+            .filter(|w| !w.is_empty())
+    };
+    let (mut vertices, mut colored) = (0usize, 0usize);
+    for line in bytes.split(|&b| b == b'\n').filter(|l| is_vertex(l)) {
+        vertices += 1;
+        colored += usize::from(words(line).count() == 7);
+    }
+    if colored == 0 || colored == vertices {
+        return (colored > 0, Cow::Borrowed(bytes));
+    }
+    tracing::warn!(
+        "{}: {colored} of {vertices} vertices have colours; colours ignored",
+        path.display()
+    );
+    let mut text = Vec::with_capacity(bytes.len());
+    for line in bytes.split(|&b| b == b'\n') {
+        if is_vertex(line) && words(line).count() == 7 {
+            let kept: Vec<&[u8]> = words(line).take(4).collect();
+            text.extend_from_slice(&kept.join(&b' '));
+        } else {
+            text.extend_from_slice(line);
+        }
+        text.push(b'\n');
+    }
+    (false, Cow::Owned(text))
 }
 
 /// The `.mtl` materials, or none (with a warning) when the library is missing or unusable.
@@ -177,13 +223,14 @@ impl TextureSet {
     }
 }
 
-/// The mesh and segments built from the OBJ models so far, and whether a face used the default
-/// material.
+/// The mesh and segments built from the OBJ models so far, whether a face used the default
+/// material, and whether the file's vertex colours are to be read.
 #[derive(Default)]
 struct BakedModels {
     mesh: Mesh,
     segments: Vec<Segment>,
     default_used: bool,
+    colored: bool,
 }
 
 impl BakedModels {
@@ -226,6 +273,17 @@ impl BakedModels {
             );
         } else {
             mesh.uvs.extend(std::iter::repeat_n([0.0; 2], nv));
+        }
+        if self.colored && m.vertex_color.len() >= nv * 3 {
+            mesh.colors.resize(base as usize, [1.0; 3]);
+            mesh.colors.extend(
+                m.vertex_color
+                    .chunks_exact(3)
+                    .take(nv)
+                    .map(|c| [c[0], c[1], c[2]]),
+            );
+        } else if !mesh.colors.is_empty() {
+            mesh.colors.resize(mesh.positions.len(), [1.0; 3]);
         }
         for t in m.indices.chunks_exact(3) {
             if t.iter().any(|&i| i as usize >= nv) {
@@ -322,6 +380,31 @@ Kd 1 0 0
             .map(|g| (g.name.as_str(), g.tris.clone()))
             .collect();
         assert_eq!(names, [("floor", 0..2), ("crate", 2..3)]);
+    }
+
+    #[test]
+    fn obj_vertex_colours_are_kept_when_every_vertex_has_one() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("scan.obj");
+        std::fs::write(
+            &p,
+            "v 0 0 0 1 0 0\nv 1 0 0 0 1 0\nv 0 0 1 0 0 0.5\nv 1 0 1 0.25 0.25 0.25\nf 1 3 2\nf 2 3 4\n",
+        )
+        .unwrap();
+        let s = import_obj(&p).unwrap();
+        assert_eq!(s.mesh.colors.len(), s.mesh.positions.len());
+        for (pos, c) in s.mesh.positions.iter().zip(&s.mesh.colors) {
+            let want = match (pos.x, pos.z) {
+                (0.0, 0.0) => [1.0, 0.0, 0.0],
+                (1.0, 0.0) => [0.0, 1.0, 0.0],
+                (0.0, 1.0) => [0.0, 0.0, 0.5],
+                _ => [0.25; 3],
+            };
+            assert_eq!(*c, want, "{pos}");
+        }
+        // One vertex without a colour: none are used (tobj would misalign them).
+        std::fs::write(&p, "v 0 0 0 1 0 0\nv 1 0 0\nv 0 0 1 0 0 1\nf 1 3 2\n").unwrap();
+        assert!(import_obj(&p).unwrap().mesh.colors.is_empty());
     }
 
     #[test]

@@ -672,3 +672,251 @@ fn failed_write_names_the_path_and_cleans_up() {
     assert!(msg.contains("missing_dir"), "{msg}");
     assert_eq!(fs::read_dir(dir.path()).unwrap().count(), 0);
 }
+
+// ---------------------------------------------------------------------------------------------
+// Vertex colours
+
+/// A GLB container around a JSON document and its binary buffer (padded as the spec asks).
+fn glb(json: &serde_json::Value, bin: &[u8]) -> Vec<u8> {
+    let mut json = serde_json::to_vec(json).unwrap();
+    while !json.len().is_multiple_of(4) {
+        json.push(b' ');
+    }
+    let mut bin = bin.to_vec();
+    while !bin.len().is_multiple_of(4) {
+        bin.push(0);
+    }
+    let mut out = b"glTF".to_vec();
+    out.extend_from_slice(&2u32.to_le_bytes());
+    out.extend_from_slice(&((28 + json.len() + bin.len()) as u32).to_le_bytes());
+    out.extend_from_slice(&(json.len() as u32).to_le_bytes());
+    out.extend_from_slice(b"JSON");
+    out.extend_from_slice(&json);
+    out.extend_from_slice(&(bin.len() as u32).to_le_bytes());
+    out.extend_from_slice(b"BIN\0");
+    out.extend_from_slice(&bin);
+    out
+}
+
+/// How a scan writer may store `COLOR_0`.
+#[derive(Clone, Copy, Debug)]
+enum ColorStore {
+    F32Rgb,
+    U8RgbaNormalized,
+    U16RgbNormalized,
+    /// u8 without the `normalized` flag the spec asks for (read as normalized all the same).
+    U8RgbPlain,
+}
+
+impl ColorStore {
+    const ALL: [ColorStore; 4] = [
+        ColorStore::F32Rgb,
+        ColorStore::U8RgbaNormalized,
+        ColorStore::U16RgbNormalized,
+        ColorStore::U8RgbPlain,
+    ];
+
+    /// The bytes of one colour (components in 0..1) and the accessor fields.
+    fn encode(self, rgb: [f32; 3], out: &mut Vec<u8>) -> (u32, &'static str, bool) {
+        match self {
+            ColorStore::F32Rgb => {
+                rgb.iter()
+                    .for_each(|c| out.extend_from_slice(&c.to_le_bytes()));
+                (5126, "VEC3", false)
+            }
+            ColorStore::U8RgbaNormalized => {
+                out.extend(rgb.map(|c| (c * 255.0).round() as u8));
+                out.push(77); // alpha, dropped
+                (5121, "VEC4", true)
+            }
+            ColorStore::U16RgbNormalized => {
+                for c in rgb {
+                    out.extend_from_slice(&((c * 65535.0).round() as u16).to_le_bytes());
+                }
+                out.extend_from_slice(&[0, 0]); // keeps each element 4-byte aligned
+                (5123, "VEC3", true)
+            }
+            ColorStore::U8RgbPlain => {
+                out.extend(rgb.map(|c| (c * 255.0).round() as u8));
+                out.push(0); // padding to a 4-byte stride
+                (5121, "VEC3", false)
+            }
+        }
+    }
+
+    /// Bytes per stored element (a multiple of 4, as vertex attributes need).
+    fn stride(self) -> usize {
+        match self {
+            ColorStore::F32Rgb => 12,
+            ColorStore::U16RgbNormalized => 8,
+            ColorStore::U8RgbaNormalized | ColorStore::U8RgbPlain => 4,
+        }
+    }
+}
+
+/// A foreign scan-like GLB: a 40 m × 40 m floor quad at y = 0 (indexed, 4 vertices) whose
+/// vertices are all `rgb`, under a white double-sided material with base colour `factor`.
+fn colored_floor_glb(store: ColorStore, rgb: [f32; 3], factor: [f32; 3]) -> Vec<u8> {
+    let mut bin = Vec::new();
+    for p in [
+        [-20.0f32, 0.0, -20.0],
+        [-20.0, 0.0, 20.0],
+        [20.0, 0.0, 20.0],
+        [20.0, 0.0, -20.0],
+    ] {
+        p.iter()
+            .for_each(|c| bin.extend_from_slice(&c.to_le_bytes()));
+    }
+    for i in [0u16, 1, 2, 0, 2, 3] {
+        bin.extend_from_slice(&i.to_le_bytes());
+    }
+    let colors_at = bin.len();
+    let mut fields = (0, "", false);
+    for _ in 0..4 {
+        fields = store.encode(rgb, &mut bin);
+    }
+    let (component, ty, normalized) = fields;
+    let json = serde_json::json!({
+        "asset": {"version": "2.0", "generator": "trimesh"},
+        "scene": 0,
+        "scenes": [{"nodes": [0]}],
+        "nodes": [{"name": "geometry_0", "mesh": 0}],
+        "meshes": [{"primitives": [
+            {"attributes": {"POSITION": 0, "COLOR_0": 2}, "indices": 1, "material": 0}
+        ]}],
+        "materials": [{"doubleSided": true, "pbrMetallicRoughness":
+            {"baseColorFactor": [factor[0], factor[1], factor[2], 1.0]}}],
+        "accessors": [
+            {"bufferView": 0, "componentType": 5126, "count": 4, "type": "VEC3",
+             "min": [-20.0, 0.0, -20.0], "max": [20.0, 0.0, 20.0]},
+            {"bufferView": 1, "componentType": 5123, "count": 6, "type": "SCALAR"},
+            {"bufferView": 2, "componentType": component, "count": 4, "type": ty,
+             "normalized": normalized}
+        ],
+        "bufferViews": [
+            {"buffer": 0, "byteOffset": 0, "byteLength": 48},
+            {"buffer": 0, "byteOffset": 48, "byteLength": 12},
+            {"buffer": 0, "byteOffset": colors_at, "byteLength": bin.len() - colors_at,
+             "byteStride": store.stride()}
+        ],
+        "buffers": [{"byteLength": bin.len()}]
+    });
+    glb(&json, &bin)
+}
+
+#[test]
+fn color_0_is_read_in_every_stored_form_and_renders() {
+    use crate::render::{CameraConfig, Renderer};
+    let dir = tempfile::tempdir().unwrap();
+    let red = [0.8, 0.02, 0.0];
+    // Looking ahead from 1.25 m: the lower half of the image is floor.
+    let pose = crate::Pose::new(Vec3::ZERO, 0.3);
+    let cam = CameraConfig::default();
+    for store in ColorStore::ALL {
+        let path = write(
+            dir.path(),
+            &format!("{store:?}.glb"),
+            &colored_floor_glb(store, red, [1.0; 3]),
+        );
+        let s = load_scene(&path).unwrap();
+        assert_eq!(s.mesh.colors.len(), 4, "{store:?}");
+        for c in &s.mesh.colors {
+            for k in 0..3 {
+                // Integers quantise: 1/255 is the coarsest step.
+                assert!((c[k] - red[k]).abs() <= 0.5 / 255.0, "{store:?}: {c:?}");
+            }
+        }
+        let f = Renderer::new(&s).render(&pose, &cam);
+        let bottom = &f.rgb[f.rgb.len() * 3 / 4..];
+        for px in bottom.chunks_exact(3) {
+            assert!(
+                px[0] > 4 * px[1] && px[2] == 0,
+                "{store:?}: floor pixel {px:?} is not red"
+            );
+        }
+    }
+}
+
+#[test]
+fn color_0_multiplies_the_base_colour_factor() {
+    use crate::render::{CameraConfig, Renderer};
+    let dir = tempfile::tempdir().unwrap();
+    let pose = crate::Pose::new(Vec3::ZERO, 0.3);
+    let cam = CameraConfig::default();
+    let render = |rgb, factor, name: &str| {
+        let p = write(
+            dir.path(),
+            name,
+            &colored_floor_glb(ColorStore::F32Rgb, rgb, factor),
+        );
+        Renderer::new(&load_scene(&p).unwrap()).render(&pose, &cam)
+    };
+    // factor × COLOR_0 is the same albedo whichever of the two carries the colour.
+    let a = render([0.5, 0.25, 1.0], [1.0; 3], "a.glb");
+    let b = render([1.0; 3], [0.5, 0.25, 1.0], "b.glb");
+    let c = render([0.5, 0.5, 0.5], [1.0, 0.5, 2.0], "c.glb");
+    assert_eq!(a, b);
+    assert_eq!(a, c);
+}
+
+#[test]
+fn color_0_round_trips_and_mixes_with_uncoloured_primitives() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut scene = sample_scene();
+    scene.mesh.colors = (0..scene.mesh.positions.len())
+        .map(|i| [(i % 7) as f32 / 6.0, 0.25, 1.0 - (i % 3) as f32 / 2.0])
+        .collect();
+    scene.validate().unwrap();
+    for name in ["c.glb", "c.gltf"] {
+        let path = dir.path().join(name);
+        save_scene(&scene, &path).unwrap();
+        assert_eq!(load_scene(&path).unwrap(), scene, "{name}");
+    }
+    // Without colours nothing is written (files stay as they were).
+    let plain = to_glb_bytes(&sample_scene());
+    let g = gltf::Gltf::from_slice(&plain).unwrap();
+    assert!(
+        g.document
+            .meshes()
+            .flat_map(|m| m.primitives())
+            .all(|p| p.get(&gltf::Semantic::Colors(0)).is_none())
+    );
+
+    // A foreign file with COLOR_0 on its first primitive only: the other's vertices are white.
+    let mut v: serde_json::Value = serde_json::from_slice(&foreign_nested_gltf(false)).unwrap();
+    let uri = v["buffers"][0]["uri"].as_str().unwrap().to_string();
+    let mut bin = base64_decode(uri.split_once(',').unwrap().1).unwrap();
+    bin.resize(44, 0);
+    for c in [255u8, 0, 0, 255, 0, 255, 0, 255, 0, 0, 255, 255] {
+        bin.push(c);
+    }
+    v["bufferViews"]
+        .as_array_mut()
+        .unwrap()
+        .push(serde_json::json!({"buffer": 0, "byteOffset": 44, "byteLength": 12}));
+    v["accessors"]
+        .as_array_mut()
+        .unwrap()
+        .push(serde_json::json!(
+            {"bufferView": 2, "componentType": 5121, "normalized": true, "count": 3, "type": "VEC4"}
+        ));
+    v["meshes"][1]["primitives"][0]["attributes"]["COLOR_0"] = 2.into();
+    v["buffers"][0] = serde_json::json!({"byteLength": bin.len(),
+        "uri": format!("data:application/octet-stream;base64,{}", base64_encode(&bin))});
+    let s = import_gltf(&write(
+        dir.path(),
+        "mixed.gltf",
+        &serde_json::to_vec(&v).unwrap(),
+    ))
+    .unwrap();
+    // Triangle 0 (node room_mesh) has no colours, triangle 1 (the unnamed node) has.
+    assert_eq!(s.mesh.colors.len(), s.mesh.positions.len());
+    let of = |t: usize| s.mesh.triangles[t].map(|v| s.mesh.colors[v as usize]);
+    assert_eq!(of(0), [[1.0; 3]; 3]);
+    assert_eq!(of(1), [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]);
+
+    // A colour accessor of the wrong shape is an error naming it.
+    v["accessors"][2]["type"] = "VEC2".into();
+    let p = write(dir.path(), "vec2.gltf", &serde_json::to_vec(&v).unwrap());
+    assert_bad(&p, "COLOR_0");
+}
