@@ -235,8 +235,13 @@ pub fn habitat_style_glb(scene: &Scene) -> Vec<u8> {
     }
     z_up.rooms.clear();
     z_up.objects.clear();
-    for s in &mut z_up.segments {
+    // Scans carry no semantic node or material names either.
+    for (i, s) in z_up.segments.iter_mut().enumerate() {
         s.label = SegmentLabel::Structure;
+        s.name = format!("mesh{i}");
+    }
+    for (i, m) in z_up.materials.iter_mut().enumerate() {
+        m.name = format!("material{i}");
     }
     let gltf = crate::scene_io::to_gltf_bytes(&z_up);
     let mut doc: serde_json::Value = serde_json::from_slice(&gltf).expect("our own glTF JSON");

@@ -221,3 +221,40 @@ fn a_two_storey_closed_mesh_has_two_floors_and_two_levels() {
     assert!(f0 > 1000 && f1 > 1000, "{f0} {f1}");
     assert_eq!(floor_px(20.0), 0);
 }
+
+#[test]
+fn a_modelled_scene_gets_landmarks_from_its_node_names() {
+    // The two-room fixture as a modeller would export it: no simcore annotations, the box node
+    // named "Red_Sofa.001" and the walls "Walls".
+    let mut scene = simcore::fixtures::two_rooms();
+    scene.rooms.clear();
+    scene.objects.clear();
+    for s in &mut scene.segments {
+        s.name = match s.label {
+            SegmentLabel::Object(_) => "Red_Sofa.001".into(),
+            _ => "Walls".into(),
+        };
+        s.label = SegmentLabel::Structure;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    simcore::save_scene(&scene, &dir.path().join("flat.glb")).unwrap();
+    let loaded = source(dir.path(), UpAxisChoice::Auto)
+        .load("flat.glb")
+        .unwrap();
+    assert_eq!(loaded.objects.len(), 1, "{:?}", loaded.objects);
+    let sofa = &loaded.objects[0];
+    assert_eq!(
+        (sofa.category.as_str(), sofa.color.as_str()),
+        ("sofa", "red")
+    );
+    assert_eq!(
+        (sofa.aabb_min, sofa.aabb_max),
+        (Vec3::new(6.0, 0.0, 1.0), Vec3::new(6.6, 0.8, 1.6))
+    );
+    assert!(
+        loaded
+            .segments
+            .iter()
+            .any(|s| s.label == SegmentLabel::Object(0))
+    );
+}

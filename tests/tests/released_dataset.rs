@@ -24,6 +24,10 @@ val_every = 20
 val_split = "val_unseen"
 val_episodes = 6
 random_baseline = false
+
+[eval]
+split = "val_unseen"
+episodes = 12
 "#;
 
 /// Writes the generated dataset under `generated` as an `R2R_VLNCE_v1-3` copy under `out`, with
@@ -105,6 +109,19 @@ fn il_and_validation_on_a_released_format_dataset_over_z_up_meshes() {
         }
     }
     assert_eq!(a.len(), b.len());
+    // The [eval] stage scores the same on both.
+    let eval = |sb: &Sandbox| -> serde_json::Value {
+        let v: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(sb.path("run/eval_metrics.json")).unwrap(),
+        )
+        .unwrap();
+        v[0]["summary"].clone()
+    };
+    let (ea, eb) = (eval(&gen_run), eval(&rel));
+    assert!(!ea.is_null(), "eval ran");
+    for key in ["episodes", "sr", "spl", "ndtw", "ne"] {
+        assert_eq!(ea[key], eb[key], "eval {key}: {ea} vs {eb}");
+    }
     e2e_tests::assert_same_weights(
         &gen_run.path("run/checkpoints/step_000020"),
         &rel.path("run/checkpoints/step_000020"),

@@ -8,6 +8,8 @@
 //!   `extras`), as GLB or `.gltf` bytes; [`export_glb`] / [`export_gltf`] here write them.
 //! * `gltf_import.rs`: any glTF 2.0 file → [`Scene`] ([`import_gltf`]).
 //! * `obj.rs`: Wavefront OBJ → [`Scene`] ([`import_obj`]).
+//! * `landmarks.rs`: objects from node and material names of foreign meshes (applied by
+//!   [`load_scene_in_frame`], after the frame rotation).
 //! * `common.rs`: what those share (the `extras` schema, GLB chunk tags, base64, the default
 //!   material, file-name helpers). The format files depend on it and on nothing here, so the
 //!   modules form no import circle; only this file writes files.
@@ -15,6 +17,7 @@
 mod common;
 mod gltf_export;
 mod gltf_import;
+mod landmarks;
 mod obj;
 #[cfg(test)]
 mod tests;
@@ -67,6 +70,10 @@ pub fn load_scene_in_frame(path: &Path, choice: UpAxisChoice) -> Result<(Scene, 
     };
     let decision = decide_up_axis(path, choice, marked)?;
     to_y_up(&mut scene, decision.up);
+    let named = landmarks::annotate_from_names(&mut scene);
+    if named > 0 {
+        tracing::debug!(scene = %scene.id, objects = named, "landmarks from node and material names");
+    }
     Ok((scene, decision))
 }
 
