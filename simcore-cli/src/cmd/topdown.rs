@@ -58,7 +58,27 @@ pub fn run(args: Args) -> Result<()> {
     let img = render_topdown_level(&world, &lines, &markers, args.scale, args.level);
     simcore::topdown::save_png(&img, &args.out)?;
     println!("wrote {}", args.out.display());
-    let levels = world.navmesh().floor_levels();
+    let nav = world.navmesh();
+    let islands = nav.islands();
+    let floors = nav.floor_islands();
+    let main = &islands[nav.main_island() as usize];
+    println!(
+        "{} islands, {} floors (main: {:.1} m², radius {:.1} m, {:.0}% covered, at {:.2} m); \
+         not floors: {:.1} m² (roofs, furniture tops, ledges)",
+        islands.len(),
+        floors.len(),
+        main.cells as f32 * nav.settings().cell_size.powi(2),
+        main.radius,
+        main.covered * 100.0,
+        main.mean_y,
+        islands
+            .iter()
+            .filter(|i| !i.floor)
+            .map(|i| i.cells as f32)
+            .sum::<f32>()
+            * nav.settings().cell_size.powi(2)
+    );
+    let levels = nav.floor_levels();
     if args.level.is_none() && levels.len() > 1 {
         let stem = args.out.with_extension("");
         for (k, y) in levels.iter().enumerate() {
