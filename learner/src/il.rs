@@ -243,9 +243,16 @@ fn demonstrations(ctx: &mut StageCtx, il: &IlSection, train: &EpisodeDataset) ->
         .collect();
     let (demos, incomplete) = buffer.finish(&expected);
     let turns: usize = demos.iter().map(|d| d.turns.len()).sum();
+    // Where a split has gt actions the actors replay them on simcore's navmesh, which may not
+    // reach the goal (habitat's navmesh differs): such episodes are no demonstration.
+    let source = match ctx.dataset.split("train")?.gt_source {
+        simcore::benchmark::GtSource::Dataset => "the dataset's gt actions",
+        simcore::benchmark::GtSource::Expert => "simcore's expert",
+    };
     println!(
-        "demonstrations: {} expert episodes, {turns} turns in {:.1} s ({incomplete} incomplete dropped, {} turn records)",
-        demos.len(),
+        "demonstrations: {} of {} episodes succeeded replaying {source}, {turns} turns in {:.1} s ({incomplete} incomplete dropped, {} turn records)",
+        expected.len(),
+        records.len(),
         s.seconds,
         s.turn_records
     );
