@@ -1,25 +1,9 @@
 //! Runs the `simcore` binary: the subcommands are there, scenes are written where
 //! `gen-scenes` says, `render` and `topdown` write PNGs, and bad arguments fail by name.
 
-use std::path::Path;
-use std::process::{Command, Output};
+mod common;
 
-fn simcore(args: &[&str], dir: &Path) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_simcore"))
-        .args(args)
-        .current_dir(dir)
-        .output()
-        .expect("the simcore binary runs")
-}
-
-fn stdout(o: &Output) -> String {
-    assert!(
-        o.status.success(),
-        "failed: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    String::from_utf8(o.stdout.clone()).unwrap()
-}
+use common::{simcore, stdout};
 
 #[test]
 fn help_lists_every_subcommand() {
@@ -84,7 +68,9 @@ fn scenes_renders_and_maps_are_written() {
         dir.path(),
     ));
     assert!(
-        out.starts_with("shortest path ") && out.ends_with("wrote m.png\n"),
+        out.starts_with("shortest path ")
+            && out.contains("wrote m.png\n")
+            && out.contains(" floors (main: "),
         "{out}"
     );
     assert!(dir.path().join("m.png").exists());

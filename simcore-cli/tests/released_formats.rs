@@ -3,28 +3,13 @@
 //! back through `eval-predictions`; an R2R_VLNCE_v1-3 copy without ground truth; a prediction
 //! whose STOP moves is refused by name.
 
-use std::path::Path;
-use std::process::{Command, Output};
+mod common;
 
+use std::path::Path;
+
+use common::{simcore, stdout as ok};
 use serde_json::Value;
 use simcore::datagen::{DatasetConfig, SplitSpec, generate, split_files};
-
-fn simcore(args: &[&str], dir: &Path) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_simcore"))
-        .args(args)
-        .current_dir(dir)
-        .output()
-        .expect("the simcore binary runs")
-}
-
-fn ok(o: &Output) -> String {
-    assert!(
-        o.status.success(),
-        "failed: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    String::from_utf8(o.stdout.clone()).unwrap()
-}
 
 /// The SR column of `eval-predictions`' table.
 fn sr(stdout: &str) -> f64 {

@@ -262,6 +262,11 @@ fn episode_from_value(index: usize, value: &Value) -> Result<Episode, String> {
         })
         .collect::<Result<Vec<_>, String>>()
         .map_err(with_ctx)?;
+    if goals.is_empty() {
+        return Err(with_ctx(
+            "field `goals`: empty (a VLN episode needs its goal)".into(),
+        ));
+    }
 
     let instr = object(obj, "", "instruction").map_err(with_ctx)?;
     let optional_id = |key: &str| match instr.get(key) {

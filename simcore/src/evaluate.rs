@@ -296,19 +296,6 @@ mod tests {
     use super::*;
     use crate::datagen::{DatasetConfig, SplitSpec, generate, split_files};
 
-    fn ev_full_success(
-        ds: &EpisodeDataset,
-        gt: &BTreeMap<String, GtEpisode>,
-        preds: &BTreeMap<String, Vec<PredictionStep>>,
-        path: &Path,
-        worlds: &BTreeMap<String, Arc<World>>,
-    ) -> f64 {
-        evaluate(ds, gt, preds, path, worlds, MetricsConfig::default(), None)
-            .unwrap()
-            .summary
-            .success
-    }
-
     #[test]
     fn expert_scores_near_perfect_and_bad_predictions_are_named() {
         let dir = tempfile::tempdir().unwrap();
@@ -328,16 +315,20 @@ mod tests {
         let worlds = load_worlds(&ds.episodes, &SceneSource::default(), &cfg.navmesh).unwrap();
         let preds = expert_predictions(&ds, &worlds, &cfg.motion, &cfg.expert);
         let path = dir.path().join("preds.json");
-        let ev = evaluate(
-            &ds,
-            &gt,
-            &preds,
-            &path,
-            &worlds,
-            MetricsConfig::default(),
-            None,
-        )
-        .unwrap();
+        let score = |gt: &BTreeMap<String, GtEpisode>,
+                     preds: &BTreeMap<String, Vec<PredictionStep>>,
+                     fallback: Option<(&MotionConfig, &ExpertConfig)>| {
+            evaluate(
+                &ds,
+                gt,
+                preds,
+                &path,
+                &worlds,
+                MetricsConfig::default(),
+                fallback,
+            )
+        };
+        let ev = score(&gt, &preds, None).unwrap();
         assert!(
             ev.summary.success >= 0.99 && ev.summary.spl >= 0.95,
             "{:?}",
@@ -361,16 +352,7 @@ mod tests {
             ];
             let _ = id;
         }
-        let ev = evaluate(
-            &ds,
-            &gt,
-            &lazy,
-            &path,
-            &worlds,
-            MetricsConfig::default(),
-            None,
-        )
-        .unwrap();
+        let ev = score(&gt, &lazy, None).unwrap();
         assert_eq!(ev.summary.success, 0.0);
         // A STOP that moves, or a first entry away from the start, is refused by name.
         let e0 = &ds.episodes[0];
@@ -378,77 +360,28 @@ mod tests {
         let steps = moved.get_mut(&e0.episode_id).unwrap();
         let n = steps.len();
         steps[n - 1].position += glam::Vec3::new(1.0, 0.0, 0.0);
-        let e = evaluate(
-            &ds,
-            &gt,
-            &moved,
-            &path,
-            &worlds,
-            MetricsConfig::default(),
-            None,
-        )
-        .unwrap_err()
-        .to_string();
+        let e = score(&gt, &moved, None).unwrap_err().to_string();
         assert!(
             e.contains(&format!("{:?}", e0.episode_id)) && e.contains("STOP"),
             "{e}"
         );
         let mut teleport = preds.clone();
         teleport.get_mut(&e0.episode_id).unwrap()[0].position = e0.goals[0].position;
-        let e = evaluate(
-            &ds,
-            &gt,
-            &teleport,
-            &path,
-            &worlds,
-            MetricsConfig::default(),
-            None,
-        )
-        .unwrap_err()
-        .to_string();
+        let e = score(&gt, &teleport, None).unwrap_err().to_string();
         assert!(e.contains("first entry"), "{e}");
         // Without ground truth the expert stands in when asked to, and is required otherwise.
         let none = BTreeMap::new();
-        let e = evaluate(
-            &ds,
-            &none,
-            &preds,
-            &path,
-            &worlds,
-            MetricsConfig::default(),
-            None,
-        )
-        .unwrap_err()
-        .to_string();
+        let e = score(&none, &preds, None).unwrap_err().to_string();
         assert!(e.contains("no ground truth"), "{e}");
-        let fb = evaluate(
-            &ds,
-            &none,
-            &preds,
-            &path,
-            &worlds,
-            MetricsConfig::default(),
-            Some((&cfg.motion, &cfg.expert)),
-        )
-        .unwrap();
+        let fb = score(&none, &preds, Some((&cfg.motion, &cfg.expert))).unwrap();
         assert_eq!(
             fb.summary.success,
-            ev_full_success(&ds, &gt, &preds, &path, &worlds)
+            score(&gt, &preds, None).unwrap().summary.success
         );
         let mut missing = preds.clone();
         let gone = missing.keys().next().unwrap().clone();
         missing.remove(&gone);
-        let e = evaluate(
-            &ds,
-            &gt,
-            &missing,
-            &path,
-            &worlds,
-            MetricsConfig::default(),
-            None,
-        )
-        .unwrap_err()
-        .to_string();
+        let e = score(&gt, &missing, None).unwrap_err().to_string();
         assert!(
             e.contains(&format!("{gone:?}")) && e.contains("preds.json"),
             "{e}"

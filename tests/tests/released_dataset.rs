@@ -55,6 +55,21 @@ fn write_released_copy(generated: &std::path::Path, out: &std::path::Path) -> us
     scenes.len()
 }
 
+/// Launches `body` on the sandbox's released copy (`[dataset] path` + `scenes_dir`).
+fn launch_released(sb: &Sandbox, body: &str) -> std::process::Output {
+    let config = sb.path("run.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "{body}\n[dataset]\npath = {:?}\nscenes_dir = {:?}\n",
+            sb.path("R2R_VLNCE_v1-3").display().to_string(),
+            sb.path("scenes").display().to_string()
+        ),
+    )
+    .unwrap();
+    sb.launch(&config).output().unwrap()
+}
+
 /// The validation lines of a run's IL log.
 fn val_lines(sb: &Sandbox) -> Vec<serde_json::Value> {
     e2e_tests::jsonl(&sb.path("run/il_log.jsonl"))
@@ -73,17 +88,7 @@ fn il_and_validation_on_a_released_format_dataset_over_z_up_meshes() {
     let rel = Sandbox::new("released");
     let n = write_released_copy(&gen_run.path("data"), rel.dir.path());
     assert!(n >= 2);
-    let config = rel.path("run.toml");
-    std::fs::write(
-        &config,
-        format!(
-            "{body}\n[dataset]\npath = {:?}\nscenes_dir = {:?}\n",
-            rel.path("R2R_VLNCE_v1-3").display().to_string(),
-            rel.path("scenes").display().to_string()
-        ),
-    )
-    .unwrap();
-    let out = rel.launch(&config).output().unwrap();
+    let out = launch_released(&rel, &body);
     let log = text(&out);
     assert!(out.status.success(), "{log}");
     assert!(log.contains("no gt: simcore's expert stands in"), "{log}");
@@ -137,17 +142,7 @@ fn il_and_validation_on_a_released_format_dataset_over_z_up_meshes() {
     ds.episodes[0].goals[0].position.x += 20.0;
     let bad_id = ds.episodes[0].episode_id.clone();
     ds.write(&val).unwrap();
-    let config = bad.path("run.toml");
-    std::fs::write(
-        &config,
-        format!(
-            "{body}\n[dataset]\npath = {:?}\nscenes_dir = {:?}\n",
-            bad.path("R2R_VLNCE_v1-3").display().to_string(),
-            bad.path("scenes").display().to_string()
-        ),
-    )
-    .unwrap();
-    let out = bad.launch(&config).output().unwrap();
+    let out = launch_released(&bad, &body);
     let log = text(&out);
     assert!(out.status.success(), "{log}");
     assert!(log.contains("1 off the navmesh or unreachable"), "{log}");

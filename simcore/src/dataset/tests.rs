@@ -114,6 +114,16 @@ fn missing_goals_names_field_episode_and_file() {
     assert!(msg.contains("episode #3") && msg.contains("\"4\""), "{msg}");
     assert!(msg.contains("broken.json.gz"), "{msg}");
 
+    // An empty goal list is refused at load, never indexed later.
+    let mut v = dataset(3).to_json_value();
+    v["episodes"][2]["goals"] = json!([]);
+    write_json(&path, &v).unwrap();
+    let msg = EpisodeDataset::read(&path).unwrap_err().to_string();
+    assert!(
+        msg.contains("episode #2") && msg.contains("`goals`: empty"),
+        "{msg}"
+    );
+
     // Nested and type errors are named too.
     let mut v = dataset(2).to_json_value();
     v["episodes"][1]["goals"][0]["position"] = json!([1.0, "x", 2.0]);
