@@ -311,6 +311,10 @@ impl Benchmark {
     fn read_split(&self, split: &str) -> Result<SplitData> {
         let files = self.split_files(split);
         let mut dataset = self.read_episodes(&files.episodes)?;
+        // The train file is the vocabulary's source: take it from this read, not another.
+        if split == "train" {
+            self.vocab.get_or_init(|| vocab_of_train(&dataset));
+        }
         let vocab = self.vocab()?;
         let needs_tokens = dataset
             .episodes
@@ -379,36 +383,43 @@ impl Benchmark {
         if let Some(v) = self.vocab.get() {
             return Ok(v);
         }
-        let v = self.build_vocab()?;
-        Ok(self.vocab.get_or_init(|| v))
-    }
-
-    fn build_vocab(&self) -> Result<Vocab> {
         let present = self.present_splits();
-        let sources: Vec<&str> = if present.contains(&"train") {
-            vec!["train"]
-        } else {
-            present
-        };
-        let mut texts = Vec::new();
-        for split in sources {
-            let ds = self.read_episodes(&self.split_files(split).episodes)?;
-            if split == "train" && ds.instruction_vocab.len() > 1 {
-                return Ok(ds.instruction_vocab);
+        if present.contains(&"train") {
+            // Reading the train split sets the vocabulary (`read_split`).
+            self.split("train")?;
+            if let Some(v) = self.vocab.get() {
+                return Ok(v);
             }
+        }
+        let mut texts = Vec::new();
+        for split in present {
+            let ds = self.read_episodes(&self.split_files(split).episodes)?;
             texts.extend(
                 ds.episodes
                     .into_iter()
                     .map(|e| e.instruction.instruction_text),
             );
         }
-        Ok(Vocab::from_corpus(texts, 1))
+        Ok(self.vocab.get_or_init(|| Vocab::from_corpus(texts, 1)))
     }
 
     /// Whether simcore may write into this dataset's directory (it created it).
     pub fn check_writable(&self) -> Result<()> {
         check_writable(&self.dir)
     }
+}
+
+/// The vocabulary a train file gives: its own `instruction_vocab` when it has a non-trivial one,
+/// else one built from its instructions.
+fn vocab_of_train(train: &EpisodeDataset) -> Vocab {
+    if train.instruction_vocab.len() > 1 {
+        return train.instruction_vocab.clone();
+    }
+    let texts = train
+        .episodes
+        .iter()
+        .map(|e| &e.instruction.instruction_text);
+    Vocab::from_corpus(texts, 1)
 }
 
 /// Where `split`'s files are in a directory of `layout`.

@@ -213,19 +213,26 @@ impl Reachability {
     }
 }
 
+/// The reachability of every episode whose scene is in `worlds`, in dataset order.
+pub fn reachability(
+    episodes: &[Episode],
+    worlds: &BTreeMap<String, Arc<World>>,
+) -> Vec<Reachability> {
+    episodes
+        .par_iter()
+        .filter_map(|e| Some(Reachability::of(worlds.get(&e.scene_id)?, e)))
+        .collect()
+}
+
 /// The reachability of every episode whose start or goal is off the navmesh or whose goal is
 /// unreachable, in dataset order.
 pub fn unreachable_episodes(
     episodes: &[Episode],
     worlds: &BTreeMap<String, Arc<World>>,
 ) -> Vec<Reachability> {
-    episodes
-        .par_iter()
-        .filter_map(|e| {
-            let r = Reachability::of(worlds.get(&e.scene_id)?, e);
-            r.problem().is_some().then_some(r)
-        })
-        .collect()
+    let mut all = reachability(episodes, worlds);
+    all.retain(|r| r.problem().is_some());
+    all
 }
 
 /// How far a prediction entry may sit from where it must be (the start, or the previous entry

@@ -227,7 +227,6 @@ pub fn two_rooms() -> Scene {
 /// habitat's load rotation, so habitat — and simcore's `frame.rs` — bring it back exactly) and
 /// without simcore's format marker or annotations, as a foreign scan would be.
 pub fn habitat_style_glb(scene: &Scene) -> Vec<u8> {
-    use base64::Engine;
     let mut z_up = scene.clone();
     for p in &mut z_up.mesh.positions {
         // Inverse of (x, y, z) → (x, z, −y).
@@ -243,46 +242,7 @@ pub fn habitat_style_glb(scene: &Scene) -> Vec<u8> {
     for (i, m) in z_up.materials.iter_mut().enumerate() {
         m.name = format!("material{i}");
     }
-    let gltf = crate::scene_io::to_gltf_bytes(&z_up);
-    let mut doc: serde_json::Value = serde_json::from_slice(&gltf).expect("our own glTF JSON");
-    strip_extras(&mut doc);
-    let uri = doc["buffers"][0]["uri"].as_str().expect("embedded buffer");
-    let data = uri.split_once(',').expect("data URI").1;
-    let mut bin = base64::engine::general_purpose::STANDARD
-        .decode(data)
-        .expect("our own base64");
-    doc["buffers"][0] = serde_json::json!({ "byteLength": bin.len() });
-    let mut json = serde_json::to_vec(&doc).expect("JSON");
-    while !json.len().is_multiple_of(4) {
-        json.push(b' ');
-    }
-    while !bin.len().is_multiple_of(4) {
-        bin.push(0);
-    }
-    let total = 12 + 8 + json.len() + 8 + bin.len();
-    let mut out = Vec::with_capacity(total);
-    out.extend_from_slice(b"glTF");
-    out.extend_from_slice(&2u32.to_le_bytes());
-    out.extend_from_slice(&(total as u32).to_le_bytes());
-    out.extend_from_slice(&(json.len() as u32).to_le_bytes());
-    out.extend_from_slice(&0x4E4F_534Au32.to_le_bytes());
-    out.extend_from_slice(&json);
-    out.extend_from_slice(&(bin.len() as u32).to_le_bytes());
-    out.extend_from_slice(&0x004E_4942u32.to_le_bytes());
-    out.extend_from_slice(&bin);
-    out
-}
-
-/// Removes every `extras` member (simcore's markers and annotations) from a glTF document.
-fn strip_extras(v: &mut serde_json::Value) {
-    match v {
-        serde_json::Value::Object(m) => {
-            m.remove("extras");
-            m.values_mut().for_each(strip_extras);
-        }
-        serde_json::Value::Array(a) => a.iter_mut().for_each(strip_extras),
-        _ => {}
-    }
+    crate::scene_io::to_plain_glb_bytes(&z_up)
 }
 
 #[cfg(test)]

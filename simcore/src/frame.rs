@@ -134,6 +134,7 @@ fn stage_config_up(mesh: &Path) -> Result<Option<(std::path::PathBuf, UpAxis)>> 
     if let Some(s) = name.split_once('.').map(|(s, _)| s) {
         stems.push(s);
     }
+    stems.dedup();
     for stem in stems {
         let config = dir.join(format!("{stem}.stage_config.json"));
         if !config.is_file() {

@@ -232,6 +232,15 @@ pub fn assert_same_weights(a: &Path, b: &Path) {
     }
 }
 
+/// The training losses of a run's IL log (`run/il_log.jsonl`, its `train` lines), in order.
+pub fn il_losses(sb: &Sandbox) -> Vec<f64> {
+    jsonl(&sb.path("run/il_log.jsonl"))
+        .into_iter()
+        .filter(|v| v["kind"] == "train")
+        .map(|v| v["loss"].as_f64().expect("a train line has a loss"))
+        .collect()
+}
+
 /// The lines of a JSONL file in the sandbox, parsed.
 pub fn jsonl(path: &Path) -> Vec<serde_json::Value> {
     std::fs::read_to_string(path)

@@ -26,13 +26,7 @@ fn ci_sized_imitation_learning_beats_the_random_policy() {
         "IL SR {il} is not clearly above random {random}\n{}",
         text(&out)
     );
-    let log = std::fs::read_to_string(sb.path("run/il_log.jsonl")).unwrap();
-    let losses: Vec<f64> = log
-        .lines()
-        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
-        .filter(|v| v["kind"] == "train")
-        .map(|v| v["loss"].as_f64().unwrap())
-        .collect();
+    let losses = e2e_tests::il_losses(&sb);
     assert!(
         losses.len() >= 10 && losses.last().unwrap() < &(losses[0] * 0.7),
         "the loss falls: {losses:?}"

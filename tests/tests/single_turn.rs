@@ -13,11 +13,7 @@ fn single_turn_il_then_grpo_through_the_actors() {
     let out = sb.launch(&sb.run_config(&body)).output().unwrap();
     let log = text(&out);
     assert!(out.status.success(), "{log}");
-    let losses: Vec<f64> = e2e_tests::jsonl(&sb.path("run/il_log.jsonl"))
-        .into_iter()
-        .filter(|v| v["kind"] == "train")
-        .map(|v| v["loss"].as_f64().unwrap())
-        .collect();
+    let losses = e2e_tests::il_losses(&sb);
     assert!(
         losses.len() >= 5 && losses.last().unwrap() < &(losses[0] * 0.7),
         "the IL loss falls: {losses:?}"

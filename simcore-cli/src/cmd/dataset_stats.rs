@@ -109,27 +109,26 @@ fn write_reachability(
     ds: &simcore::dataset::EpisodeDataset,
 ) -> Result<()> {
     let worlds = simcore::evaluate::load_worlds(&ds.episodes, &b.scenes, &b.navmesh)?;
-    let bad = simcore::evaluate::unreachable_episodes(&ds.episodes, &worlds);
+    // Every scene was loaded, so there is one entry per episode, in order.
+    let all = simcore::evaluate::reachability(&ds.episodes, &worlds);
+    let bad: Vec<String> = all.iter().filter_map(|r| r.problem()).collect();
     writeln!(
         out,
         "  on the navmesh and reachable: {} of {}",
         ds.episodes.len() - bad.len(),
         ds.episodes.len()
     )?;
-    for r in &bad {
-        writeln!(out, "    {}", r.problem().unwrap_or_default())?;
+    for problem in &bad {
+        writeln!(out, "    {problem}")?;
     }
     // The dataset's own `info.geodesic_distance` (habitat's navmesh, for released files) against
     // simcore's geodesic on the same start and goal.
-    let mut rel: Vec<f64> = ds
+    let rel: Vec<f64> = ds
         .episodes
         .iter()
-        .filter(|e| e.info.geodesic_distance > 0.5)
-        .filter_map(|e| {
-            let ours = simcore::evaluate::Reachability::of(worlds.get(&e.scene_id)?, e).geodesic;
-            ours.is_finite()
-                .then(|| (ours as f64 / e.info.geodesic_distance - 1.0) * 100.0)
-        })
+        .zip(&all)
+        .filter(|(e, r)| e.info.geodesic_distance > 0.5 && r.geodesic.is_finite())
+        .map(|(e, r)| (r.geodesic as f64 / e.info.geodesic_distance - 1.0) * 100.0)
         .collect();
     if !rel.is_empty() {
         let mut abs: Vec<f64> = rel.iter().map(|r| r.abs()).collect();
@@ -139,7 +138,6 @@ fn write_reachability(
             stats(&mut abs),
             rel.iter().copied().fold(f64::INFINITY, f64::min)
         )?;
-        rel.clear();
     }
     Ok(())
 }

@@ -85,17 +85,22 @@ pub struct SplitArgs {
 impl SplitArgs {
     /// The dataset the arguments name.
     pub fn benchmark(&self) -> Result<Benchmark> {
-        let mut b = Benchmark::open(&self.dataset, self.scenes_dir.clone(), self.up_axis)?;
-        if let (Some(role), simcore::benchmark::Layout::Rxr { .. }) = (&self.role, &b.layout) {
-            b = Benchmark::released(&simcore::benchmark::ReleasedDataset {
-                path: self.dataset.clone(),
-                scenes_dir: b.scenes.scenes_dir.clone().unwrap_or_default(),
-                role: role.clone(),
-                up_axis: self.up_axis,
-                ..Default::default()
-            })?;
-        }
-        Ok(b)
+        // A role names an RxR role file: the dataset is a released one.
+        let Some(role) = &self.role else {
+            return Ok(Benchmark::open(
+                &self.dataset,
+                self.scenes_dir.clone(),
+                self.up_axis,
+            )?);
+        };
+        let d = simcore::benchmark::ReleasedDataset::default();
+        Ok(Benchmark::released(&simcore::benchmark::ReleasedDataset {
+            path: self.dataset.clone(),
+            scenes_dir: self.scenes_dir.clone().unwrap_or(d.scenes_dir.clone()),
+            role: role.clone(),
+            up_axis: self.up_axis,
+            ..d
+        })?)
     }
 
     /// The dataset and the split, read (gt where the dataset has it).

@@ -523,6 +523,16 @@ pub fn to_glb_bytes(scene: &Scene) -> Vec<u8> {
     glb_container(&root, &bin)
 }
 
+/// The scene as a GLB without simcore's format marker and annotations (no `extras` anywhere),
+/// as another tool would write it: what fixtures of foreign files are made from.
+pub fn to_plain_glb_bytes(scene: &Scene) -> Vec<u8> {
+    let (mut root, bin) = build_document(scene);
+    root.asset.extras = None;
+    root.scenes.iter_mut().for_each(|s| s.extras = None);
+    root.nodes.iter_mut().for_each(|n| n.extras = None);
+    glb_container(&root, &bin)
+}
+
 /// Packs a document and its binary buffer into a GLB container (chunks padded to 4 bytes).
 pub(super) fn glb_container(root: &gj::Root, bin: &[u8]) -> Vec<u8> {
     let mut json = to_json_bytes(root);

@@ -60,22 +60,23 @@ fn words(name: &str) -> String {
     format!(" {} ", w.join(" "))
 }
 
-/// The longest catalogue category named in `name` as whole words.
-fn category_in(name: &str) -> Option<&'static str> {
+/// The candidates named in `name` as whole words.
+fn named_in(
+    name: &str,
+    candidates: impl Iterator<Item = &'static str>,
+) -> impl Iterator<Item = &'static str> {
     let w = words(name);
-    CATEGORIES
-        .iter()
-        .map(|c| c.name)
-        .filter(|c| w.contains(&format!(" {c} ")))
-        .max_by_key(|c| c.len())
+    candidates.filter(move |c| w.contains(&format!(" {c} ")))
 }
 
+/// The longest catalogue category named in `name`.
+fn category_in(name: &str) -> Option<&'static str> {
+    named_in(name, CATEGORIES.iter().map(|c| c.name)).max_by_key(|c| c.len())
+}
+
+/// The first catalogue colour named in `name`.
 fn color_in(name: &str) -> Option<&'static str> {
-    let w = words(name);
-    COLORS
-        .iter()
-        .map(|c| c.name)
-        .find(|c| w.contains(&format!(" {c} ")))
+    named_in(name, COLORS.iter().map(|c| c.name)).next()
 }
 
 /// The named colour nearest to a linear RGB colour.

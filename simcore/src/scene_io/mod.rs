@@ -33,7 +33,7 @@ use crate::scene::Scene;
 
 use common::extension;
 pub use common::{DEFAULT_GREY, DEFAULT_MATERIAL_NAME, FORMAT_VERSION, default_material};
-pub use gltf_export::{to_glb_bytes, to_gltf_bytes};
+pub use gltf_export::{to_glb_bytes, to_gltf_bytes, to_plain_glb_bytes};
 pub use gltf_import::import_gltf;
 pub use obj::import_obj;
 
