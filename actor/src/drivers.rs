@@ -1,18 +1,23 @@
 //! Turn policies an actor can run: the expert (imitation data, tests), uniform random (the
-//! baseline), and the learner's policy snapshot. Each turn sees the current frame and emits a
-//! chunk of merged actions as action tokens, with behaviour log-probs.
+//! baseline), the learner's policy snapshot, and DAgger's mix of the snapshot and the expert
+//! that labels every state it visits. Each turn sees the current frame and emits a chunk of
+//! merged actions as action tokens, with behaviour log-probs.
 
-use policy::actions::{MergedAction, primitives_to_turns, tokens_to_turn, turn_tokens};
+use glam::Vec3;
+use policy::actions::{MAX_MERGE, MergedAction, primitives_to_turns, tokens_to_turn, turn_tokens};
 use policy::{EpisodeDecoder, Sampling};
 use rand::Rng;
 use rand_pcg::Pcg64Mcg;
 use simcore::Pose;
-use simcore::motion::Action;
+use simcore::expert::ExpertConfig;
+use simcore::geodesic::PathFinder;
+use simcore::motion::{Action, MotionConfig};
 
 /// What a policy decided for one turn.
 #[derive(Clone, Debug, PartialEq)]
 pub struct TurnDecision {
-    /// Action tokens: the chunk, then END_OF_TURN unless it ended with STOP.
+    /// Action tokens the turn record carries: the chunk, then END_OF_TURN unless it ended with
+    /// STOP; for DAgger the expert's chunk from the turn's pose (the label), whichever acted.
     pub tokens: Vec<u32>,
     /// Behaviour log-prob per token (0 for policies without a distribution: the expert).
     pub log_probs: Vec<f32>,
@@ -20,6 +25,8 @@ pub struct TurnDecision {
     pub chunk: Vec<MergedAction>,
     /// Per token: forced rather than sampled (END_OF_TURN after `max_chunk` actions).
     pub forced: Vec<bool>,
+    /// DAgger: the policy's own chunk differed from the label (false for other drivers).
+    pub disagreed: bool,
 }
 
 impl TurnDecision {
@@ -31,6 +38,7 @@ impl TurnDecision {
             tokens,
             log_probs,
             chunk,
+            disagreed: false,
         }
     }
 }
@@ -103,6 +111,7 @@ impl TurnPolicy for RandomDriver {
             forced: vec![false; tokens.len()],
             tokens,
             chunk,
+            disagreed: false,
         })
     }
 }
@@ -138,6 +147,243 @@ impl TurnPolicy for PolicyDriver {
             tokens: turn.tokens,
             log_probs: turn.log_probs,
             chunk,
+            disagreed: false,
         })
+    }
+}
+
+/// The expert's answer at any state: its shortest-path follower run from a pose, cut into the
+/// turn imitation learning would give it.
+#[derive(Clone, Copy)]
+pub struct ExpertTeacher<'w> {
+    /// The world's geodesics.
+    pub paths: &'w PathFinder,
+    /// The goal followed (the episode's first).
+    pub goal: Vec3,
+    /// Step length and turn angle.
+    pub motion: &'w MotionConfig,
+    /// The follower's settings (goal radius).
+    pub expert: &'w ExpertConfig,
+    /// Merged actions per turn.
+    pub max_chunk: usize,
+}
+
+impl ExpertTeacher<'_> {
+    /// The expert's chunk from `pose`: the first turn of its rollout from there, chunked exactly
+    /// as demonstrations are (`primitives_to_turns`); STOP where it cannot move on (at the goal
+    /// or with the goal unreachable).
+    pub fn chunk(&self, pose: Pose) -> Vec<MergedAction> {
+        let max_chunk = self.max_chunk.max(1);
+        // Enough primitives to fix the first turn: each merged action takes at most MAX_MERGE,
+        // and one more shows where the last run of equal primitives ends.
+        let cfg = ExpertConfig {
+            max_steps: MAX_MERGE * max_chunk + 1,
+            ..self.expert.clone()
+        };
+        let t = simcore::expert::rollout(self.paths, pose, self.goal, self.motion, &cfg);
+        primitives_to_turns(&t.actions, max_chunk)
+            .into_iter()
+            .next()
+            .unwrap_or_else(|| vec![MergedAction::Stop])
+    }
+}
+
+/// DAgger's mixed policy π = β·expert + (1 − β)·policy, mixed per turn: the policy (the
+/// learner's snapshot in a run) decodes every turn, so its KV cache holds its own decisions as
+/// when it runs alone, and with probability β the expert's chunk acts instead. The decision's
+/// tokens are always the expert's chunk from the turn's pose: the label DAgger trains on. A
+/// policy whose STOP was overruled has ended its decoding; the expert acts from then on.
+pub struct DaggerDriver<'w, P> {
+    policy: P,
+    teacher: ExpertTeacher<'w>,
+    beta: f32,
+    rng: Pcg64Mcg,
+    policy_stopped: bool,
+}
+
+impl<'w, P: TurnPolicy> DaggerDriver<'w, P> {
+    /// Mixes `policy` with `teacher` at `beta`; `seed` draws which turns the expert takes.
+    pub fn new(policy: P, teacher: ExpertTeacher<'w>, beta: f32, seed: u64) -> Self {
+        use rand::SeedableRng;
+        Self {
+            policy,
+            teacher,
+            beta,
+            // Its own stream, apart from the policy's sampling RNG (seeded with `seed` too).
+            rng: Pcg64Mcg::seed_from_u64(seed ^ 0x6461_6767_6572_5f62), // "dagger_b"
+            policy_stopped: false,
+        }
+    }
+}
+
+impl<P: TurnPolicy> TurnPolicy for DaggerDriver<'_, P> {
+    fn next_turn(&mut self, frame: &[u8], pose: &Pose) -> Result<TurnDecision, String> {
+        let label = self.teacher.chunk(*pose);
+        let mut decision = TurnDecision::from_chunk(label.clone(), None);
+        if self.policy_stopped {
+            return Ok(decision);
+        }
+        let own = self.policy.next_turn(frame, pose)?;
+        let expert_acts = self.rng.random::<f32>() < self.beta;
+        decision.disagreed = own.chunk != label;
+        let stops = own.chunk.last() == Some(&MergedAction::Stop);
+        if expert_acts {
+            self.policy_stopped = stops;
+        } else {
+            decision.chunk = own.chunk;
+        }
+        Ok(decision)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use simcore::fixtures::two_rooms;
+    use simcore::motion::step;
+    use simcore::navmesh::{NavMesh, NavMeshSettings};
+
+    fn paths() -> PathFinder {
+        PathFinder::new(
+            NavMesh::build(&two_rooms(), &NavMeshSettings::default()).unwrap(),
+            4,
+        )
+    }
+
+    const GOAL: Vec3 = Vec3::new(7.0, 0.0, 0.7);
+
+    fn teacher<'w>(
+        paths: &'w PathFinder,
+        motion: &'w MotionConfig,
+        expert: &'w ExpertConfig,
+    ) -> ExpertTeacher<'w> {
+        ExpertTeacher {
+            paths,
+            goal: GOAL,
+            motion,
+            expert,
+            max_chunk: 3,
+        }
+    }
+
+    /// Executes `chunk` from `pose`; the pose after it.
+    fn execute(
+        paths: &PathFinder,
+        mut pose: Pose,
+        chunk: &[MergedAction],
+        m: &MotionConfig,
+    ) -> Pose {
+        for a in policy::actions::turn_to_primitives(chunk) {
+            if a != Action::Stop {
+                pose = step(paths.navmesh(), pose, a, m).pose;
+            }
+        }
+        pose
+    }
+
+    #[test]
+    fn on_the_expert_path_the_label_is_the_demonstration_turn() {
+        let (pf, m, e) = (paths(), MotionConfig::default(), ExpertConfig::default());
+        let t = teacher(&pf, &m, &e);
+        let start = Pose::new(Vec3::new(1.0, 0.0, 0.5), 0.0);
+        let demo = simcore::expert::rollout(&pf, start, GOAL, &m, &e);
+        let turns = primitives_to_turns(&demo.actions, 3);
+        // Every turn of the demonstration, asked from the pose where it began.
+        let mut pose = start;
+        for turn in &turns {
+            assert_eq!(&t.chunk(pose), turn, "at {pose:?}");
+            pose = execute(&pf, pose, turn, &m);
+        }
+        assert_eq!(turns.last().unwrap().last(), Some(&MergedAction::Stop));
+    }
+
+    #[test]
+    fn a_state_off_the_expert_path_gets_the_corrective_chunk() {
+        let (pf, m, e) = (paths(), MotionConfig::default(), ExpertConfig::default());
+        let t = teacher(&pf, &m, &e);
+        // The expert from (1, 0.5) heads east through the door; this agent stands in the far
+        // corner of the first room facing west, away from both.
+        let lost = Pose::new(Vec3::new(0.6, 0.0, 3.4), std::f32::consts::FRAC_PI_2);
+        let first = t.chunk(lost);
+        assert!(
+            first
+                .iter()
+                .all(|a| matches!(a.primitive(), Action::TurnLeft | Action::TurnRight)),
+            "facing away, the label turns first: {first:?}"
+        );
+        // Following the labels from there reaches the goal and stops inside its radius.
+        let mut pose = lost;
+        for _ in 0..60 {
+            let chunk = t.chunk(pose);
+            pose = execute(&pf, pose, &chunk, &m);
+            if chunk.last() == Some(&MergedAction::Stop) {
+                break;
+            }
+        }
+        assert!(pf.geodesic_distance(pose.position, GOAL) <= e.goal_radius + 1e-3);
+        // At the goal the label is STOP.
+        assert_eq!(t.chunk(pose), vec![MergedAction::Stop]);
+    }
+
+    #[test]
+    fn dagger_records_the_label_and_mixes_who_acts_by_beta() {
+        let (pf, m, e) = (paths(), MotionConfig::default(), ExpertConfig::default());
+        let t = teacher(&pf, &m, &e);
+        let pose = Pose::new(Vec3::new(1.0, 0.0, 0.5), 0.0);
+        let label = t.chunk(pose);
+        for beta in [0.0f32, 1.0] {
+            let mut d = DaggerDriver::new(RandomDriver::new(3, 3), t, beta, 11);
+            let mut own = RandomDriver::new(3, 3);
+            for _ in 0..50 {
+                let got = d.next_turn(&[], &pose).unwrap();
+                let mine = own.next_turn(&[], &pose).unwrap();
+                assert_eq!(got.tokens, turn_tokens(&label), "the tokens are the label");
+                assert_eq!(got.disagreed, mine.chunk != label);
+                let acting = if beta == 0.0 { &mine.chunk } else { &label };
+                assert_eq!(&got.chunk, acting, "β {beta}");
+                if mine.chunk.last() == Some(&MergedAction::Stop) {
+                    // Executed (β 0) it ends the episode; overruled (β 1) the policy's decoding.
+                    break;
+                }
+            }
+        }
+        // A STOP the expert overrules ends the policy's decoding: the expert acts after it.
+        struct Stopper(usize);
+        impl TurnPolicy for Stopper {
+            fn next_turn(&mut self, _: &[u8], _: &Pose) -> Result<TurnDecision, String> {
+                self.0 += 1;
+                if self.0 > 1 {
+                    return Err("episode already ended with stop".into());
+                }
+                Ok(TurnDecision::from_chunk(vec![MergedAction::Stop], None))
+            }
+        }
+        let mut d = DaggerDriver::new(Stopper(0), t, 1.0, 1);
+        for _ in 0..3 {
+            let got = d.next_turn(&[], &pose).unwrap();
+            assert_eq!(got.chunk, label);
+        }
+        // β 0.5: about half the turns (where the two differ) are the expert's; a STOP of
+        // the policy, executed or overruled, ends its episode and the next one starts.
+        let (mut expert, mut differ) = (0, 0);
+        for episode in 0..400u64 {
+            let mut d = DaggerDriver::new(RandomDriver::new(episode, 3), t, 0.5, episode);
+            let mut own = RandomDriver::new(episode, 3);
+            loop {
+                let (got, mine) = (
+                    d.next_turn(&[], &pose).unwrap(),
+                    own.next_turn(&[], &pose).unwrap(),
+                );
+                if mine.chunk != label {
+                    differ += 1;
+                    expert += usize::from(got.chunk == label);
+                }
+                if mine.chunk.last() == Some(&MergedAction::Stop) {
+                    break;
+                }
+            }
+        }
+        let share = expert as f64 / differ as f64;
+        assert!((0.4..0.6).contains(&share), "{expert} of {differ}");
     }
 }

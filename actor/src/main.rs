@@ -10,7 +10,9 @@ use std::process::ExitCode;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use actor::drivers::{ExpertDriver, PolicyDriver, RandomDriver, TurnPolicy};
+use actor::drivers::{
+    DaggerDriver, ExpertDriver, ExpertTeacher, PolicyDriver, RandomDriver, TurnPolicy,
+};
 use actor::runner::{EndReason, EpisodeRules, run_episode};
 use anyhow::Result;
 use clap::Parser;
@@ -324,32 +326,46 @@ impl Actor {
         // The version that actually acts: the newest snapshot at least as new as the task's
         // (RL with staleness > 0 may find a newer one than it asked for).
         let mut acting_version = task.policy_version;
-        let mut driver: Box<dyn TurnPolicy> = match task.policy_kind().map_err(|e| e.to_string())? {
-            PolicyKind::Expert => {
-                let prims: Vec<Action> = gt
-                    .actions
-                    .iter()
-                    .filter_map(|&a| Action::from_id(a as u8))
-                    .collect();
-                Box::new(ExpertDriver::new(&prims, max_chunk))
-            }
-            PolicyKind::Random => Box::new(RandomDriver::new(task.seed, max_chunk)),
-            PolicyKind::LearnerSnapshot => {
-                let vocab = split.dataset.instruction_vocab.len();
-                let (v, policy) = self.policy_at_least(ep, task.policy_version, vocab)?;
-                acting_version = v;
-                let instruction = episode.instruction.unpadded_tokens();
-                let decoder = policy
-                    .start_episode(&instruction)
-                    .map_err(|e| e.to_string())?;
-                let sampling = if task.flags & TaskAssignment::FLAG_GREEDY != 0 {
-                    policy::Sampling::Greedy
-                } else {
-                    policy::Sampling::Temperature(task.temperature)
-                };
-                Box::new(PolicyDriver::new(decoder, sampling, task.seed))
-            }
-        };
+        let mut driver: Box<dyn TurnPolicy + '_> =
+            match task.policy_kind().map_err(|e| e.to_string())? {
+                PolicyKind::Expert => {
+                    let prims: Vec<Action> = gt
+                        .actions
+                        .iter()
+                        .filter_map(|&a| Action::from_id(a as u8))
+                        .collect();
+                    Box::new(ExpertDriver::new(&prims, max_chunk))
+                }
+                PolicyKind::Random => Box::new(RandomDriver::new(task.seed, max_chunk)),
+                kind @ (PolicyKind::LearnerSnapshot | PolicyKind::Dagger) => {
+                    let vocab = split.dataset.instruction_vocab.len();
+                    let (v, policy) = self.policy_at_least(ep, task.policy_version, vocab)?;
+                    acting_version = v;
+                    let instruction = episode.instruction.unpadded_tokens();
+                    let decoder = policy
+                        .start_episode(&instruction)
+                        .map_err(|e| e.to_string())?;
+                    let sampling = if task.flags & TaskAssignment::FLAG_GREEDY != 0 {
+                        policy::Sampling::Greedy
+                    } else {
+                        policy::Sampling::Temperature(task.temperature)
+                    };
+                    let own = PolicyDriver::new(decoder, sampling, task.seed);
+                    if kind == PolicyKind::Dagger {
+                        let teacher = ExpertTeacher {
+                            paths: &world.paths,
+                            goal: simcore::evaluate::first_goal(episode)
+                                .map_err(|e| e.to_string())?,
+                            motion: &self.dataset.motion,
+                            expert: &self.dataset.expert,
+                            max_chunk,
+                        };
+                        Box::new(DaggerDriver::new(own, teacher, task.expert_mix, task.seed))
+                    } else {
+                        Box::new(own)
+                    }
+                }
+            };
         end.policy_version = acting_version;
         let cam = self.cfg.actor.camera.clone();
         let delay = self.cfg.actor.turn_delay_ms;
@@ -388,6 +404,9 @@ impl Actor {
                     logprobs: &turn.decision.log_probs,
                     forced: &turn.decision.forced,
                 });
+                if turn.decision.disagreed {
+                    h.flags |= TurnRecordHeader::FLAG_DISAGREED;
+                }
                 h.set_distance_to_goal(turn.distance_to_goal);
                 if let Err(e) = ep.send_turn(&h, &turn.frame.rgb) {
                     send_error.get_or_insert(e.to_string());

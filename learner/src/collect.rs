@@ -127,6 +127,10 @@ pub struct CollectSummary {
     /// (each named in the learner's log as it ends).
     #[serde(default)]
     pub off_navmesh: usize,
+    /// The run-directory file holding these episodes' records (`val_0004.jsonl`, …): what a
+    /// study or `learner compare` reads them back from.
+    #[serde(default)]
+    pub log: String,
 }
 
 use run_contract::tasks::NAVMESH_REASON_PREFIX;

@@ -128,6 +128,8 @@ pub struct IlOutcome {
     pub random: Option<CollectSummary>,
     /// Policy version of the last published snapshot.
     pub version: u64,
+    /// The expert's demonstrations IL trained on (DAgger's aggregate starts with them).
+    pub demos: Vec<Demo>,
 }
 
 /// A 64-bit digest of the model's parameter shapes (snapshots carry it, so an actor can tell a
@@ -151,7 +153,7 @@ pub fn run_il(ctx: &mut StageCtx, il: &IlSection) -> Result<IlOutcome> {
     let pcfg = ctx.cfg.policy_for_vocab(ctx.dataset.vocab()?.len());
     let mut log = IlLog::open(ctx.run_dir)?;
     let random = random_baseline(ctx, il, &mut log)?;
-    let demos = demonstrations(ctx, il, train)?;
+    let demos = demonstrations(ctx, il.train_episodes, train)?;
     let trainer = Trainer::start(ctx, il, &pcfg, &mut log)?;
     let t_train = Instant::now();
     let (policy, last_val) = trainer.train(ctx, &demos, &mut log)?;
@@ -165,6 +167,7 @@ pub fn run_il(ctx: &mut StageCtx, il: &IlSection) -> Result<IlOutcome> {
         last_val,
         random,
         version: ctx.version,
+        demos,
     })
 }
 
@@ -213,11 +216,16 @@ fn random_baseline(
     Ok(Some(s))
 }
 
-/// The expert on the training episodes, streamed turn by turn: every complete episode.
-fn demonstrations(ctx: &mut StageCtx, il: &IlSection, train: &EpisodeDataset) -> Result<Vec<Demo>> {
+/// The expert on the first `episodes` training episodes (0: all), streamed turn by turn:
+/// every complete episode.
+pub fn demonstrations(
+    ctx: &mut StageCtx,
+    episodes: usize,
+    train: &EpisodeDataset,
+) -> Result<Vec<Demo>> {
     let (tasks, ids) = ctx.episode_tasks(TaskSpec {
         split: "train",
-        episodes: il.train_episodes,
+        episodes,
         kind: PolicyKind::Expert,
         policy_version: 0,
         flags: 0,
@@ -272,11 +280,68 @@ struct Trainer<'s> {
 }
 
 /// One training step's figures.
-struct StepStats {
-    loss: f64,
-    accuracy: f64,
-    grad_norm: f32,
-    tokens: usize,
+pub struct StepStats {
+    /// Mean cross-entropy per action token.
+    pub loss: f64,
+    /// Share of action tokens whose argmax is the target.
+    pub accuracy: f64,
+    /// Global gradient norm before clipping.
+    pub grad_norm: f32,
+    /// Action tokens in the batch.
+    pub tokens: usize,
+}
+
+/// One imitation step, as IL and DAgger take it: a batch of `batch_episodes` episodes drawn
+/// uniformly (with replacement) from the labelled episodes, every action token a target, the
+/// loss their mean over the whole batch, back-propagated in `shards` and clipped to
+/// `max_grad_norm`.
+pub struct ImitationStep<'c> {
+    /// The policy's architecture (paradigm and history frames shape the sequences).
+    pub pcfg: &'c PolicyConfig,
+    /// Episodes per batch.
+    pub batch_episodes: usize,
+    /// Gradient shards (threads).
+    pub shards: usize,
+    /// Global gradient-norm clip.
+    pub max_grad_norm: f32,
+}
+
+impl ImitationStep<'_> {
+    /// The clipped gradients of a batch drawn from `episodes` by `rng`.
+    pub fn gradients(
+        &self,
+        policy: &Policy,
+        episodes: &[Demo],
+        rng: &mut Pcg64Mcg,
+    ) -> Result<(GradientsParams, StepStats)> {
+        anyhow::ensure!(!episodes.is_empty(), "no labelled episode to train on");
+        let batch: Vec<&Demo> = (0..self.batch_episodes)
+            .map(|_| &episodes[rng.random_range(0..episodes.len())])
+            .collect();
+        let targets: Vec<usize> = batch.iter().map(|d| d.target_tokens()).collect();
+        let n = (targets.iter().sum::<usize>() as f32).max(1.0);
+        let parts: Vec<(Vec<Sequence>, Vec<&[u8]>)> = shard_ranges(&targets, self.shards)
+            .into_iter()
+            .map(|r| shard_inputs(self.pcfg, &batch[r]))
+            .collect();
+        let (mut grads, shards) = sharded_gradients(policy, parts, |p, (seqs, frames)| {
+            let out = p.forward_sequence(&seqs, &frames)?;
+            let loss = out.target_log_probs(1.0).sum().neg().div_scalar(n);
+            let hits = token_hits(&out);
+            let value = f64::from(loss.clone().into_scalar::<f32>());
+            Ok((loss, (value, hits)))
+        })?;
+        let loss: f64 = shards.iter().map(|s| s.0).sum();
+        let accuracy = shards.iter().map(|s| s.1).sum::<f64>() / f64::from(n);
+        let grad_norm = crate::grpo::clip_global_norm(policy, &mut grads, self.max_grad_norm);
+        let st = StepStats {
+            loss,
+            accuracy,
+            grad_norm,
+            tokens: n as usize,
+        };
+        Ok((grads, st))
+    }
 }
 
 impl<'s> Trainer<'s> {
@@ -396,37 +461,15 @@ impl<'s> Trainer<'s> {
         Ok((self.policy, last_val))
     }
 
-    /// The clipped gradients of step `step`'s batch (drawn by `step_rng(seed, step)`): every
-    /// action token is a target and the loss is their mean over the whole batch.
+    /// The clipped gradients of step `step`'s batch (drawn by `step_rng(seed, step)`).
     fn gradients(&self, demos: &[Demo], step: u64) -> Result<(GradientsParams, StepStats)> {
-        let mut rng = step_rng(self.seed, step);
-        let batch: Vec<&Demo> = (0..self.il.batch_episodes)
-            .map(|_| &demos[rng.random_range(0..demos.len())])
-            .collect();
-        let targets: Vec<usize> = batch.iter().map(|d| d.target_tokens()).collect();
-        let n = (targets.iter().sum::<usize>() as f32).max(1.0);
-        let parts: Vec<(Vec<Sequence>, Vec<&[u8]>)> = shard_ranges(&targets, self.shards)
-            .into_iter()
-            .map(|r| shard_inputs(&self.pcfg, &batch[r]))
-            .collect();
-        let (mut grads, shards) = sharded_gradients(&self.policy, parts, |p, (seqs, frames)| {
-            let out = p.forward_sequence(&seqs, &frames)?;
-            let loss = out.target_log_probs(1.0).sum().neg().div_scalar(n);
-            let hits = token_hits(&out);
-            let value = f64::from(loss.clone().into_scalar::<f32>());
-            Ok((loss, (value, hits)))
-        })?;
-        let loss: f64 = shards.iter().map(|s| s.0).sum();
-        let accuracy = shards.iter().map(|s| s.1).sum::<f64>() / f64::from(n);
-        let grad_norm =
-            crate::grpo::clip_global_norm(&self.policy, &mut grads, self.il.max_grad_norm);
-        let st = StepStats {
-            loss,
-            accuracy,
-            grad_norm,
-            tokens: n as usize,
+        let recipe = ImitationStep {
+            pcfg: &self.pcfg,
+            batch_episodes: self.il.batch_episodes,
+            shards: self.shards,
+            max_grad_norm: self.il.max_grad_norm,
         };
-        Ok((grads, st))
+        recipe.gradients(&self.policy, demos, &mut step_rng(self.seed, step))
     }
 
     /// Validates the policy after `steps` steps and prints the result.

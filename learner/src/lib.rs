@@ -5,6 +5,7 @@
 //! - [`collect`]: the event loop over the rollout plane, episode records and summaries, and the
 //!   fixed-policy collection stage;
 //! - [`il`]: imitation learning from the expert's streamed turns;
+//! - [`dagger`]: DAgger post-training (labelled rollouts of the policy, aggregated, retrained);
 //! - [`rl`]: the GRPO stage; [`grpo`] its numerics (advantages, dynamic sampling, DAPO's
 //!   filter, the clipped surrogate, global-norm clipping) and [`grpo::progress`] the optional
 //!   turn-level credit;
@@ -14,7 +15,9 @@
 //! - [`shards`]: data-parallel gradients, one thread and one autodiff graph per batch shard;
 //! - [`streams`]: the random streams of IL batches, RL batches and mini-batch shuffles;
 //! - [`compare`]: paired bootstrap comparison of two evaluations on the same episodes;
-//! - [`plots`]: PNG training curves.
+//! - [`plots`]: PNG training curves;
+//! - [`study`]: studies — arms × seeds of run configs, run by `learner study`, tabulated from
+//!   the runs' episode records.
 //!
 //! The model itself is the `policy` crate's, the run's configuration the `run-contract`
 //! crate's: the actors depend on those two, never on this crate.
@@ -22,6 +25,7 @@
 pub mod checkpoint;
 pub mod collect;
 pub mod compare;
+pub mod dagger;
 pub mod error;
 pub mod grpo;
 pub mod il;
@@ -31,6 +35,7 @@ pub mod scheduler;
 pub mod shards;
 pub mod stage;
 pub mod streams;
+pub mod study;
 
 pub use checkpoint::{Checkpoint, Meta, OptimizerState, RunState, Stage};
 pub use error::{Error, Result};

@@ -8,6 +8,7 @@
 //! learner checkpoint export <ckpt-dir> --out model.safetensors
 //! learner checkpoint diff <ckpt-a> <ckpt-b>
 //! learner compare <run>/val_0005.jsonl <run>/val_0116.jsonl   # paired bootstrap of metrics
+//! learner study studies/post_training.toml   # arms × seeds, then the table and chart
 //! learner run --config <run>/config.toml --run-dir <run> --run-id <id>   # started by launch
 //! ```
 
@@ -26,6 +27,7 @@ mod cli {
     pub mod checkpoint;
     pub mod compare;
     pub mod run;
+    pub mod study;
 }
 
 /// Training-side tools for activevln-rs
@@ -47,6 +49,9 @@ enum Command {
     Compare(cli::compare::CompareArgs),
     /// Run the learner process of a run (started by `launch`)
     Run(cli::run::RunArgs),
+    /// Run a study (arms × seeds of run configs), skipping finished runs and resuming
+    /// interrupted ones, and write its table and chart
+    Study(cli::study::StudyArgs),
 }
 
 fn main() -> ExitCode {
@@ -56,6 +61,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Checkpoint(cmd) => cli::checkpoint::run(cmd, &mut out),
         Command::Compare(args) => cli::compare::run(args, &mut out),
+        Command::Study(args) => cli::study::run(args, &mut out),
         Command::Run(args) => {
             run_contract::process::init_tracing();
             cli::run::run(args)

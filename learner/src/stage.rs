@@ -125,6 +125,7 @@ impl StageCtx<'_> {
         summary.seconds = t0.elapsed().as_secs_f64();
         summary.env_steps = records.iter().map(|r| r.steps as u64).sum();
         summary.env_steps_per_s = summary.env_steps as f64 / summary.seconds.max(1e-9);
+        summary.log = log_name.to_string();
         Ok((records, summary))
     }
 

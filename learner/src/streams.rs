@@ -15,6 +15,10 @@ pub enum Purpose {
     RlBatch,
     /// The shuffle of an RL iteration's trajectories into mini-batches.
     RlShuffle,
+    /// The training episodes a DAgger round rolls out.
+    DaggerRound,
+    /// The labelled episodes of a DAgger step's batch.
+    DaggerBatch,
 }
 
 impl Purpose {
@@ -24,6 +28,8 @@ impl Purpose {
             Purpose::IlBatch => 0x696c_5f62_6174_6368,   // "il_batch"
             Purpose::RlBatch => 0x726c_5f62_6174_6368,   // "rl_batch"
             Purpose::RlShuffle => 0x726c_5f73_6875_6666, // "rl_shuff"
+            Purpose::DaggerRound => 0x6461_675f_726f_756e, // "dag_roun"
+            Purpose::DaggerBatch => 0x6461_675f_6261_7463, // "dag_batc"
         }
     }
 }

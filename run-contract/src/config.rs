@@ -226,14 +226,26 @@ impl Default for IlSection {
 impl IlSection {
     /// Learning rate at `step`: linear warm-up, then cosine to `min_lr_ratio · lr`.
     pub fn lr_at(&self, step: u64) -> f64 {
-        if step < self.warmup_steps {
-            return self.lr * (step + 1) as f64 / self.warmup_steps as f64;
-        }
-        let span = (self.steps.saturating_sub(self.warmup_steps)).max(1) as f64;
-        let t = ((step - self.warmup_steps) as f64 / span).min(1.0);
-        let min = self.lr * self.min_lr_ratio;
-        min + (self.lr - min) * 0.5 * (1.0 + (std::f64::consts::PI * t).cos())
+        warmup_cosine(
+            self.lr,
+            self.warmup_steps,
+            self.min_lr_ratio,
+            self.steps,
+            step,
+        )
     }
+}
+
+/// `lr` at `step` of `total`: a linear warm-up over `warmup` steps, then a cosine to
+/// `min_ratio · lr` at the last step.
+pub fn warmup_cosine(lr: f64, warmup: u64, min_ratio: f64, total: u64, step: u64) -> f64 {
+    if step < warmup {
+        return lr * (step + 1) as f64 / warmup as f64;
+    }
+    let span = (total.saturating_sub(warmup)).max(1) as f64;
+    let t = ((step - warmup) as f64 / span).min(1.0);
+    let min = lr * min_ratio;
+    min + (lr - min) * 0.5 * (1.0 + (std::f64::consts::PI * t).cos())
 }
 
 /// Greedy evaluation through the actors, with the VLN-CE metrics, on a split of its own. In a
@@ -280,6 +292,8 @@ pub struct RunConfig {
     pub il: Option<IlSection>,
     /// GRPO post-training from the IL policy, if any (needs `[il]`).
     pub rl: Option<crate::rl::RlSection>,
+    /// DAgger post-training from the IL policy instead of RL, if any.
+    pub dagger: Option<crate::dagger::DaggerSection>,
     /// Greedy evaluation of saved checkpoints, if any (a run of its own: no other stage).
     pub eval: Option<EvalSection>,
 }
@@ -444,8 +458,29 @@ impl RunConfig {
                 ));
             }
         }
+        if let Some(d) = &self.dagger {
+            p.extend(d.problems());
+            if self.rl.is_some() {
+                p.push(
+                    "[dagger] and [rl] are alternative post-training stages: a run has one of them"
+                        .into(),
+                );
+            }
+            if self.il.is_none() && d.init_checkpoint.is_none() {
+                p.push(
+                    "dagger needs an [il] section or dagger.init_checkpoint: DAgger starts from an imitation-learned policy"
+                        .into(),
+                );
+            }
+            if !splits.contains(&d.val_split.as_str()) {
+                p.push(format!(
+                    "dagger.val_split {:?} is not one of {splits:?}",
+                    d.val_split
+                ));
+            }
+        }
         if let Some(e) = &self.eval {
-            let trains = self.il.is_some() || self.rl.is_some();
+            let trains = self.il.is_some() || self.rl.is_some() || self.dagger.is_some();
             if !splits.contains(&e.split.as_str()) {
                 p.push(format!("eval.split {:?} is not one of {splits:?}", e.split));
             }

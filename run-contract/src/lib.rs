@@ -5,6 +5,7 @@
 //!   collect / IL / RL / eval stages, loaded with every problem listed at once;
 //! - [`dataset`]: the `[dataset]` section — the generator or an existing R2R-CE / RxR-CE
 //!   directory, opened as a `simcore::benchmark::Benchmark`;
+//! - [`dagger`]: the DAgger stage, the baseline post-training against RL;
 //! - [`rl`], [`grpo`], [`reward`]: the RL stage's settings, GRPO's hyper-parameters and the
 //!   reward designs (what counts as success, [`reward::SUCCESS_DISTANCE`]);
 //! - [`process`]: the command line launch gives each process, the transport configuration all
@@ -15,6 +16,7 @@
 //! It holds data and validation only; nothing here trains or simulates.
 
 pub mod config;
+pub mod dagger;
 pub mod dataset;
 pub mod error;
 pub mod grpo;

@@ -13,6 +13,8 @@ pub enum TaskRange {
     Rl,
     /// `[eval]`: greedy evaluation of the run's (or saved) policies.
     Eval,
+    /// `[dagger]`: DAgger's rounds of labelled rollouts and its validations.
+    Dagger,
 }
 
 impl TaskRange {
@@ -24,6 +26,7 @@ impl TaskRange {
             TaskRange::Il => 1_000_000,
             TaskRange::Rl => 10_000_000,
             TaskRange::Eval => 100_000_000,
+            TaskRange::Dagger => 1_000_000_000,
         }
     }
 }

@@ -19,7 +19,7 @@ use crate::{SceneId, SchemaError};
 use serde::{Deserialize, Serialize};
 
 /// Version of the message layouts in this crate. Bump it with every layout change.
-pub const LAYOUT_VERSION: u32 = 3;
+pub const LAYOUT_VERSION: u32 = 4;
 
 /// First word of every [`Hello`]: `b"AVLNHELO"` read as a little-endian `u64`.
 pub const HELLO_MAGIC: u64 = u64::from_le_bytes(*b"AVLNHELO");
@@ -73,7 +73,7 @@ macro_rules! layout_of {
 const LAYOUTS: [TypeLayout; 10] = [
     layout_of!(TaskAssignment, "TaskAssignment" {
         task_id, episode, group_id, seed, policy_version, rollout_index, step_budget,
-        temperature, policy_kind, flags, reserved
+        temperature, policy_kind, flags, expert_mix
     }),
     layout_of!(EpisodeRef, "EpisodeRef" { split, reserved, index, episode_id }),
     layout_of!(SceneId, "FixedStr<64>" {}),

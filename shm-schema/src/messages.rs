@@ -38,6 +38,11 @@ raw_enum!(
         Random = 1,
         /// The simulator's shortest-path expert (imitation data).
         Expert = 2,
+        /// DAgger: the learner's snapshot acts, each turn replaced by the expert's chunk with
+        /// probability [`TaskAssignment::expert_mix`] (β); every turn record carries the
+        /// expert's chunk from the turn's pose (the label) instead of the executed one, and
+        /// [`TurnRecordHeader::FLAG_DISAGREED`] when the policy's own chunk differed.
+        Dagger = 3,
     }
 );
 
@@ -126,9 +131,9 @@ pub struct TaskAssignment {
     pub policy_kind: u32,
     /// Bit set of `TaskAssignment::FLAG_*`.
     pub flags: u32,
-    /// Always zero.
-    #[cfg_attr(feature = "serde", serde(skip))]
-    pub reserved: u32,
+    /// [`PolicyKind::Dagger`]'s β: the probability that a turn executes the expert's chunk
+    /// rather than the policy's (0 for other kinds).
+    pub expert_mix: f32,
 }
 assert_eq_size!(TaskAssignment, [u8; 144]);
 
@@ -194,6 +199,7 @@ pub struct TurnRecordHeader {
     pub steps_before: u32,
     /// Bit `k` set: action token `k` was forced (END_OF_TURN after `max_chunk` actions), not
     /// sampled, so it carries no policy-gradient loss. Zero from peers that never force.
+    /// Bit 16 is [`TurnRecordHeader::FLAG_DISAGREED`].
     pub flags: u32,
     /// Geodesic distance in metres from `pose` to the nearest goal, before the turn's actions
     /// (−1 when no goal is reachable or the peer does not know it); RL's per-turn progress is
@@ -218,6 +224,10 @@ pub struct TurnTokens<'a> {
 }
 
 impl TurnRecordHeader {
+    /// Bit of `flags` (above the per-token forced bits): the tokens are a DAgger label and the
+    /// policy's own chunk for this turn was different.
+    pub const FLAG_DISAGREED: u32 = 1 << 16;
+
     /// The wire's "distance unknown" (an infinite float does not survive the JSON baseline).
     pub const UNKNOWN_DISTANCE: f32 = -1.0;
 

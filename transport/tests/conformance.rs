@@ -93,7 +93,7 @@ fn task(id: u64) -> TaskAssignment {
         temperature: 0.7,
         policy_kind: PolicyKind::Random as u32,
         flags: TaskAssignment::FLAG_EVAL,
-        reserved: 0,
+        expert_mix: 0.25,
     }
 }
 

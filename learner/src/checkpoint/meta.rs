@@ -39,6 +39,8 @@ pub enum Stage {
     Il,
     /// Reinforcement learning (GRPO).
     Rl,
+    /// DAgger (a round's checkpoint).
+    Dagger,
 }
 
 impl std::fmt::Display for Stage {
@@ -46,6 +48,7 @@ impl std::fmt::Display for Stage {
         f.write_str(match self {
             Stage::Il => "il",
             Stage::Rl => "rl",
+            Stage::Dagger => "dagger",
         })
     }
 }

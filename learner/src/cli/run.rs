@@ -14,6 +14,7 @@ use learner::stage::{StageCtx, StageOptions};
 use policy::{Policy, PolicyConfig};
 use run_contract::RunConfig;
 use run_contract::config::{CollectPolicy, CollectSection, EvalSection, IlSection};
+use run_contract::dagger::DaggerSection;
 use run_contract::process::{EXIT_BAD_SETUP, ProcessArgs};
 use run_contract::rl::RlSection;
 use run_contract::tasks::TaskRange;
@@ -126,10 +127,16 @@ fn run_stages(ctx: &mut StageCtx) -> Result<()> {
         collect_stage(ctx, c)?;
     }
     let mut results = Results::default();
-    // Where RL starts: this run's IL policy, or a checkpoint (then the table says "start").
-    let rl_start = if let Some(il) = &cfg.il {
-        Some((il_stage(ctx, il, &mut results)?, ["IL", "IL+RL"]))
-    } else if let Some(ckpt) = cfg.rl.as_ref().and_then(|rl| rl.init_checkpoint.as_ref()) {
+    let mut demos = None;
+    // Where post-training starts: this run's IL policy, or a checkpoint (then the table says
+    // "start").
+    let init_checkpoint = (cfg.rl.as_ref().and_then(|rl| rl.init_checkpoint.as_ref()))
+        .or(cfg.dagger.as_ref().and_then(|d| d.init_checkpoint.as_ref()));
+    let start = if let Some(il) = &cfg.il {
+        let (policy, il_demos) = il_stage(ctx, il, &mut results)?;
+        demos = cfg.dagger.is_some().then_some(il_demos);
+        Some((policy, true))
+    } else if let Some(ckpt) = init_checkpoint {
         let device = cfg.run.device.device().autodiff();
         let (policy, _, meta) =
             learner::Checkpoint::load_with_config(ckpt, &run_policy(cfg, ctx.dataset)?, &device)
@@ -141,12 +148,28 @@ fn run_stages(ctx: &mut StageCtx) -> Result<()> {
             meta.run.stage
         );
         results.policies.push(("start".into(), ckpt.to_path_buf()));
-        Some((policy, ["start", "+RL"]))
+        Some((policy, false))
     } else {
         None
     };
-    if let (Some(rl), Some((policy, labels))) = (&cfg.rl, rl_start) {
-        rl_stage(ctx, rl, policy, labels, &mut results)?;
+    match (start, &cfg.rl, &cfg.dagger) {
+        (Some((policy, from_il)), Some(rl), _) => {
+            let labels = if from_il {
+                ["IL", "IL+RL"]
+            } else {
+                ["start", "+RL"]
+            };
+            rl_stage(ctx, rl, policy, labels, &mut results)?;
+        }
+        (Some((policy, from_il)), None, Some(d)) => {
+            let labels = if from_il {
+                ["IL", "IL+DAgger"]
+            } else {
+                ["start", "+DAgger"]
+            };
+            dagger_stage(ctx, d, policy, demos, labels, &mut results)?;
+        }
+        _ => {}
     }
     if let Some(e) = &cfg.eval {
         if !e.checkpoints.is_empty() {
@@ -204,8 +227,13 @@ fn collect_stage(ctx: &mut StageCtx, c: &CollectSection) -> Result<()> {
     write_json(ctx.run_dir, "collect_summary.json", &summary)
 }
 
-/// `[il]`: trains, prints the table, writes `il_summary.json`; returns the IL policy.
-fn il_stage(ctx: &mut StageCtx, il: &IlSection, results: &mut Results) -> Result<Policy> {
+/// `[il]`: trains, prints the table, writes `il_summary.json`; returns the IL policy and its
+/// demonstrations.
+fn il_stage(
+    ctx: &mut StageCtx,
+    il: &IlSection,
+    results: &mut Results,
+) -> Result<(Policy, Vec<learner::il::Demo>)> {
     let out = learner::il::run_il(ctx, il)?;
     let v = &out.last_val;
     let rnd = out.random.as_ref().map(|r| ("random", r));
@@ -220,7 +248,43 @@ fn il_stage(ctx: &mut StageCtx, il: &IlSection, results: &mut Results) -> Result
     let ckpt = learner::Checkpoint::latest_of_stage(ctx.run_dir, Stage::Il)?
         .context("IL finished without a checkpoint")?;
     results.policies.push(("IL".into(), ckpt));
-    Ok(out.policy)
+    Ok((out.policy, out.demos))
+}
+
+/// `[dagger]` from `policy`: trains, prints the table (start, end), records the final policy for
+/// `[eval]` and the metrics for `final_metrics.json` (keys as RL's, `il` / `il_dagger` or
+/// `start` / `dagger`, plus the rollouts' environment steps).
+fn dagger_stage(
+    ctx: &mut StageCtx,
+    d: &DaggerSection,
+    policy: Policy,
+    demos: Option<Vec<learner::il::Demo>>,
+    [from, to]: [&str; 2],
+    results: &mut Results,
+) -> Result<()> {
+    let t0 = Instant::now();
+    let r = learner::dagger::run_dagger(ctx, d, policy, demos)?;
+    let (a, b) = (&r.first_val, &r.last_val);
+    let title = format!(
+        "{} {from} -> {to} ({} episodes, DAgger {:.0} s, {} env steps of rollouts)",
+        d.val_split,
+        b.episodes,
+        t0.elapsed().as_secs_f64(),
+        r.env_steps
+    );
+    let rnd = results.random.as_ref().map(|r| ("random", r));
+    print_table(&title, rnd.into_iter().chain([(from, a), (to, b)]));
+    let mut summary = if from == "IL" {
+        serde_json::json!({ "il": a, "il_dagger": b, "random": results.random })
+    } else {
+        serde_json::json!({ "start": a, "dagger": b })
+    };
+    summary["dagger_env_steps"] = r.env_steps.into();
+    results
+        .policies
+        .push((to.into(), ctx.run_dir.join(&r.final_checkpoint)));
+    results.final_metrics = Some(summary);
+    Ok(())
 }
 
 /// `[rl]` from `policy`: trains, prints the table (start, end, EMA, selected), records the
