@@ -79,8 +79,9 @@ pub struct PaperFigures {
     pub after: f64,
 }
 
-/// Sections a shared-IL arm must leave alone: they decide the IL run it starts from.
-const IL_SECTIONS: [&str; 5] = ["run", "dataset", "actor", "policy", "il"];
+/// Sections a shared-IL arm must leave alone: the IL run it starts from was made with the
+/// base's (`[actor]` and `[run]` may change: they act on the arm's own post-training).
+const IL_SECTIONS: [&str; 3] = ["dataset", "policy", "il"];
 
 /// The directory name of the shared IL runs.
 pub const SHARED_IL: &str = "il";
@@ -286,11 +287,69 @@ pub struct Plan {
     pub dirs: std::collections::BTreeMap<(String, u64), PathBuf>,
 }
 
-/// The plan of `study` under `out`; `base` is the base config's text. Every resolved config is
-/// checked as a run config here, before anything runs.
-pub fn plan(study: &StudyFile, base: &str, out: &Path) -> Result<Plan> {
+/// A `--set KEY=VALUE` of `learner study`: a dotted key set in every run whose config has the
+/// key's table (`rl.iterations=30` changes the RL arms only); the value is TOML (`0.5`,
+/// `true`, `"text"`), a bare word a string.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Override {
+    /// The dotted key.
+    pub key: String,
+    /// Its value.
+    pub value: toml::Value,
+}
+
+impl std::str::FromStr for Override {
+    type Err = String;
+
+    fn from_str(text: &str) -> std::result::Result<Self, String> {
+        let (key, value) = text
+            .split_once('=')
+            .ok_or_else(|| format!("{text:?} is not KEY=VALUE"))?;
+        let key = key.trim();
+        if key.is_empty() || key.split('.').any(str::is_empty) {
+            return Err(format!("{text:?}: bad key {key:?}"));
+        }
+        let value = value.trim();
+        let parsed = toml::from_str::<toml::Table>(&format!("v = {value}"))
+            .ok()
+            .and_then(|mut t| t.remove("v"))
+            .unwrap_or_else(|| toml::Value::String(value.to_string()));
+        Ok(Self {
+            key: key.to_string(),
+            value: parsed,
+        })
+    }
+}
+
+impl Override {
+    /// Sets the key in `cfg` when its table exists there; whether it did.
+    fn apply(&self, cfg: &mut toml::Table) -> bool {
+        let mut parts: Vec<&str> = self.key.split('.').collect();
+        let last = parts.pop().unwrap_or_default();
+        let mut t = cfg;
+        for p in parts {
+            match t.get_mut(p) {
+                Some(toml::Value::Table(sub)) => t = sub,
+                _ => return false,
+            }
+        }
+        t.insert(last.to_string(), self.value.clone());
+        true
+    }
+}
+
+/// The plan of `study` under `out`; `base` is the base config's text, `overrides` the
+/// command line's `--set`s (each must apply to some run). Every resolved config is checked as a
+/// run config here, before anything runs.
+pub fn plan(study: &StudyFile, base: &str, out: &Path, overrides: &[Override]) -> Result<Plan> {
     let base: toml::Table = toml::from_str(base)
         .map_err(|e| Error::InvalidConfig(format!("{}: {e}", study.base.display())))?;
+    let mut used = vec![false; overrides.len()];
+    let mut apply = |cfg: &mut toml::Table| {
+        for (o, used) in overrides.iter().zip(&mut used) {
+            *used |= o.apply(cfg);
+        }
+    };
     let mut runs = Vec::new();
     let mut dirs = std::collections::BTreeMap::new();
     for &seed in &study.seeds {
@@ -301,6 +360,7 @@ pub fn plan(study: &StudyFile, base: &str, out: &Path) -> Result<Plan> {
             for stage in ["rl", "dagger"] {
                 cfg.remove(stage);
             }
+            apply(&mut cfg);
             let dir = out.join(SHARED_IL).join(format!("seed_{seed}"));
             let (run, parsed) = resolved(study, SHARED_IL, seed, cfg, dir.clone(), None)?;
             let steps = parsed.il.as_ref().map(|il| il.steps).ok_or_else(|| {
@@ -318,6 +378,7 @@ pub fn plan(study: &StudyFile, base: &str, out: &Path) -> Result<Plan> {
                 remove_key(&mut cfg, key);
             }
             merge(&mut cfg, &arm.overlay);
+            apply(&mut cfg);
             let post = cfg.contains_key("rl") || cfg.contains_key("dagger");
             let key = (arm.name.clone(), seed);
             let start = match &shared {
@@ -341,6 +402,15 @@ pub fn plan(study: &StudyFile, base: &str, out: &Path) -> Result<Plan> {
             dirs.insert(key, dir.clone());
             runs.push(resolved(study, &arm.name, seed, cfg, dir, start)?.0);
         }
+    }
+    let unused: Vec<&str> = (overrides.iter().zip(&used))
+        .filter(|(_, u)| !**u)
+        .map(|(o, _)| o.key.as_str())
+        .collect();
+    if !unused.is_empty() {
+        return Err(Error::InvalidConfig(format!(
+            "--set {unused:?}: no run of the study has that key's table"
+        )));
     }
     Ok(Plan { runs, dirs })
 }

@@ -37,3 +37,32 @@ fn the_readme_grpo_block_parses() {
     assert_eq!(rl.grpo.group_size, 4);
     assert_eq!(rl.grpo.lr, 2e-5);
 }
+
+/// Every study under `studies/` loads, and every run it plans is a valid run config.
+#[test]
+fn every_study_plans() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let mut n = 0;
+    for entry in std::fs::read_dir(root.join("studies")).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_none_or(|e| e != "toml") {
+            continue;
+        }
+        let study = learner::study::StudyFile::load(&path).unwrap_or_else(|e| panic!("{e}"));
+        let base = std::fs::read_to_string(root.join(&study.base)).unwrap();
+        let plan = learner::study::plan(&study, &base, Path::new("/s"), &[])
+            .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        assert!(
+            plan.runs.len() >= study.seeds.len() * study.arms.len() - study.seeds.len(),
+            "{}",
+            path.display()
+        );
+        assert!(
+            study.seeds.len() >= 3,
+            "{}: at least 3 seeds",
+            path.display()
+        );
+        n += 1;
+    }
+    assert!(n >= 4, "found {n} studies");
+}

@@ -21,6 +21,10 @@ pub struct StudyArgs {
     /// Print the plan with each run's status and run nothing
     #[arg(long)]
     dry_run: bool,
+    /// Set a config key in every run whose config has its table, e.g. `--set rl.iterations=30`
+    /// (repeatable; recorded in the table)
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<learner::study::Override>,
     /// Passed to every `launch` (`--actors N`)
     #[arg(long)]
     actors: Option<u32>,
@@ -41,7 +45,7 @@ pub fn run(args: StudyArgs, out: &mut impl std::io::Write) -> Result<ExitCode> {
     std::fs::create_dir_all(dir.join("configs"))
         .with_context(|| format!("creating {}", dir.display()))?;
     let dir = std::fs::canonicalize(&dir)?;
-    let plan = study::plan(&study, &base, &dir)
+    let plan = study::plan(&study, &base, &dir, &args.set)
         .with_context(|| format!("planning {}", args.file.display()))?;
     let statuses: Vec<RunStatus> = plan
         .runs
@@ -95,7 +99,12 @@ pub fn run(args: StudyArgs, out: &mut impl std::io::Write) -> Result<ExitCode> {
     if args.dry_run {
         return Ok(ExitCode::SUCCESS);
     }
-    let result = study::tabulate(&study, &plan)?;
+    let mut result = study::tabulate(&study, &plan)?;
+    result.overrides = args
+        .set
+        .iter()
+        .map(|o| format!("{}={}", o.key, o.value))
+        .collect();
     let md = study::markdown(&result);
     write(&dir.join("study.md"), md.as_bytes())?;
     write(

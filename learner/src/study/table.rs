@@ -105,6 +105,8 @@ pub struct StudyResult {
     pub seeds: Vec<u64>,
     /// Arms in the file's order.
     pub arms: Vec<ArmResult>,
+    /// The command line's `--set`s (KEY=VALUE), applied to every run with the key's table.
+    pub overrides: Vec<String>,
 }
 
 /// Metric order of the table (indices into `compare::METRICS`: SR, OSR, SPL, nDTW, NE).
@@ -388,6 +390,7 @@ pub fn tabulate(study: &StudyFile, plan: &Plan) -> Result<StudyResult> {
         reference: study.reference.clone(),
         seeds: study.seeds.clone(),
         arms,
+        overrides: Vec::new(),
     })
 }
 
@@ -456,6 +459,9 @@ pub fn markdown(r: &StudyResult) -> String {
          and the 95% paired-bootstrap interval over all seeds' episodes.\n",
         seeds.join(", ")
     );
+    if !r.overrides.is_empty() {
+        let _ = writeln!(s, "Run with `--set {}`.\n", r.overrides.join(" --set "));
+    }
     let n_splits = r.arms.iter().map(|a| a.splits.len()).min().unwrap_or(0);
     for k in 0..n_splits {
         let split = &r.arms[0].splits[k];

@@ -112,7 +112,7 @@ name = "a"
 fn shared_il_plans_one_il_run_per_seed_before_the_arms_that_start_from_it() {
     let s = study(STUDY).unwrap();
     let out = Path::new("/studies/t");
-    let p = plan(&s, BASE, out).unwrap();
+    let p = plan(&s, BASE, out, &[]).unwrap();
     let names: Vec<(String, u64)> = p.runs.iter().map(|r| (r.arm.clone(), r.seed)).collect();
     let want: Vec<(String, u64)> = [0, 1]
         .into_iter()
@@ -161,7 +161,7 @@ fn shared_il_plans_one_il_run_per_seed_before_the_arms_that_start_from_it() {
     }
     // An arm whose overlay makes an invalid run config is refused before anything runs.
     let bad = STUDY.replace("rounds = 2", "rounds = 0");
-    let err = plan(&study(&bad).unwrap(), BASE, out)
+    let err = plan(&study(&bad).unwrap(), BASE, out, &[])
         .unwrap_err()
         .to_string();
     assert!(err.contains("dagger.rounds"), "{err}");
@@ -207,4 +207,45 @@ fn cells_are_means_with_standard_errors_across_seeds() {
     assert!((c.mean - 0.2).abs() < 1e-12);
     assert!((c.se - 0.1 / 3f64.sqrt()).abs() < 1e-12);
     assert!(Cell::of(&[0.4]).se.is_nan(), "one seed has no spread");
+}
+
+#[test]
+fn overrides_set_keys_where_their_table_exists_and_must_apply_somewhere() {
+    let s = study(STUDY).unwrap();
+    let out = Path::new("/studies/t");
+    let sets: Vec<Override> = [
+        "rl.iterations=7",
+        "dagger.beta = 0.25",
+        "il.val_split=train",
+    ]
+    .iter()
+    .map(|t| t.parse().unwrap())
+    .collect();
+    assert_eq!(sets[1].value, toml::Value::Float(0.25));
+    assert_eq!(
+        sets[2].value,
+        toml::Value::String("train".into()),
+        "a bare word"
+    );
+    let p = plan(&s, BASE, out, &sets).unwrap();
+    for r in &p.runs {
+        let cfg = run_contract::RunConfig::from_toml(&r.config, "planned").unwrap();
+        if let Some(rl) = &cfg.rl {
+            assert_eq!(rl.iterations, 7);
+        }
+        if let Some(d) = &cfg.dagger {
+            assert_eq!(d.beta, 0.25);
+        }
+        assert!(
+            cfg.dagger.is_none() || cfg.rl.is_none(),
+            "no section is created"
+        );
+        if let Some(il) = &cfg.il {
+            assert_eq!(il.val_split, "train");
+        }
+    }
+    let typo: Override = "rl.grpo.nope.deeper=1".parse().unwrap();
+    let err = plan(&s, BASE, out, &[typo]).unwrap_err().to_string();
+    assert!(err.contains("no run of the study"), "{err}");
+    assert!("noequals".parse::<Override>().is_err());
 }
