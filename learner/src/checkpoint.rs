@@ -139,6 +139,18 @@ impl Checkpoint {
         point_latest: bool,
     ) -> Result<Meta> {
         let (parent, name) = split_dir(dir)?;
+        // Weights gone NaN or infinite are no checkpoint: refusing keeps the last good one the
+        // newest.
+        if let Some(t) = float_weights(policy)
+            .iter()
+            .find(|t| t.values.iter().any(|v| !v.is_finite()))
+        {
+            return Err(Error::InvalidCheckpoint(format!(
+                "refusing to save {}: parameter {} is not finite",
+                dir.display(),
+                t.name
+            )));
+        }
         fs::create_dir_all(&parent).map_err(|e| io_err(&parent, e))?;
         let tmp = parent.join(format!(".tmp-{name}-{}", unique_suffix()));
         fs::create_dir(&tmp).map_err(|e| io_err(&tmp, e))?;

@@ -369,6 +369,8 @@ fn train_round(
         ctx.check_stop(|| format!("at DAgger step {step}"))?;
         let mut rng = stream(ctx.cfg.run.seed, Purpose::DaggerBatch, step);
         let (grads, st) = recipe.gradients(&policy, aggregate.episodes(), &mut rng)?;
+        let what = format!("DAgger round {round} step {step}");
+        crate::il::ensure_finite(&what, st.loss, st.grad_norm, ctx.run_dir)?;
         let lr = d.lr_at(step);
         policy = optim.step(lr, policy, grads);
         if step % 10 == 0 || step + 1 == first + d.steps_per_round {

@@ -291,6 +291,21 @@ pub struct StepStats {
     pub tokens: usize,
 }
 
+/// Stops training on a non-finite loss or gradient norm: the error says where (`what`), the
+/// values, and the newest checkpoint of the run, the last good state.
+pub fn ensure_finite(what: &str, loss: f64, grad_norm: f32, run_dir: &Path) -> Result<()> {
+    if loss.is_finite() && grad_norm.is_finite() {
+        return Ok(());
+    }
+    let last = Checkpoint::latest(run_dir)
+        .ok()
+        .flatten()
+        .map_or_else(|| "none yet".to_string(), |p| p.display().to_string());
+    anyhow::bail!(
+        "{what}: non-finite training signal (loss {loss}, gradient norm {grad_norm}); training stopped before applying it; last good checkpoint: {last}"
+    )
+}
+
 /// One imitation step, as IL and DAgger take it: a batch of `batch_episodes` episodes drawn
 /// uniformly (with replacement) from the labelled episodes, every action token a target, the
 /// loss their mean over the whole batch, back-propagated in `shards` and clipped to
@@ -426,6 +441,12 @@ impl<'s> Trainer<'s> {
         for step in self.first_step..il.steps {
             ctx.check_stop(|| format!("at IL step {step}"))?;
             let (grads, st) = self.gradients(demos, step)?;
+            ensure_finite(
+                &format!("IL step {step}"),
+                st.loss,
+                st.grad_norm,
+                ctx.run_dir,
+            )?;
             let lr = il.lr_at(step);
             self.policy = self.optim.step(lr, self.policy, grads);
             tok_window += st.tokens;

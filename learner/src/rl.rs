@@ -623,7 +623,14 @@ impl<'c, 'a> RlStage<'c, 'a> {
             shards: self.ctx.cfg.run.grad_shards,
         };
         let mut rng = update_rng(self.ctx.cfg.run.seed, it);
-        let (new_policy, st) = update(policy, &mut self.optim, items, &settings, &mut rng)?;
+        let (new_policy, st) = update(policy, &mut self.optim, items, &settings, &mut rng)
+            .with_context(|| {
+                let last = Checkpoint::latest(self.ctx.run_dir)
+                    .ok()
+                    .flatten()
+                    .map_or_else(|| "none yet".to_string(), |p| p.display().to_string());
+                format!("RL iteration {it} (last good checkpoint: {last})")
+            })?;
         self.policy = new_policy;
         if let Some(e) = &mut self.ema {
             e.update(&self.policy);

@@ -300,6 +300,10 @@ pub struct RunConfig {
 
 /// Most gradient shards (threads) a learner step may use.
 const MAX_GRAD_SHARDS: usize = 64;
+/// Longest heartbeat timeout (a day): longer ones are not a liveness check.
+const MAX_TIMEOUT_S: f64 = 86_400.0;
+/// Largest scene cache (1 TiB), so its byte budget cannot overflow.
+const MAX_SCENE_CACHE_MB: usize = 1 << 20;
 
 impl RunConfig {
     /// Reads, parses and validates `path`; the error lists every problem and names the file.
@@ -347,9 +351,10 @@ impl RunConfig {
         if !(1..=64).contains(&r.actors) {
             p.push(format!("run.actors {} is outside 1..=64", r.actors));
         }
-        if r.heartbeat_timeout_s.is_nan() || r.heartbeat_timeout_s <= 0.0 {
+        // A duration the scheduler can hold: positive, finite and at most a day.
+        if !(r.heartbeat_timeout_s > 0.0 && r.heartbeat_timeout_s <= MAX_TIMEOUT_S) {
             p.push(format!(
-                "run.heartbeat_timeout_s {} must be positive",
+                "run.heartbeat_timeout_s {} must be in (0, {MAX_TIMEOUT_S}] seconds",
                 r.heartbeat_timeout_s
             ));
         }
@@ -381,9 +386,9 @@ impl RunConfig {
         if let Err(e) = a.camera.validate() {
             p.extend(e.into_iter().map(|m| format!("actor.camera.{m}")));
         }
-        if a.early_stop_alpha.is_nan() || a.early_stop_alpha <= 0.0 {
+        if !(a.early_stop_alpha > 0.0 && a.early_stop_alpha.is_finite()) {
             p.push(format!(
-                "actor.early_stop_alpha {} must be positive",
+                "actor.early_stop_alpha {} must be positive and finite",
                 a.early_stop_alpha
             ));
         }
@@ -397,8 +402,11 @@ impl RunConfig {
                 learner_max_chunk()
             ));
         }
-        if a.scene_cache_mb == 0 {
-            p.push("actor.scene_cache_mb must be at least 1".into());
+        if a.scene_cache_mb == 0 || a.scene_cache_mb > MAX_SCENE_CACHE_MB {
+            p.push(format!(
+                "actor.scene_cache_mb {} must be between 1 and {MAX_SCENE_CACHE_MB} (1 TiB)",
+                a.scene_cache_mb
+            ));
         }
     }
 
@@ -430,10 +438,16 @@ impl RunConfig {
                     il.min_lr_ratio
                 ));
             }
-            if il.max_grad_norm.is_nan() || il.max_grad_norm <= 0.0 {
+            if !(il.max_grad_norm > 0.0 && il.max_grad_norm.is_finite()) {
                 p.push(format!(
-                    "il.max_grad_norm {} must be positive",
+                    "il.max_grad_norm {} must be positive and finite",
                     il.max_grad_norm
+                ));
+            }
+            if !(il.weight_decay >= 0.0 && il.weight_decay.is_finite()) {
+                p.push(format!(
+                    "il.weight_decay {} must be non-negative and finite",
+                    il.weight_decay
                 ));
             }
             if !splits.contains(&il.val_split.as_str()) {
@@ -570,6 +584,31 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("actorz") && e.contains("y.toml"), "{e}");
+    }
+
+    #[test]
+    fn non_finite_and_unrepresentable_numbers_are_refused() {
+        // TOML spells them `nan` and `inf`; each would run silently wrong or panic later.
+        let text = "[run]\nheartbeat_timeout_s = inf\n[actor]\nearly_stop_alpha = inf\nscene_cache_mb = 17592186044416\n[il]\nweight_decay = nan\nmax_grad_norm = inf\n[rl]\ntemperature = inf\n[dagger]\nlr = nan\n";
+        let e = RunConfig::from_toml(text, "n.toml")
+            .unwrap_err()
+            .to_string();
+        for needle in [
+            "run.heartbeat_timeout_s inf",
+            "actor.early_stop_alpha inf",
+            "actor.scene_cache_mb 17592186044416",
+            "il.weight_decay NaN",
+            "il.max_grad_norm inf",
+            "rl.temperature inf",
+            "dagger.lr NaN",
+            "[dagger] and [rl]",
+        ] {
+            assert!(e.contains(needle), "{needle} missing in {e}");
+        }
+        let e = RunConfig::from_toml("[run]\nheartbeat_timeout_s = 1e19\n", "h.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("must be in (0, 86400]"), "{e}");
     }
 
     #[test]

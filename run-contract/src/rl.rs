@@ -70,9 +70,9 @@ impl RlSection {
         if self.iterations == 0 || self.val_every == 0 || self.val_episodes == 0 {
             p.push("rl.iterations, rl.val_every and rl.val_episodes must be at least 1".into());
         }
-        if self.temperature.is_nan() || self.temperature <= 0.0 {
+        if !(self.temperature > 0.0 && self.temperature.is_finite()) {
             p.push(format!(
-                "rl.temperature {} must be positive",
+                "rl.temperature {} must be positive and finite",
                 self.temperature
             ));
         }

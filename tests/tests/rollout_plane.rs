@@ -231,3 +231,42 @@ fn a_malformed_config_is_refused_with_every_problem() {
     }
     assert!(!sb.path("run").exists(), "nothing was started");
 }
+
+#[test]
+fn a_learner_killed_by_a_signal_is_named_by_launch() {
+    let sb = Sandbox::new("abrt");
+    let cfg = sb.run_config(&format!("{COLLECT_50}[actor]\nturn_delay_ms = 15\n"));
+    let child = sb
+        .launch(&cfg)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while sb.episodes().len() < 4 {
+        assert!(Instant::now() < deadline, "the run did not start");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // The learner is launch's child whose command line is `learner run …`.
+    let learner = std::fs::read_dir("/proc")
+        .unwrap()
+        .flatten()
+        .filter_map(|e| e.file_name().to_str()?.parse::<u32>().ok())
+        .find(|pid| {
+            let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+            let ppid = stat.rsplit(") ").next().and_then(|r| r.split(' ').nth(1));
+            let cmd = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
+            let cmd = String::from_utf8_lossy(&cmd);
+            ppid == Some(&child.id().to_string()) && cmd.contains("learner") && cmd.contains("run")
+        })
+        .expect("the learner process");
+    std::process::Command::new("kill")
+        .args(["-ABRT", &learner.to_string()])
+        .status()
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert!(!out.status.success(), "{}", text(&out));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("learner killed by SIGABRT"), "{}", text(&out));
+    assert!(sb.stale_shm().is_empty(), "{:?}", sb.stale_shm());
+}

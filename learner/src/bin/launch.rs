@@ -375,7 +375,7 @@ impl Supervisor {
                 let _ = learner.kill();
             }
             if let Some(st) = learner.try_wait()? {
-                break st.code().unwrap_or(128 + 9);
+                break exit_code(&st);
             }
             for i in 0..self.children.len() {
                 let Some(st) = self.children[i].try_wait()? else {
@@ -505,7 +505,29 @@ fn print_learner_error(log: &std::path::Path) {
     let Ok(text) = std::fs::read_to_string(log) else {
         return;
     };
-    for line in text.lines().filter(|l| l.starts_with("error:")) {
-        eprintln!("learner {line}");
+    let lines: Vec<&str> = text.lines().collect();
+    for (i, line) in lines.iter().enumerate() {
+        if line.starts_with("error:") {
+            eprintln!("learner {line}");
+        } else if line.contains("panicked at") {
+            // A panic's location, then its message on the next line.
+            eprintln!("learner {line}");
+            if let Some(msg) = lines.get(i + 1) {
+                eprintln!("learner   {msg}");
+            }
+        }
     }
+}
+
+/// A child's exit code, 128 + N for a death by signal N, which is named on the terminal
+/// (an out-of-memory abort is SIGABRT, a kill -9 SIGKILL).
+fn exit_code(st: &std::process::ExitStatus) -> i32 {
+    use std::os::unix::process::ExitStatusExt;
+    if let Some(code) = st.code() {
+        return code;
+    }
+    let sig = st.signal().unwrap_or(9);
+    let name = Signal::try_from(sig).map_or_else(|_| format!("signal {sig}"), |s| s.to_string());
+    eprintln!("learner killed by {name}");
+    128 + sig
 }

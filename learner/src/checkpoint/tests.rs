@@ -519,3 +519,30 @@ fn average_is_the_per_parameter_mean_and_leaves_latest_alone() {
     );
     assert!(Checkpoint::average(&[], &run.path().join("y"), &device).is_err());
 }
+
+#[test]
+fn non_finite_weights_are_never_saved_and_the_last_good_checkpoint_stays_latest() {
+    let config = tiny_config();
+    let device = Device::flex();
+    let policy = Policy::new(&config, &device).unwrap();
+    let run = tempfile::tempdir().unwrap();
+    let (good, _) = Checkpoint::save_step(run.path(), &policy, None, &run_state(10)).unwrap();
+    let mut w = float_weights(&policy);
+    w[0].values[0] = f32::NAN;
+    let nan = with_float_weights(policy, &w, run.path()).unwrap();
+    let e = Checkpoint::save_step(run.path(), &nan, None, &run_state(20))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("not finite") && e.contains(&w[0].name), "{e}");
+    assert!(!Checkpoint::step_dir(run.path(), 20).exists());
+    assert_eq!(Checkpoint::latest(run.path()).unwrap(), Some(good));
+    // Training's own guard names the place, the values and that checkpoint.
+    let e = crate::il::ensure_finite("IL step 7", f64::NAN, 1.0, run.path())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("IL step 7") && e.contains("NaN") && e.contains("step_000010"),
+        "{e}"
+    );
+    assert!(crate::il::ensure_finite("ok", 0.5, 2.0, run.path()).is_ok());
+}

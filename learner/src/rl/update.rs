@@ -228,11 +228,14 @@ pub(super) fn update(
                 Ok((loss, (value, pl.stats, entropy)))
             })?;
             let norm = clip_global_norm(&policy, &mut grads, g.max_grad_norm);
-            if norm.is_finite() {
-                policy = optim.step(lr, policy, grads);
-            } else {
-                tracing::warn!("non-finite gradient norm; step skipped");
+            let loss: f32 = shard_stats.iter().map(|(v, _, _)| v).sum();
+            if !(loss.is_finite() && norm.is_finite()) {
+                anyhow::bail!(
+                    "non-finite training signal in mini-batch step {} (loss {loss}, gradient norm {norm}); training stopped before applying it",
+                    st.steps
+                );
             }
+            policy = optim.step(lr, policy, grads);
             // Token-weighted means of the shards' diagnostics.
             let per_token = |f: fn(&LossStats) -> f32| -> f32 {
                 let sum: f64 = shard_stats
