@@ -132,6 +132,96 @@ pub fn save_panels(path: &Path, x_label: &str, curves: &[Curve<'_>]) -> anyhow::
     Ok(true)
 }
 
+/// One rollout for [`save_lengths`]: the expert's length |τ*| and the rollout's primitive
+/// steps, and how it ended.
+#[derive(Clone, Copy, Debug)]
+pub struct Length {
+    /// |τ*| (primitive actions, STOP included).
+    pub expert: f64,
+    /// The rollout's primitive steps.
+    pub rollout: f64,
+    /// Whether it succeeded; whether the step budget stopped it.
+    pub success: bool,
+    /// Early-stopped.
+    pub early_stopped: bool,
+}
+
+/// The paper's episode-length figure: every rollout's length against its expert's, coloured by
+/// outcome (success blue, other stops grey, early stops red), with the early-stop threshold
+/// `budget(|τ*|)` drawn over it. False when no font is available.
+pub fn save_lengths(
+    path: &Path,
+    title: &str,
+    points: &[Length],
+    budget: impl Fn(f64) -> f64,
+) -> anyhow::Result<bool> {
+    if !register_font() {
+        tracing::warn!("no DejaVu Sans font found; skipping {}", path.display());
+        return Ok(false);
+    }
+    let err = |e: &dyn std::fmt::Display| anyhow::anyhow!("{e}");
+    let x1 = points.iter().map(|p| p.expert).fold(10.0f64, f64::max) * 1.05;
+    let y1 = points.iter().map(|p| p.rollout).fold(budget(x1), f64::max) * 1.05;
+    let root = BitMapBackend::new(path, (800, 600)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(&e))?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 20))
+        .margin(14)
+        .x_label_area_size(40)
+        .y_label_area_size(56)
+        .build_cartesian_2d(0.0..x1, 0.0..y1)
+        .map_err(|e| err(&e))?;
+    chart
+        .configure_mesh()
+        .x_desc("expert episode length |τ*| (primitive steps)")
+        .y_desc("rollout length (primitive steps)")
+        .draw()
+        .map_err(|e| err(&e))?;
+    let grey = RGBColor(150, 150, 150);
+    for (label, colour, pick) in [
+        (
+            "stopped, failed",
+            grey,
+            (|p: &Length| !p.success && !p.early_stopped) as fn(&Length) -> bool,
+        ),
+        ("success", BLUE, |p: &Length| p.success),
+        ("early-stopped", RED, |p: &Length| p.early_stopped),
+    ] {
+        chart
+            .draw_series(
+                points
+                    .iter()
+                    .filter(|p| pick(p))
+                    .map(|p| Circle::new((p.expert, p.rollout), 2, colour.mix(0.5).filled())),
+            )
+            .map_err(|e| err(&e))?
+            .label(label)
+            .legend(move |(x, y)| Circle::new((x + 8, y), 4, colour.filled()));
+    }
+    let steps = 200;
+    chart
+        .draw_series(LineSeries::new(
+            (0..=steps).map(|i| {
+                let x = x1 * i as f64 / steps as f64;
+                (x, budget(x))
+            }),
+            BLACK.stroke_width(2),
+        ))
+        .map_err(|e| err(&e))?
+        .label("early-stop threshold")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], BLACK.stroke_width(2)));
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 14))
+        .draw()
+        .map_err(|e| err(&e))?;
+    root.present().map_err(|e| err(&e))?;
+    Ok(true)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -862,9 +862,54 @@ impl<'c, 'a> RlStage<'c, 'a> {
         Ok(())
     }
 
+    /// `rl_episode_lengths.png`, the paper's figure of rollout against expert episode lengths
+    /// with the early-stop threshold, from every rollout of the stage (`rl_episodes.jsonl`), and
+    /// the early-stopped share on the terminal.
+    fn draw_lengths(&self) -> Result<()> {
+        let run_dir = self.ctx.run_dir;
+        let text = std::fs::read_to_string(run_dir.join(EPISODES_LOG)).unwrap_or_default();
+        // A split without gt actions (the expert's trajectories stand in at the actors) has no
+        // |τ*| here: no figure.
+        let train = self.ctx.dataset.split("train")?;
+        let gt = &train.gt;
+        let mut points = Vec::new();
+        for line in text.lines().filter(|l| !l.trim().is_empty()) {
+            let v: serde_json::Value =
+                serde_json::from_str(line).with_context(|| format!("reading {EPISODES_LOG}"))?;
+            let (Some(id), Some(steps)) = (v["episode_id"].as_str(), v["steps"].as_f64()) else {
+                continue;
+            };
+            let Some(g) = gt.get(id) else { continue };
+            points.push(crate::plots::Length {
+                expert: g.actions.len() as f64,
+                rollout: steps,
+                success: v["status"] == "success",
+                early_stopped: v["status"] == "early_stopped",
+            });
+        }
+        if points.is_empty() {
+            return Ok(());
+        }
+        let early = points.iter().filter(|p| p.early_stopped).count();
+        let share = 100.0 * early as f64 / points.len() as f64;
+        println!(
+            "RL rollouts: {early} of {} early-stopped ({share:.1} %)",
+            points.len()
+        );
+        let actor = &self.ctx.cfg.actor;
+        crate::plots::save_lengths(
+            &run_dir.join("rl_episode_lengths.png"),
+            &format!("RL rollouts vs the expert ({share:.1} % early-stopped)"),
+            &points,
+            |x| f64::from(actor.step_budget(x.round() as usize)),
+        )?;
+        Ok(())
+    }
+
     /// The stage's result: the last policy, its validations and, when asked, the selected one.
     fn finish(mut self) -> Result<RlOutcome> {
         self.collector.flush()?;
+        self.draw_lengths()?;
         let rl = self.rl;
         let selected =
             (rl.select_split.as_deref()).and_then(|split| select_best(&self.vals, split));

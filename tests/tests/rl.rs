@@ -84,6 +84,15 @@ fn ci_sized_grpo_run_logs_consistent_advantages_and_improves_reward() {
         sb.path("run/rl_curves.png").exists(),
         "training curves drawn"
     );
+    assert!(
+        sb.path("run/rl_episode_lengths.png").exists(),
+        "rollout against expert lengths drawn"
+    );
+    let log = text(&out);
+    assert!(
+        log.contains("early-stopped ("),
+        "the early-stopped share printed\n{log}"
+    );
     let rewards: Vec<f64> = iters
         .iter()
         .map(|it| it["reward_mean"].as_f64().unwrap())
