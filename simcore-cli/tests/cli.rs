@@ -88,3 +88,23 @@ fn bad_arguments_fail_naming_them() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("missing"));
 }
+
+#[test]
+fn a_user_error_is_one_line_without_a_backtrace() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_simcore"))
+        .args(["render", "--scene", "missing.glb", "--out", "x.png"])
+        .current_dir(dir.path())
+        .env("RUST_BACKTRACE", "1")
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
+    assert_eq!(lines.len(), 1, "{err}");
+    assert!(
+        lines[0].starts_with("error: ") && lines[0].contains("missing.glb"),
+        "{err}"
+    );
+    assert!(!err.contains("backtrace"), "{err}");
+}

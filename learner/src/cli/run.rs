@@ -140,9 +140,10 @@ fn run_stages(ctx: &mut StageCtx) -> Result<()> {
         let device = cfg.run.device.device().autodiff();
         let (policy, _, meta) =
             learner::Checkpoint::load_with_config(ckpt, &run_policy(cfg, ctx.dataset)?, &device)
-                .with_context(|| format!("loading rl.init_checkpoint {}", ckpt.display()))?;
+                .with_context(|| format!("loading the init_checkpoint {}", ckpt.display()))?;
         println!(
-            "RL from {} (step {}, stage {:?})",
+            "{} from {} (step {}, stage {:?})",
+            if cfg.rl.is_some() { "RL" } else { "DAgger" },
             ckpt.display(),
             meta.run.step,
             meta.run.stage

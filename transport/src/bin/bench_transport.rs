@@ -301,8 +301,24 @@ fn cleanup_files() {
     let _ = std::fs::remove_dir_all(root);
 }
 
+/// Measures the iceoryx2 and HTTP transports with the same payloads, in one run.
+#[derive(clap::Parser)]
+#[command(name = "bench_transport")]
+struct Args {
+    /// Fewer records and round trips (a smoke run)
+    #[arg(long)]
+    quick: bool,
+    /// iceoryx2 turn-record throughput only (for profiling)
+    #[arg(long, conflicts_with = "rtt_only")]
+    throughput_only: bool,
+    /// iceoryx2 blocking round trip only (for profiling)
+    #[arg(long)]
+    rtt_only: bool,
+}
+
 fn main() -> Result<(), TransportError> {
-    let quick = std::env::args().any(|a| a == "--quick");
+    let args = <Args as clap::Parser>::parse();
+    let quick = args.quick;
     let (n_iox, n_http) = if quick { (5_000, 500) } else { (50_000, 3_000) };
     let (rt_iox, rt_http) = if quick { (2_000, 300) } else { (20_000, 2_000) };
     let cores = thread::available_parallelism().map_or(1, |n| n.get());
@@ -310,13 +326,13 @@ fn main() -> Result<(), TransportError> {
         "bench_transport: turn record = {}-byte header + {W}x{H}x3 RGB ({FRAME} bytes); {cores} cores",
         std::mem::size_of::<TurnRecordHeader>()
     );
-    if std::env::args().any(|a| a == "--throughput-only") {
+    if args.throughput_only {
         let (rps, mbs) = throughput(TransportKind::Iceoryx2, n_iox)?;
         println!("iceoryx2: {n_iox} records  {rps:.0} records/s  {mbs:.1} MB/s");
         cleanup_files();
         return Ok(());
     }
-    if std::env::args().any(|a| a == "--rtt-only") {
+    if args.rtt_only {
         let lat = round_trip(TransportKind::Iceoryx2, rt_iox, false, Duration::ZERO)?;
         let slow = lat.iter().filter(|&&l| l > 4000.0).count();
         println!(
