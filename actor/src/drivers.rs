@@ -47,6 +47,12 @@ impl TurnDecision {
 pub trait TurnPolicy {
     /// The next turn, given the frame observed at `pose`.
     fn next_turn(&mut self, frame_rgb: &[u8], pose: &Pose) -> Result<TurnDecision, String>;
+
+    /// Whether the policy can take no further turn (a multi-turn model's context is full): the
+    /// episode then ends as if its step budget ran out.
+    fn exhausted(&self) -> bool {
+        false
+    }
 }
 
 /// Replays the expert's trajectory (computed once at the start), chunked into turns exactly as
@@ -136,6 +142,10 @@ impl PolicyDriver {
 }
 
 impl TurnPolicy for PolicyDriver {
+    fn exhausted(&self) -> bool {
+        !self.decoder.has_room()
+    }
+
     fn next_turn(&mut self, frame: &[u8], _pose: &Pose) -> Result<TurnDecision, String> {
         let turn = self
             .decoder
@@ -217,6 +227,10 @@ impl<'w, P: TurnPolicy> DaggerDriver<'w, P> {
 }
 
 impl<P: TurnPolicy> TurnPolicy for DaggerDriver<'_, P> {
+    fn exhausted(&self) -> bool {
+        !self.policy_stopped && self.policy.exhausted()
+    }
+
     fn next_turn(&mut self, frame: &[u8], pose: &Pose) -> Result<TurnDecision, String> {
         let label = self.teacher.chunk(*pose);
         let mut decision = TurnDecision::from_chunk(label.clone(), None);

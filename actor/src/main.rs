@@ -54,6 +54,38 @@ struct Actor {
     done: u64,
     /// The newest policy snapshot loaded, with its version.
     policy: Option<(u64, policy::Policy)>,
+    /// `<run>/trajectories/actor-<id>.jsonl`: every evaluation episode's trajectory, from
+    /// which the learner writes each evaluation's submission file. Opened on first use.
+    trajectories: Trajectories,
+}
+
+/// Appends evaluation trajectories, one JSON line per episode.
+struct Trajectories {
+    path: std::path::PathBuf,
+    file: Option<std::fs::File>,
+}
+
+impl Trajectories {
+    fn append(&mut self, line: &serde_json::Value) -> Result<(), String> {
+        use std::io::Write;
+        if self.file.is_none() {
+            if let Some(dir) = self.path.parent() {
+                std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+            }
+            let f = std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(&self.path)
+                .map_err(|e| format!("{}: {e}", self.path.display()))?;
+            self.file = Some(f);
+        }
+        let mut text = line.to_string();
+        text.push('\n');
+        // One write per line: with O_APPEND a reader never sees half of another line's bytes.
+        (self.file.as_mut().expect("just opened"))
+            .write_all(text.as_bytes())
+            .map_err(|e| format!("{}: {e}", self.path.display()))
+    }
 }
 
 fn main() -> ExitCode {
@@ -102,6 +134,13 @@ fn run(args: Args) -> Result<ExitCode> {
         preloader,
         done: 0,
         policy: None,
+        trajectories: Trajectories {
+            path: p
+                .run_dir
+                .join("trajectories")
+                .join(format!("actor-{}.jsonl", args.actor_id)),
+            file: None,
+        },
     };
     tracing::info!(actor = actor.id, pid = std::process::id(), "actor up");
     actor.serve(
@@ -418,6 +457,13 @@ impl Actor {
         )?;
         if let Some(e) = send_error {
             return Err(format!("streaming turns failed: {e}"));
+        }
+        if task.flags & TaskAssignment::FLAG_EVAL != 0 {
+            self.trajectories.append(&serde_json::json!({
+                "task_id": task.task_id,
+                "episode_id": episode.episode_id,
+                "steps": run.steps,
+            }))?;
         }
         let m = &run.metrics;
         end.status = match run.end {

@@ -94,7 +94,10 @@ pub fn run_episode(
     let mut target = RenderTarget::default();
     let goals: Vec<_> = episode.goals.iter().map(|g| g.position).collect();
     let end = 'episode: loop {
-        if prims >= budget {
+        // A policy out of context has no further turn: counted as the budget running out (a
+        // failure scored where the agent stands), never as an error that would drop the
+        // episode from the metrics.
+        if prims >= budget || policy.exhausted() {
             break EndReason::EarlyStopped;
         }
         let frame = world.renderer.render_with(&pose, camera, &mut target);
@@ -277,6 +280,45 @@ mod tests {
             .unwrap();
             assert!(rnd.primitive_steps <= 120);
         }
+        // A policy whose context fills up after two turns ends the episode as early-stopped,
+        // scored where it stands, not as an error.
+        struct TwoTurns(u32);
+        impl TurnPolicy for TwoTurns {
+            fn next_turn(&mut self, _: &[u8], _: &Pose) -> Result<TurnDecision, String> {
+                self.0 += 1;
+                assert!(self.0 <= 2, "asked for a turn after its context was full");
+                Ok(TurnDecision {
+                    tokens: vec![policy::actions::FORWARD_25, policy::actions::END_OF_TURN],
+                    log_probs: vec![0.0; 2],
+                    chunk: vec![policy::actions::MergedAction::Forward25],
+                    forced: vec![false; 2],
+                    disagreed: false,
+                })
+            }
+            fn exhausted(&self) -> bool {
+                self.0 >= 2
+            }
+        }
+        let (e, g) = (&ds.episodes[0], &gt[&ds.episodes[0].episode_id]);
+        let full = run_episode(
+            &worlds[&e.scene_id],
+            e,
+            g,
+            &mut TwoTurns(0),
+            &EpisodeRules {
+                budget: 100,
+                camera: &cam,
+                motion: &cfg.motion,
+                metrics: MetricsConfig::default(),
+            },
+            |_| {},
+        )
+        .unwrap();
+        assert_eq!(
+            (full.end, full.turns, full.primitive_steps),
+            (EndReason::EarlyStopped, 2, 2)
+        );
+        assert_eq!(full.metrics.success, 0.0);
         assert_eq!(step_budget(45, 2.0, 120), 90);
         assert_eq!(step_budget(80, 2.0, 120), 120);
     }

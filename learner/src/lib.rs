@@ -16,6 +16,7 @@
 //! - [`streams`]: the random streams of IL batches, RL batches and mini-batch shuffles;
 //! - [`compare`]: paired bootstrap comparison of two evaluations on the same episodes;
 //! - [`plots`]: PNG training curves;
+//! - [`predictions`]: every evaluation's submission file (R2R-CE JSON, RxR-CE JSON lines);
 //! - [`study`]: studies — arms × seeds of run configs, run by `learner study`, tabulated from
 //!   the runs' episode records.
 //!
@@ -30,6 +31,7 @@ pub mod error;
 pub mod grpo;
 pub mod il;
 pub mod plots;
+pub mod predictions;
 pub mod rl;
 pub mod scheduler;
 pub mod shards;

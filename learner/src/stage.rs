@@ -62,6 +62,8 @@ pub struct StageCtx<'a> {
     pub version: u64,
     /// The next free task id of the current stage's range ([`Self::enter`]).
     pub next_task: u64,
+    /// The actors' evaluation trajectories not yet written into a submission file.
+    pub trajectories: crate::predictions::Trajectories,
 }
 
 impl StageCtx<'_> {
@@ -98,6 +100,10 @@ impl StageCtx<'_> {
         let t0 = Instant::now();
         let total = tasks.len();
         let before = self.sched.stats();
+        // Evaluation episodes leave trajectories for a submission file.
+        let eval_split = (tasks.iter())
+            .find(|t| t.flags & TaskAssignment::FLAG_EVAL != 0)
+            .and_then(|t| run_contract::splits::split_name(t.episode.split));
         let mut collector = Collector::new(self.cfg, self.run_dir, log_name)?;
         collector.submit(self.sched, tasks, episode_ids);
         let pb = indicatif::ProgressBar::new(total as u64);
@@ -126,6 +132,18 @@ impl StageCtx<'_> {
         summary.env_steps = records.iter().map(|r| r.steps as u64).sum();
         summary.env_steps_per_s = summary.env_steps as f64 / summary.seconds.max(1e-9);
         summary.log = log_name.to_string();
+        if let Some(split) = eval_split {
+            let traj = self.trajectories.take(self.run_dir, &records)?;
+            let ok = records.len() - summary.errors;
+            crate::predictions::write_submission(
+                self.run_dir,
+                log_name,
+                self.dataset,
+                split,
+                traj,
+                ok,
+            )?;
+        }
         Ok((records, summary))
     }
 

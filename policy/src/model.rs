@@ -927,6 +927,19 @@ pub enum EpisodeDecoder {
 }
 
 impl EpisodeDecoder {
+    /// Whether one more turn (a frame's visual tokens and a full chunk with END_OF_TURN) fits
+    /// the model's `max_seq_len`. A single-turn decoder always has room: its context does not
+    /// grow.
+    pub fn has_room(&self) -> bool {
+        match self {
+            EpisodeDecoder::MultiTurn(state) => {
+                let c = &state.policy.config;
+                state.len() + c.visual_tokens + c.max_chunk + 1 <= c.max_seq_len
+            }
+            EpisodeDecoder::SingleTurn { .. } => true,
+        }
+    }
+
     /// Observes a frame (HWC RGB bytes) and decodes this step's turn with the configured
     /// `max_chunk`.
     pub fn act(

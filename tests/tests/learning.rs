@@ -31,6 +31,12 @@ fn ci_sized_imitation_learning_beats_the_random_policy() {
         losses.len() >= 10 && losses.last().unwrap() < &(losses[0] * 0.7),
         "the loss falls: {losses:?}"
     );
+    // Every validation episode is scored: a policy out of context ends early, never in an
+    // error that would drop it from the means.
+    assert_eq!(summary["il"]["errors"], 0, "{}", summary["il"]);
+    assert_eq!(summary["il"]["episodes"], 54);
+    submission_scores_as_the_run(&sb, &summary["il"]);
+    submission_scores_as_the_run(&sb, &summary["random"]);
     let ckpt = std::fs::read_to_string(sb.path("run/checkpoints/latest")).unwrap();
     let verify = std::process::Command::new(bin_dir().join("learner"))
         .args(["checkpoint", "verify"])
@@ -38,6 +44,48 @@ fn ci_sized_imitation_learning_beats_the_random_policy() {
         .output()
         .unwrap();
     assert!(verify.status.success(), "{}", text(&verify));
+}
+
+/// The evaluation's submission file, scored by `simcore eval-predictions`, gives the
+/// run's own metrics.
+fn submission_scores_as_the_run(sb: &Sandbox, summary: &serde_json::Value) {
+    let log = summary["log"].as_str().unwrap();
+    let preds = sb.path(&format!(
+        "run/{}_predictions.json",
+        log.trim_end_matches(".jsonl")
+    ));
+    let out = std::process::Command::new(bin_dir().join("simcore"))
+        .current_dir(sb.dir.path())
+        .arg("eval-predictions")
+        .arg("--dataset")
+        .arg(sb.path("data"))
+        .args(["--split", "val_unseen", "--predictions"])
+        .arg(&preds)
+        .arg("--out")
+        .arg(sb.path("scored.json"))
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    let scored: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(sb.path("scored.json")).unwrap()).unwrap();
+    let means = &scored["summary"];
+    for (ours, theirs) in [
+        ("sr", "success"),
+        ("spl", "spl"),
+        ("ndtw", "ndtw"),
+        ("ne", "distance_to_goal"),
+        ("osr", "oracle_success"),
+    ] {
+        let (a, b) = (
+            summary[ours].as_f64().unwrap(),
+            means[theirs].as_f64().unwrap(),
+        );
+        assert!(
+            (a - b).abs() < 1e-5,
+            "{log}: {ours} {a} in the run, {b} scored from {}",
+            preds.display()
+        );
+    }
 }
 
 /// The IL log's training lines from `from` on: (step, loss, accuracy, lr, grad norm).

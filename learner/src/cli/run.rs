@@ -93,6 +93,7 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
         opts: &opts,
         version: 0,
         next_task: 0,
+        trajectories: Default::default(),
     };
     let result = run_stages(&mut ctx);
     // Tell the actors to stop and give the message a moment to reach them.
