@@ -16,8 +16,7 @@ use simcore::motion::{Action, MotionConfig};
 /// What a policy decided for one turn.
 #[derive(Clone, Debug, PartialEq)]
 pub struct TurnDecision {
-    /// Action tokens the turn record carries: the chunk, then END_OF_TURN unless it ended with
-    /// STOP; for DAgger the expert's chunk from the turn's pose (the label), whichever acted.
+    /// Action tokens of the executed chunk, then END_OF_TURN unless it ended with STOP.
     pub tokens: Vec<u32>,
     /// Behaviour log-prob per token (0 for policies without a distribution: the expert).
     pub log_probs: Vec<f32>,
@@ -25,6 +24,9 @@ pub struct TurnDecision {
     pub chunk: Vec<MergedAction>,
     /// Per token: forced rather than sampled (END_OF_TURN after `max_chunk` actions).
     pub forced: Vec<bool>,
+    /// DAgger: the expert's chunk from the turn's pose as tokens, whoever acted (none for
+    /// other drivers).
+    pub label: Option<Vec<u32>>,
     /// DAgger: the policy's own chunk differed from the label (false for other drivers).
     pub disagreed: bool,
 }
@@ -38,6 +40,7 @@ impl TurnDecision {
             tokens,
             log_probs,
             chunk,
+            label: None,
             disagreed: false,
         }
     }
@@ -117,6 +120,7 @@ impl TurnPolicy for RandomDriver {
             forced: vec![false; tokens.len()],
             tokens,
             chunk,
+            label: None,
             disagreed: false,
         })
     }
@@ -157,6 +161,7 @@ impl TurnPolicy for PolicyDriver {
             tokens: turn.tokens,
             log_probs: turn.log_probs,
             chunk,
+            label: None,
             disagreed: false,
         })
     }
@@ -201,8 +206,9 @@ impl ExpertTeacher<'_> {
 /// DAgger's mixed policy π = β·expert + (1 − β)·policy, mixed per turn: the policy (the
 /// learner's snapshot in a run) decodes every turn, so its KV cache holds its own decisions as
 /// when it runs alone, and with probability β the expert's chunk acts instead. The decision's
-/// tokens are always the expert's chunk from the turn's pose: the label DAgger trains on. A
-/// policy whose STOP was overruled has ended its decoding; the expert acts from then on.
+/// tokens are the executed chunk's and its label the expert's chunk from the turn's pose: DAgger
+/// trains on the label in the context of what was executed. A policy whose STOP was overruled
+/// has ended its decoding; the expert acts from then on.
 pub struct DaggerDriver<'w, P> {
     policy: P,
     teacher: ExpertTeacher<'w>,
@@ -233,19 +239,27 @@ impl<P: TurnPolicy> TurnPolicy for DaggerDriver<'_, P> {
 
     fn next_turn(&mut self, frame: &[u8], pose: &Pose) -> Result<TurnDecision, String> {
         let label = self.teacher.chunk(*pose);
-        let mut decision = TurnDecision::from_chunk(label.clone(), None);
+        let label_tokens = turn_tokens(&label);
+        let expert = || {
+            let mut d = TurnDecision::from_chunk(label.clone(), None);
+            d.label = Some(label_tokens.clone());
+            d
+        };
         if self.policy_stopped {
-            return Ok(decision);
+            return Ok(expert());
         }
         let own = self.policy.next_turn(frame, pose)?;
-        let expert_acts = self.rng.random::<f32>() < self.beta;
-        decision.disagreed = own.chunk != label;
-        let stops = own.chunk.last() == Some(&MergedAction::Stop);
-        if expert_acts {
-            self.policy_stopped = stops;
+        let disagreed = own.chunk != label;
+        let mut decision = if self.rng.random::<f32>() < self.beta {
+            self.policy_stopped = own.chunk.last() == Some(&MergedAction::Stop);
+            expert()
         } else {
-            decision.chunk = own.chunk;
-        }
+            TurnDecision {
+                label: Some(label_tokens.clone()),
+                ..own
+            }
+        };
+        decision.disagreed = disagreed;
         Ok(decision)
     }
 }
@@ -351,10 +365,19 @@ mod tests {
             for _ in 0..50 {
                 let got = d.next_turn(&[], &pose).unwrap();
                 let mine = own.next_turn(&[], &pose).unwrap();
-                assert_eq!(got.tokens, turn_tokens(&label), "the tokens are the label");
+                assert_eq!(
+                    got.label,
+                    Some(turn_tokens(&label)),
+                    "the label, whoever acts"
+                );
                 assert_eq!(got.disagreed, mine.chunk != label);
                 let acting = if beta == 0.0 { &mine.chunk } else { &label };
                 assert_eq!(&got.chunk, acting, "β {beta}");
+                assert_eq!(
+                    got.tokens,
+                    turn_tokens(acting),
+                    "the tokens are what was executed"
+                );
                 if mine.chunk.last() == Some(&MergedAction::Stop) {
                     // Executed (β 0) it ends the episode; overruled (β 1) the policy's decoding.
                     break;

@@ -443,6 +443,9 @@ impl Actor {
                     logprobs: &turn.decision.log_probs,
                     forced: &turn.decision.forced,
                 });
+                if let Some(label) = &turn.decision.label {
+                    h.set_label(label);
+                }
                 if turn.decision.disagreed {
                     h.flags |= TurnRecordHeader::FLAG_DISAGREED;
                 }

@@ -292,6 +292,7 @@ mod tests {
                     log_probs: vec![0.0; 2],
                     chunk: vec![policy::actions::MergedAction::Forward25],
                     forced: vec![false; 2],
+                    label: None,
                     disagreed: false,
                 })
             }

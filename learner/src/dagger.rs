@@ -10,9 +10,11 @@
 //! 4. **train** `steps_per_round` imitation steps on the aggregate ([`ImitationStep`], IL's
 //!    loss), then validate greedily and checkpoint (`checkpoints/dagger_round_<r>`).
 //!
-//! A labelled episode has the same shape as a demonstration (a frame and a token chunk per
-//! turn), so the policy's history in training holds the expert's chunks beside the frames the
-//! policy's own actions produced, as in demonstrations.
+//! A labelled episode keeps what was executed beside the labels: each turn trains on its label
+//! in the context of the frames and executed tokens before it (`policy::labelled_sequences`),
+//! the history the policy sees when it acts. (Putting the labels in that history instead, as a
+//! demonstration-shaped episode would, contradicts the frames wherever the two differ — 80–87 %
+//! of turns here — and lowered val_unseen SR from 0.172 to 0.103 in the one seed tried.)
 //!
 //! Resume: DAgger's aggregate lives in memory, so `--resume` restarts the stage from its start
 //! policy (IL itself resumes exactly), with the stage's logs of the interrupted attempt removed.
@@ -463,6 +465,7 @@ mod tests {
             instruction: vec![tag],
             turns: vec![vec![tag, 9]; turns],
             frames: vec![vec![tag as u8; 3]; turns],
+            labels: None,
         }
     }
 
@@ -505,9 +508,14 @@ mod tests {
             h.flags |= TurnRecordHeader::FLAG_DISAGREED;
             h
         };
-        buffer.push(&turn(5, 1, &[0]), &[1]);
-        buffer.push(&turn(7, 0, &[3, 11]), &[9]);
-        buffer.push(&turn(5, 0, &[1, 11]), &[0]);
+        let labelled = |task, index, tokens: &[u32], label: &[u32]| {
+            let mut h = turn(task, index, tokens);
+            h.set_label(label);
+            h
+        };
+        buffer.push(&labelled(5, 1, &[0], &[2, 11]), &[1]);
+        buffer.push(&labelled(7, 0, &[3, 11], &[3, 11]), &[9]);
+        buffer.push(&labelled(5, 0, &[1, 11], &[0]), &[0]);
         let record = |task_id, status, turns| EpisodeRecord {
             task_id,
             episode_id: format!("ep{task_id}"),
@@ -537,8 +545,18 @@ mod tests {
         assert_eq!(eps.len(), 1);
         // A failed (early-stopped) rollout is labelled data like any: turns in order.
         assert_eq!(eps[0].instruction, vec![42]);
-        assert_eq!(eps[0].turns, vec![vec![1, 11], vec![0]]);
+        assert_eq!(
+            eps[0].turns,
+            vec![vec![1, 11], vec![0]],
+            "what was executed"
+        );
+        assert_eq!(
+            eps[0].labels,
+            Some(vec![vec![0], vec![2, 11]]),
+            "the expert's chunks"
+        );
         assert_eq!(eps[0].frames, vec![vec![0], vec![1]]);
+        assert_eq!(eps[0].target_tokens(), 3, "the labels are the targets");
     }
 
     #[test]

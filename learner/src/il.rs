@@ -27,26 +27,46 @@ use policy::{Policy, PolicyConfig, Sequence, episode_sequences};
 use run_contract::config::IlSection;
 use run_contract::tasks::TaskRange;
 
-/// One expert episode as the learner received it.
+/// One labelled episode as the learner received it: an expert demonstration (the executed
+/// tokens are the targets) or a DAgger rollout (each turn also carries the expert's label).
 #[derive(Clone, Debug)]
 pub struct Demo {
     /// Instruction token ids (padding removed).
     pub instruction: Vec<u32>,
-    /// Action tokens per turn.
+    /// Action tokens executed per turn.
     pub turns: Vec<Vec<u32>>,
     /// The frame each turn observed.
     pub frames: Vec<Vec<u8>>,
+    /// DAgger: the expert's chunk per turn, the targets (none for a demonstration).
+    pub labels: Option<Vec<Vec<u32>>>,
 }
 
 impl Demo {
-    /// Action tokens the loss predicts: every token of every turn, in either paradigm.
+    /// Action tokens the loss predicts: every token of every turn (of every label for a DAgger
+    /// rollout), in either paradigm.
     pub fn target_tokens(&self) -> usize {
-        self.turns.iter().map(Vec::len).sum()
+        self.labels
+            .as_ref()
+            .unwrap_or(&self.turns)
+            .iter()
+            .map(Vec::len)
+            .sum()
+    }
+
+    /// The episode's training sequences ([`episode_sequences`], or for a DAgger rollout
+    /// [`policy::labelled_sequences`]), frame indices from 0.
+    pub fn sequences(&self, pcfg: &PolicyConfig) -> Vec<Sequence> {
+        match &self.labels {
+            None => episode_sequences(pcfg, &self.instruction, &self.turns),
+            Some(labels) => {
+                policy::labelled_sequences(pcfg, &self.instruction, &self.turns, labels)
+            }
+        }
     }
 }
 
-/// One received turn: action tokens and the frame.
-type TurnData = (Vec<u32>, Vec<u8>);
+/// One received turn: executed tokens, the label if any, and the frame.
+type TurnData = (Vec<u32>, Option<Vec<u32>>, Vec<u8>);
 
 /// Collects turn records into per-task demonstrations (a re-issued task's turns overwrite the
 /// same slots: the expert is deterministic).
@@ -61,7 +81,7 @@ impl DemoBuffer {
         self.turns
             .entry(h.task_id)
             .or_default()
-            .insert(h.turn_index, (h.tokens(), frame.to_vec()));
+            .insert(h.turn_index, (h.tokens(), h.label(), frame.to_vec()));
     }
 
     /// The demonstrations whose turns are complete (`0..n_turns` all present).
@@ -80,11 +100,19 @@ impl DemoBuffer {
                 incomplete += 1;
                 continue;
             }
-            let (tokens, frames) = turns.into_values().unzip();
+            let (mut tokens, mut labels, mut frames) = (Vec::new(), Vec::new(), Vec::new());
+            for (t, l, f) in turns.into_values() {
+                tokens.push(t);
+                labels.push(l);
+                frames.push(f);
+            }
+            // Labelled only when every turn is (a DAgger rollout).
+            let labels = labels.into_iter().collect::<Option<Vec<_>>>();
             out.push(Demo {
                 instruction: instruction.clone(),
                 turns: tokens,
                 frames,
+                labels,
             });
         }
         (out, incomplete)
@@ -545,7 +573,7 @@ fn shard_inputs<'d>(pcfg: &PolicyConfig, demos: &[&'d Demo]) -> (Vec<Sequence>, 
     for d in demos {
         let base = frames.len();
         frames.extend(d.frames.iter().map(|f| f.as_slice()));
-        for mut s in episode_sequences(pcfg, &d.instruction, &d.turns) {
+        for mut s in d.sequences(pcfg) {
             s.shift_frames(base);
             seqs.push(s);
         }

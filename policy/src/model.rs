@@ -302,8 +302,11 @@ impl Block {
 pub enum SeqItem {
     /// A frame (index into the batch's frame list); it takes `visual_tokens` positions.
     Frame(usize),
-    /// An action-vocabulary token (see [`crate::actions`]).
+    /// An action-vocabulary token (see [`crate::actions`]), a target of the loss.
     Action(u32),
+    /// An action token given as context only: in the input, never a target (DAgger's executed
+    /// history before the labelled turn).
+    Given(u32),
 }
 
 /// A token sequence for teacher forcing: the instruction, then frames and action tokens.
@@ -360,7 +363,7 @@ impl Sequence {
             .iter()
             .map(|it| match it {
                 SeqItem::Frame(_) => k,
-                SeqItem::Action(_) => 1,
+                SeqItem::Action(_) | SeqItem::Given(_) => 1,
             })
             .sum::<usize>()
     }
@@ -387,6 +390,38 @@ pub fn episode_sequences(
                 Sequence::single_turn(instruction, &frames[first..=t], tokens)
             })
             .collect(),
+    }
+}
+
+/// The training sequences of a DAgger episode: turn `t` observed frame `t`, executed
+/// `executed[t]` and was labelled `labels[t]` (the expert's chunk from there). Each turn is its
+/// own sequence whose only targets are its label: multi-turn, the frames and executed tokens of
+/// the turns before it as context (the history the policy will see when it acts); single-turn,
+/// the last `history_frames` frames.
+pub fn labelled_sequences(
+    config: &PolicyConfig,
+    instruction: &[u32],
+    executed: &[Vec<u32>],
+    labels: &[Vec<u32>],
+) -> Vec<Sequence> {
+    match config.paradigm {
+        Paradigm::SingleTurn => episode_sequences(config, instruction, labels),
+        Paradigm::MultiTurn => {
+            let mut context = Vec::new();
+            let mut out = Vec::with_capacity(labels.len());
+            for (t, (exec, label)) in executed.iter().zip(labels).enumerate() {
+                let mut items = context.clone();
+                items.push(SeqItem::Frame(t));
+                items.extend(label.iter().map(|&tok| SeqItem::Action(tok)));
+                out.push(Sequence {
+                    instruction: instruction.to_vec(),
+                    items,
+                });
+                context.push(SeqItem::Frame(t));
+                context.extend(exec.iter().map(|&tok| SeqItem::Given(tok)));
+            }
+            out
+        }
     }
 }
 
@@ -615,14 +650,16 @@ impl Policy {
                         }
                         p += k;
                     }
-                    SeqItem::Action(tok) => {
+                    SeqItem::Action(tok) | SeqItem::Given(tok) => {
                         if !is_action_token(tok) {
                             return Err(Error::InvalidActionToken(tok));
                         }
-                        // The previous position predicts this token.
-                        targets[bi * t + p - 1] = i64::from(tok);
-                        loss_mask[bi * t + p - 1] = 1.0;
-                        positions.push(p - 1);
+                        if matches!(item, SeqItem::Action(_)) {
+                            // The previous position predicts this token.
+                            targets[bi * t + p - 1] = i64::from(tok);
+                            loss_mask[bi * t + p - 1] = 1.0;
+                            positions.push(p - 1);
+                        }
                         row[p] = (v + tok as usize) as i64;
                         msk[p] = false;
                         p += 1;

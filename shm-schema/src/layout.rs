@@ -80,7 +80,7 @@ const LAYOUTS: [TypeLayout; 10] = [
     layout_of!(TurnRecordHeader, "TurnRecordHeader" {
         task_id, policy_version, turn_index, actor_id, pose, action_tokens, logprobs,
         n_tokens, frame_width, frame_height, frame_channels, steps_before, flags,
-        distance_to_goal, reserved
+        distance_to_goal, n_label_tokens, label_tokens
     }),
     layout_of!(Pose, "Pose" { x, y, z, yaw }),
     layout_of!(EpisodeEnd, "EpisodeEnd" {

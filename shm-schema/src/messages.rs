@@ -40,8 +40,9 @@ raw_enum!(
         Expert = 2,
         /// DAgger: the learner's snapshot acts, each turn replaced by the expert's chunk with
         /// probability [`TaskAssignment::expert_mix`] (β); every turn record carries the
-        /// expert's chunk from the turn's pose (the label) instead of the executed one, and
-        /// [`TurnRecordHeader::FLAG_DISAGREED`] when the policy's own chunk differed.
+        /// executed tokens, the expert's chunk from the turn's pose as its label
+        /// ([`TurnRecordHeader::label`]), and [`TurnRecordHeader::FLAG_DISAGREED`] when the
+        /// policy's own chunk differed from the label.
         Dagger = 3,
     }
 );
@@ -205,11 +206,13 @@ pub struct TurnRecordHeader {
     /// (−1 when no goal is reachable or the peer does not know it); RL's per-turn progress is
     /// read off it.
     pub distance_to_goal: f32,
-    /// Always zero.
-    #[cfg_attr(feature = "serde", serde(skip))]
-    pub reserved: u32,
+    /// Number of valid `label_tokens` (0: the turn carries no label).
+    pub n_label_tokens: u32,
+    /// DAgger's label: the expert's chunk from `pose` (the action tokens are what was
+    /// executed, whoever chose it).
+    pub label_tokens: [u16; MAX_TURN_TOKENS],
 }
-assert_eq_size!(TurnRecordHeader, [u8; 96]);
+assert_eq_size!(TurnRecordHeader, [u8; 104]);
 
 /// One turn's decisions as the actor encodes them into a [`TurnRecordHeader`]: action tokens,
 /// their behaviour log-probs and which of them were forced rather than sampled.
@@ -224,9 +227,29 @@ pub struct TurnTokens<'a> {
 }
 
 impl TurnRecordHeader {
-    /// Bit of `flags` (above the per-token forced bits): the tokens are a DAgger label and the
-    /// policy's own chunk for this turn was different.
+    /// Bit of `flags` (above the per-token forced bits): the turn carries a DAgger label and
+    /// the policy's own chunk for this turn was different from it.
     pub const FLAG_DISAGREED: u32 = 1 << 16;
+
+    /// Writes DAgger's label (at most [`MAX_TURN_TOKENS`] tokens; the rest are dropped).
+    pub fn set_label(&mut self, tokens: &[u32]) {
+        let n = tokens.len().min(MAX_TURN_TOKENS);
+        self.n_label_tokens = n as u32;
+        for (slot, &t) in self.label_tokens.iter_mut().zip(&tokens[..n]) {
+            *slot = t as u16;
+        }
+    }
+
+    /// DAgger's label, if the turn carries one.
+    pub fn label(&self) -> Option<Vec<u32>> {
+        let n = (self.n_label_tokens as usize).min(MAX_TURN_TOKENS);
+        (n > 0).then(|| {
+            self.label_tokens[..n]
+                .iter()
+                .map(|&t| u32::from(t))
+                .collect()
+        })
+    }
 
     /// The wire's "distance unknown" (an infinite float does not survive the JSON baseline).
     pub const UNKNOWN_DISTANCE: f32 = -1.0;

@@ -130,7 +130,8 @@ fn turn(task_id: u64, i: u32, w: u32, h: u32) -> TurnRecordHeader {
         steps_before: 3 * i,
         flags: 0,
         distance_to_goal: 7.5 - 0.5 * i as f32,
-        reserved: 0,
+        n_label_tokens: 3,
+        label_tokens: [4, 5, 11, 0],
     }
 }
 

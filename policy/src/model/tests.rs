@@ -386,3 +386,50 @@ fn bad_inputs_are_errors() {
     }
     assert!(matches!(err, Some(Error::SequenceTooLong { .. })));
 }
+
+/// A DAgger turn's sequence scores its label exactly as decoding does after the executed
+/// history: the incremental decoder fed the executed tokens, then asked for the label's
+/// log-probs, matches the teacher-forced forward pass, whose only targets are the label.
+#[test]
+fn labelled_turns_score_the_label_after_the_executed_history() {
+    let config = small_config();
+    let policy = Policy::new(&config, &Device::flex()).unwrap();
+    let mut rng = StdRng::seed_from_u64(5);
+    let frames = random_frames(3, config.frame_bytes(), &mut rng);
+    let executed = vec![
+        vec![FORWARD_75, END_OF_TURN],
+        vec![LEFT_30, LEFT_30, END_OF_TURN],
+        vec![STOP],
+    ];
+    let labels = vec![
+        vec![RIGHT_15, FORWARD_25, END_OF_TURN],
+        vec![FORWARD_75, END_OF_TURN],
+        vec![FORWARD_25, END_OF_TURN],
+    ];
+    let instruction = [5u32, 6, 7];
+    let seqs = labelled_sequences(&config, &instruction, &executed, &labels);
+    assert_eq!(seqs.len(), 3, "one sequence per turn");
+    let out = policy.forward_sequence(&seqs, &refs(&frames)).unwrap();
+    let full = out.per_sequence_log_probs(1.0);
+    for (t, label) in labels.iter().enumerate() {
+        assert_eq!(
+            full[t].len(),
+            label.len(),
+            "turn {t}: only its label is a target"
+        );
+        let mut state = policy.begin(&instruction).unwrap();
+        for (f, exec) in frames.iter().zip(&executed).take(t) {
+            state.observe(f).unwrap();
+            for &tok in exec {
+                state.push_action(tok).unwrap();
+            }
+        }
+        state.observe(&frames[t]).unwrap();
+        let decoded: Vec<f32> = label
+            .iter()
+            .map(|&tok| state.push_action(tok).unwrap())
+            .collect();
+        let diff = max_diff(&[decoded], &[full[t].clone()]);
+        assert!(diff < 1e-4, "turn {t}: max |Δ logp| = {diff}");
+    }
+}

@@ -58,7 +58,8 @@ fn header(i: u32) -> TurnRecordHeader {
         steps_before: i,
         flags: 0,
         distance_to_goal: 4.0,
-        reserved: 0,
+        n_label_tokens: 0,
+        label_tokens: [0; 4],
     }
 }
 
