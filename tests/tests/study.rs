@@ -208,4 +208,15 @@ fn a_study_runs_resumes_skips_and_tabulates_its_runs_own_records() {
         std::fs::read_to_string(sb.path("study/study.md")).unwrap(),
         md
     );
+
+    // With a run of seed 1 unfinished, --table-only tabulates seed 0 alone and says so.
+    std::fs::remove_file(sb.path("study/dagger/seed_1/study_run.json")).unwrap();
+    let partial = study(&sb, &["--table-only"]);
+    let log3 = text(&partial);
+    assert!(partial.status.success(), "{log3}");
+    assert!(log3.contains("seeds [1] have unfinished runs"), "{log3}");
+    let result: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(sb.path("study/study.json")).unwrap())
+            .unwrap();
+    assert_eq!(result["seeds"], serde_json::json!([0]));
 }

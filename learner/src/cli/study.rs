@@ -21,6 +21,9 @@ pub struct StudyArgs {
     /// Print the plan with each run's status and run nothing
     #[arg(long)]
     dry_run: bool,
+    /// Run nothing; tabulate the seeds whose runs have all finished (the others are named)
+    #[arg(long, conflicts_with = "dry_run")]
+    table_only: bool,
     /// Set a config key in every run whose config has its table, e.g. `--set rl.iterations=30`
     /// (repeatable; recorded in the table)
     #[arg(long = "set", value_name = "KEY=VALUE")]
@@ -91,7 +94,7 @@ pub fn run(args: StudyArgs, out: &mut impl std::io::Write) -> Result<ExitCode> {
             run.dir.display()
         )?;
         out.flush()?;
-        if args.dry_run || *status == RunStatus::Done {
+        if args.dry_run || args.table_only || *status == RunStatus::Done {
             continue;
         }
         launch_run(&args, &dir, run, *status)?;
@@ -99,6 +102,11 @@ pub fn run(args: StudyArgs, out: &mut impl std::io::Write) -> Result<ExitCode> {
     if args.dry_run {
         return Ok(ExitCode::SUCCESS);
     }
+    let study = if args.table_only {
+        finished_seeds(study, &plan, out)?
+    } else {
+        study
+    };
     let mut result = study::tabulate(&study, &plan)?;
     result.overrides = args
         .set
@@ -125,6 +133,41 @@ pub fn run(args: StudyArgs, out: &mut impl std::io::Write) -> Result<ExitCode> {
         }
     )?;
     Ok(ExitCode::SUCCESS)
+}
+
+/// `study` restricted to the seeds whose every run has finished; the others are named.
+fn finished_seeds(
+    mut study: StudyFile,
+    plan: &study::Plan,
+    out: &mut impl std::io::Write,
+) -> Result<StudyFile> {
+    let done = |seed: u64| -> Result<bool> {
+        for run in plan.runs.iter().filter(|r| r.seed == seed) {
+            if run.status()? != RunStatus::Done {
+                return Ok(false);
+            }
+        }
+        Ok(true)
+    };
+    let (mut keep, mut left) = (Vec::new(), Vec::new());
+    for &seed in &study.seeds {
+        if done(seed)? {
+            keep.push(seed);
+        } else {
+            left.push(seed);
+        }
+    }
+    if keep.is_empty() {
+        bail!("no seed of study {} has all its runs finished", study.name);
+    }
+    if !left.is_empty() {
+        writeln!(
+            out,
+            "tabulating seeds {keep:?}; seeds {left:?} have unfinished runs and are left out"
+        )?;
+    }
+    study.seeds = keep;
+    Ok(study)
 }
 
 /// `<study dir>/configs/<arm>-seed_<seed>.toml`: a run's planned config.
