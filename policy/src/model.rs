@@ -971,7 +971,7 @@ impl EpisodeDecoder {
         match self {
             EpisodeDecoder::MultiTurn(state) => {
                 let c = &state.policy.config;
-                state.len() + c.visual_tokens + c.max_chunk + 1 <= c.max_seq_len
+                state.len() + c.visual_tokens + c.max_chunk < c.max_seq_len
             }
             EpisodeDecoder::SingleTurn { .. } => true,
         }
