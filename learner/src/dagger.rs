@@ -399,16 +399,8 @@ fn print_val(d: &DaggerSection, round: u64, v: &CollectSummary) {
         format!("round {round}")
     };
     println!(
-        "DAgger {what}: val ({}, greedy) SR {:.3} OSR {:.3} SPL {:.3} nDTW {:.3} NE {:.2} ({} episodes{}, {:.1} s)",
-        d.val_split,
-        v.sr,
-        v.osr,
-        v.spl,
-        v.ndtw,
-        v.ne,
-        v.episodes,
-        crate::collect::off_navmesh_note(v),
-        v.seconds
+        "{}",
+        crate::il::val_line(&format!("DAgger {what}"), &d.val_split, v)
     );
 }
 

@@ -325,12 +325,32 @@ pub fn ensure_finite(what: &str, loss: f64, grad_norm: f32, run_dir: &Path) -> R
     if loss.is_finite() && grad_norm.is_finite() {
         return Ok(());
     }
-    let last = Checkpoint::latest(run_dir)
-        .ok()
-        .flatten()
-        .map_or_else(|| "none yet".to_string(), |p| p.display().to_string());
+    let last = last_good_checkpoint(run_dir);
     anyhow::bail!(
         "{what}: non-finite training signal (loss {loss}, gradient norm {grad_norm}); training stopped before applying it; last good checkpoint: {last}"
+    )
+}
+
+/// The run's newest checkpoint, for an error that stops training ("none yet" before the first).
+pub fn last_good_checkpoint(run_dir: &Path) -> String {
+    Checkpoint::latest(run_dir)
+        .ok()
+        .flatten()
+        .map_or_else(|| "none yet".to_string(), |p| p.display().to_string())
+}
+
+/// A validation's one-line report: `<what>: val (<split>, greedy) SR … (<n> episodes, <s> s)`.
+pub fn val_line(what: &str, split: &str, v: &CollectSummary) -> String {
+    format!(
+        "{what}: val ({split}, greedy) SR {:.3} OSR {:.3} SPL {:.3} nDTW {:.3} NE {:.2} ({} episodes{}, {:.1} s)",
+        v.sr,
+        v.osr,
+        v.spl,
+        v.ndtw,
+        v.ne,
+        v.episodes,
+        crate::collect::off_navmesh_note(v),
+        v.seconds
     )
 }
 
@@ -526,16 +546,8 @@ impl<'s> Trainer<'s> {
         let il = self.il;
         let v = ctx.validate(&self.policy, &il.val_split, il.val_episodes)?;
         println!(
-            "IL step {steps}: val ({}, greedy) SR {:.3} OSR {:.3} SPL {:.3} nDTW {:.3} NE {:.2} ({} episodes{}, {:.1} s)",
-            il.val_split,
-            v.sr,
-            v.osr,
-            v.spl,
-            v.ndtw,
-            v.ne,
-            v.episodes,
-            crate::collect::off_navmesh_note(&v),
-            v.seconds
+            "{}",
+            val_line(&format!("IL step {steps}"), &il.val_split, &v)
         );
         Ok(v)
     }

@@ -625,10 +625,7 @@ impl<'c, 'a> RlStage<'c, 'a> {
         let mut rng = update_rng(self.ctx.cfg.run.seed, it);
         let (new_policy, st) = update(policy, &mut self.optim, items, &settings, &mut rng)
             .with_context(|| {
-                let last = Checkpoint::latest(self.ctx.run_dir)
-                    .ok()
-                    .flatten()
-                    .map_or_else(|| "none yet".to_string(), |p| p.display().to_string());
+                let last = crate::il::last_good_checkpoint(self.ctx.run_dir);
                 format!("RL iteration {it} (last good checkpoint: {last})")
             })?;
         self.policy = new_policy;

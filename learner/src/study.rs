@@ -181,18 +181,27 @@ pub fn merge(base: &mut toml::Table, overlay: &toml::Table) {
     }
 }
 
-/// Removes a top-level section or a dotted key; false when it was not there.
-pub fn remove_key(table: &mut toml::Table, dotted: &str) -> bool {
+/// The table a dotted key lives in and the key's last part (`rl.grpo.lr` → `[rl.grpo]`,
+/// `lr`), if every table on the way exists.
+fn parent_table<'t>(
+    table: &'t mut toml::Table,
+    dotted: &'t str,
+) -> Option<(&'t mut toml::Table, &'t str)> {
     let mut parts: Vec<&str> = dotted.split('.').collect();
     let last = parts.pop().unwrap_or_default();
     let mut t = table;
     for p in parts {
         match t.get_mut(p) {
             Some(toml::Value::Table(sub)) => t = sub,
-            _ => return false,
+            _ => return None,
         }
     }
-    t.remove(last).is_some()
+    Some((t, last))
+}
+
+/// Removes a top-level section or a dotted key; false when it was not there.
+pub fn remove_key(table: &mut toml::Table, dotted: &str) -> bool {
+    parent_table(table, dotted).is_some_and(|(t, last)| t.remove(last).is_some())
 }
 
 /// One run of the study.
@@ -324,15 +333,9 @@ impl std::str::FromStr for Override {
 impl Override {
     /// Sets the key in `cfg` when its table exists there; whether it did.
     fn apply(&self, cfg: &mut toml::Table) -> bool {
-        let mut parts: Vec<&str> = self.key.split('.').collect();
-        let last = parts.pop().unwrap_or_default();
-        let mut t = cfg;
-        for p in parts {
-            match t.get_mut(p) {
-                Some(toml::Value::Table(sub)) => t = sub,
-                _ => return false,
-            }
-        }
+        let Some((t, last)) = parent_table(cfg, &self.key) else {
+            return false;
+        };
         t.insert(last.to_string(), self.value.clone());
         true
     }

@@ -7,7 +7,9 @@
 
 use serde::{Deserialize, Serialize};
 
-/// The DAgger stage's settings.
+/// The DAgger stage's settings. The optimiser fields repeat `[il]`'s by name rather than
+/// sharing a flattened struct: serde's `flatten` does not work with `deny_unknown_fields`,
+/// and an unknown key must stay an error.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DaggerSection {

@@ -228,10 +228,12 @@ progress_weight = 0.5
     assert!(rounds >= 6);
 }
 
-/// A log line without its wall-clock fields.
+/// A log line without its wall-clock fields and record-file names.
 fn untimed(mut v: serde_json::Value) -> serde_json::Value {
     if let Some(m) = v.as_object_mut() {
-        m.retain(|k, _| !k.starts_with("seconds") && k != "env_steps_per_s");
+        // Timings, and the name of the file an evaluation's records went to (another file
+        // for each evaluation of the same policy).
+        m.retain(|k, _| !k.starts_with("seconds") && k != "env_steps_per_s" && k != "log");
         for inner in m.values_mut() {
             *inner = untimed(inner.take());
         }

@@ -98,19 +98,7 @@ fn the_http_baseline_carries_the_same_run() {
 #[test]
 fn a_killed_actor_is_restarted_and_every_episode_still_counts_once() {
     let sb = Sandbox::new("kill");
-    // Slow turns so the run is still going when one actor dies.
-    let cfg = sb.run_config(&format!("{COLLECT_50}[actor]\nturn_delay_ms = 15\n"));
-    let child = sb
-        .launch(&cfg)
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let deadline = Instant::now() + Duration::from_secs(120);
-    while sb.episodes().len() < 8 {
-        assert!(Instant::now() < deadline, "the run did not start");
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let child = slow_run_under_way(&sb, 8);
     let victim = actor_pid(&sb, 0).expect("actor 0's pid in its log");
     std::process::Command::new("kill")
         .args(["-9", &victim.to_string()])
@@ -130,6 +118,24 @@ fn a_killed_actor_is_restarted_and_every_episode_still_counts_once() {
         "stale shared memory: {:?}",
         sb.stale_shm()
     );
+}
+
+/// The 50-episode collection with slow turns (so it is still going when something is killed),
+/// started and waited on until `episodes` episodes have ended.
+fn slow_run_under_way(sb: &Sandbox, episodes: usize) -> std::process::Child {
+    let cfg = sb.run_config(&format!("{COLLECT_50}[actor]\nturn_delay_ms = 15\n"));
+    let child = sb
+        .launch(&cfg)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while sb.episodes().len() < episodes {
+        assert!(Instant::now() < deadline, "the run did not start");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child
 }
 
 /// The pid actor `i` logged when it came up (the newest one).
@@ -235,18 +241,7 @@ fn a_malformed_config_is_refused_with_every_problem() {
 #[test]
 fn a_learner_killed_by_a_signal_is_named_by_launch() {
     let sb = Sandbox::new("abrt");
-    let cfg = sb.run_config(&format!("{COLLECT_50}[actor]\nturn_delay_ms = 15\n"));
-    let child = sb
-        .launch(&cfg)
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let deadline = Instant::now() + Duration::from_secs(120);
-    while sb.episodes().len() < 4 {
-        assert!(Instant::now() < deadline, "the run did not start");
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let child = slow_run_under_way(&sb, 4);
     // The learner is launch's child whose command line is `learner run …`.
     let learner = std::fs::read_dir("/proc")
         .unwrap()

@@ -260,14 +260,37 @@ fn prepare_dataset(cfg: &mut RunConfig) -> Result<()> {
     Ok(())
 }
 
-/// Creates the run directory (and `logs/`) and writes the resolved config into it.
+/// Creates the run directory (and `logs/`) and writes the resolved config into it. A fresh run
+/// never reuses a directory: `--run-dir` of an existing run is refused (`--resume` continues
+/// it), and two launches in the same second get distinct default names (the directory itself
+/// is the lock: creating it fails for the second).
 fn create_run_dir(args: &Args, cfg: &RunConfig) -> Result<PathBuf> {
-    let run_dir = match &args.run_dir {
-        Some(d) => d.clone(),
-        None => cfg
-            .run
-            .runs_dir
-            .join(format!("{}-{}", cfg.run.name, timestamp())),
+    let run_dir = match (&args.run_dir, &args.resume) {
+        (Some(d), Some(_)) => d.clone(),
+        (Some(d), None) => {
+            if let Some(parent) = d.parent().filter(|p| !p.as_os_str().is_empty()) {
+                std::fs::create_dir_all(parent)
+                    .with_context(|| format!("creating {}", parent.display()))?;
+            }
+            match std::fs::create_dir(d) {
+                Ok(()) => {}
+                // An empty directory (made for the run by its caller) is still fresh.
+                Err(e)
+                    if e.kind() == std::io::ErrorKind::AlreadyExists
+                        && std::fs::read_dir(d).is_ok_and(|mut r| r.next().is_none()) => {}
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => bail!(
+                    "--run-dir {}: that directory exists and holds files; `launch --resume {}` continues its run, or name another directory",
+                    d.display(),
+                    d.display()
+                ),
+                Err(e) => return Err(e).with_context(|| format!("creating {}", d.display())),
+            }
+            d.clone()
+        }
+        (None, _) => unique_run_dir(
+            &cfg.run.runs_dir,
+            &format!("{}-{}", cfg.run.name, timestamp()),
+        )?,
     };
     std::fs::create_dir_all(run_dir.join("logs"))
         .with_context(|| format!("creating {}", run_dir.display()))?;
@@ -483,6 +506,29 @@ fn fnv(s: &str) -> u64 {
     s.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| {
         (h ^ b as u64).wrapping_mul(0x100_0000_01b3)
     })
+}
+
+/// `<runs_dir>/<base>`, or `<base>-2`, `-3`, … when a run of the same second took it.
+fn unique_run_dir(runs_dir: &Path, base: &str) -> Result<PathBuf> {
+    std::fs::create_dir_all(runs_dir)
+        .with_context(|| format!("creating {}", runs_dir.display()))?;
+    for k in 1..1000 {
+        let name = if k == 1 {
+            base.to_string()
+        } else {
+            format!("{base}-{k}")
+        };
+        let dir = runs_dir.join(name);
+        match std::fs::create_dir(&dir) {
+            Ok(()) => return Ok(dir),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+            Err(e) => return Err(e).with_context(|| format!("creating {}", dir.display())),
+        }
+    }
+    bail!(
+        "{}: no free run directory named {base}-<k>",
+        runs_dir.display()
+    )
 }
 
 fn timestamp() -> String {

@@ -37,7 +37,12 @@ pub fn draw(r: &StudyResult, path: &Path) -> anyhow::Result<bool> {
         let split = &r.arms[0].splits[k];
         let mut chart = ChartBuilder::on(panel)
             .caption(
-                format!("{} — SR (%), {} seeds", split.split, r.seeds.len()),
+                format!(
+                    "{} — SR (%), mean ± SE over {} seed{}",
+                    split.split,
+                    r.seeds.len(),
+                    if r.seeds.len() == 1 { "" } else { "s" }
+                ),
                 ("sans-serif", 20),
             )
             .margin(12)
