@@ -265,3 +265,23 @@ fn a_learner_killed_by_a_signal_is_named_by_launch() {
     assert!(err.contains("learner killed by SIGABRT"), "{}", text(&out));
     assert!(sb.stale_shm().is_empty(), "{:?}", sb.stale_shm());
 }
+
+#[test]
+fn a_fresh_run_refuses_a_directory_that_holds_a_run() {
+    let sb = Sandbox::new("reuse");
+    std::fs::create_dir_all(sb.path("run")).unwrap();
+    std::fs::write(sb.path("run/il_log.jsonl"), "{}\n").unwrap();
+    let out = sb.launch(&sb.run_config(COLLECT_50)).output().unwrap();
+    assert!(!out.status.success(), "{}", text(&out));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("exists and holds files") && err.contains("--resume"),
+        "{}",
+        text(&out)
+    );
+    assert_eq!(
+        std::fs::read_to_string(sb.path("run/il_log.jsonl")).unwrap(),
+        "{}\n",
+        "nothing of the old run is touched"
+    );
+}
