@@ -181,6 +181,9 @@ pub struct ExpertTeacher<'w> {
     pub expert: &'w ExpertConfig,
     /// Merged actions per turn.
     pub max_chunk: usize,
+    /// Label STOP within this geodesic distance of the goal (`dagger.stop_radius`; none: the
+    /// expert's own goal radius).
+    pub stop_radius: Option<f32>,
 }
 
 impl ExpertTeacher<'_> {
@@ -188,6 +191,11 @@ impl ExpertTeacher<'_> {
     /// as demonstrations are (`primitives_to_turns`); STOP where it cannot move on (at the goal
     /// or with the goal unreachable).
     pub fn chunk(&self, pose: Pose) -> Vec<MergedAction> {
+        if let Some(r) = self.stop_radius
+            && self.paths.geodesic_distance(pose.position, self.goal) <= r
+        {
+            return vec![MergedAction::Stop];
+        }
         let max_chunk = self.max_chunk.max(1);
         // Enough primitives to fix the first turn: each merged action takes at most MAX_MERGE,
         // and one more shows where the last run of equal primitives ends.
@@ -291,6 +299,7 @@ mod tests {
             motion,
             expert,
             max_chunk: 3,
+            stop_radius: None,
         }
     }
 
@@ -351,6 +360,20 @@ mod tests {
         assert!(pf.geodesic_distance(pose.position, GOAL) <= e.goal_radius + 1e-3);
         // At the goal the label is STOP.
         assert_eq!(t.chunk(pose), vec![MergedAction::Stop]);
+        // 2 m short of the goal the expert moves on; with a 3 m STOP radius it stops there.
+        let near = Pose::new(Vec3::new(5.0, 0.0, 0.7), std::f32::consts::FRAC_PI_2);
+        assert!(pf.geodesic_distance(near.position, GOAL) < 2.5);
+        assert_ne!(t.chunk(near), vec![MergedAction::Stop]);
+        let wide = ExpertTeacher {
+            stop_radius: Some(3.0),
+            ..t
+        };
+        assert_eq!(wide.chunk(near), vec![MergedAction::Stop]);
+        assert_ne!(
+            wide.chunk(lost),
+            vec![MergedAction::Stop],
+            "far away it still guides"
+        );
     }
 
     #[test]

@@ -398,6 +398,7 @@ impl Actor {
                             motion: &self.dataset.motion,
                             expert: &self.dataset.expert,
                             max_chunk,
+                            stop_radius: self.cfg.dagger.as_ref().and_then(|d| d.stop_radius),
                         };
                         Box::new(DaggerDriver::new(own, teacher, task.expert_mix, task.seed))
                     } else {

@@ -23,6 +23,11 @@ pub struct DaggerSection {
     pub beta: f64,
     /// β is multiplied by this after every round: β_r = beta · beta_decay^(r−1) (default 0.5).
     pub beta_decay: f64,
+    /// Label STOP wherever the geodesic distance to the goal is at most this (metres; default
+    /// none: the expert's own goal radius, 0.5 m). The expert stops only at its goal radius, so
+    /// on the states DAgger visits near but not at the goal its labels say "keep moving"; the
+    /// success radius (3 m) labels STOP wherever stopping succeeds.
+    pub stop_radius: Option<f32>,
     /// Rollout sampling temperature of the policy's turns (default 1.0).
     pub temperature: f32,
     /// Decode the policy's turns greedily instead (default false).
@@ -66,6 +71,7 @@ impl Default for DaggerSection {
             episodes_per_round: 512,
             beta: 0.5,
             beta_decay: 0.5,
+            stop_radius: None,
             temperature: 1.0,
             greedy: false,
             steps_per_round: 250,
@@ -133,6 +139,11 @@ impl DaggerSection {
             p.push(format!(
                 "dagger.min_lr_ratio {} is outside [0, 1]",
                 self.min_lr_ratio
+            ));
+        }
+        if let Some(r) = self.stop_radius.filter(|r| !(r.is_finite() && *r >= 0.0)) {
+            p.push(format!(
+                "dagger.stop_radius {r} must be a non-negative distance in metres"
             ));
         }
         if !(self.temperature.is_finite() && self.temperature > 0.0) {
