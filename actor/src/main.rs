@@ -137,7 +137,7 @@ fn run(args: Args) -> Result<ExitCode> {
         trajectories: Trajectories {
             path: p
                 .run_dir
-                .join("trajectories")
+                .join(run_contract::process::TRAJECTORIES_DIR)
                 .join(format!("actor-{}.jsonl", args.actor_id)),
             file: None,
         },

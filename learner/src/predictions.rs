@@ -15,9 +15,7 @@ use simcore::benchmark::{Benchmark, Layout};
 use simcore::dataset::PredictionStep;
 
 use crate::collect::EpisodeRecord;
-
-/// The directory the actors write trajectories into.
-pub const TRAJECTORIES_DIR: &str = "trajectories";
+use run_contract::process::TRAJECTORIES_DIR;
 
 /// One trajectory line of an actor.
 #[derive(serde::Deserialize)]
@@ -88,8 +86,8 @@ impl Trajectories {
 }
 
 /// Writes the submission file of the evaluation logged as `log_name` (`val_0004.jsonl` →
-/// `val_0004_predictions.json`, or `…_predictions.jsonl` for RxR-CE); returns its path, or
-/// `None` when no trajectory arrived. An episode without a trajectory is named in the log.
+/// `val_0004_predictions.json`, or `…_predictions.jsonl` for RxR-CE); nothing when no
+/// trajectory arrived. How many of the `expected` episodes lack one is logged.
 pub fn write_submission(
     run_dir: &Path,
     log_name: &str,
@@ -97,9 +95,9 @@ pub fn write_submission(
     split: &str,
     trajectories: BTreeMap<String, Vec<PredictionStep>>,
     expected: usize,
-) -> Result<Option<PathBuf>> {
+) -> Result<()> {
     if trajectories.is_empty() {
-        return Ok(None);
+        return Ok(());
     }
     if trajectories.len() < expected {
         tracing::warn!(
@@ -108,11 +106,10 @@ pub fn write_submission(
         );
     }
     let stem = log_name.trim_end_matches(".jsonl");
-    let path = match dataset.layout {
+    match dataset.layout {
         Layout::R2r => {
             let path = run_dir.join(format!("{stem}_predictions.json"));
             simcore::dataset::write_predictions(&path, &trajectories)?;
-            path
         }
         Layout::Rxr { .. } => {
             let data = dataset.split(split)?;
@@ -128,8 +125,7 @@ pub fn write_submission(
             }
             let path = run_dir.join(format!("{stem}_predictions.jsonl"));
             simcore::dataset::write_rxr_predictions(&path, &paths)?;
-            path
         }
-    };
-    Ok(Some(path))
+    }
+    Ok(())
 }

@@ -162,11 +162,6 @@ impl StudyFile {
         }
         p
     }
-
-    /// The arm called `name`.
-    pub fn arm(&self, name: &str) -> Option<&Arm> {
-        self.arms.iter().find(|a| a.name == name)
-    }
 }
 
 /// Merges `overlay` into `base`: tables key by key (recursively), any other value replaced.

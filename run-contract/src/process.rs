@@ -8,6 +8,11 @@ use transport::{TransportConfig, TransportKind};
 
 use crate::config::{RunConfig, TransportChoice};
 
+/// The run-directory folder where each actor appends its evaluation episodes' trajectories
+/// (`actor-<id>.jsonl`: `{task_id, episode_id, steps}` per line), from which the learner writes
+/// every evaluation's submission file.
+pub const TRAJECTORIES_DIR: &str = "trajectories";
+
 /// Command-line arguments shared by the learner and actor processes (launch fills them in).
 #[derive(Clone, Debug, clap::Args)]
 pub struct ProcessArgs {

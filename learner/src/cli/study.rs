@@ -103,7 +103,7 @@ pub fn run(args: StudyArgs, out: &mut impl std::io::Write) -> Result<ExitCode> {
         return Ok(ExitCode::SUCCESS);
     }
     let study = if args.table_only {
-        finished_seeds(study, &plan, out)?
+        finished_seeds(study, &plan, &statuses, out)?
     } else {
         study
     };
@@ -139,19 +139,17 @@ pub fn run(args: StudyArgs, out: &mut impl std::io::Write) -> Result<ExitCode> {
 fn finished_seeds(
     mut study: StudyFile,
     plan: &study::Plan,
+    statuses: &[RunStatus],
     out: &mut impl std::io::Write,
 ) -> Result<StudyFile> {
-    let done = |seed: u64| -> Result<bool> {
-        for run in plan.runs.iter().filter(|r| r.seed == seed) {
-            if run.status()? != RunStatus::Done {
-                return Ok(false);
-            }
-        }
-        Ok(true)
+    let done = |seed: u64| {
+        (plan.runs.iter().zip(statuses))
+            .filter(|(r, _)| r.seed == seed)
+            .all(|(_, s)| *s == RunStatus::Done)
     };
     let (mut keep, mut left) = (Vec::new(), Vec::new());
     for &seed in &study.seeds {
-        if done(seed)? {
+        if done(seed) {
             keep.push(seed);
         } else {
             left.push(seed);

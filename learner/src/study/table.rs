@@ -404,8 +404,8 @@ fn paired(
     let (mut per_seed, mut all_a, mut all_b) = (Vec::new(), Episodes::new(), Episodes::new());
     for ((seed, a), r) in study.seeds.iter().zip(arm).zip(reference) {
         let (ea, er) = (&a.evaluations[k].1.episodes, &r.evaluations[k].1.episodes);
-        let d = compare(er, ea, ("reference", "arm"), 1, 0)?;
-        per_seed.push(100.0 * d[0].diff);
+        // SR is column 2 of `means`; the episode sets are checked equal by `compare` below.
+        per_seed.push(100.0 * (means(ea)[2] - means(er)[2]));
         all_a.extend(ea.iter().map(|(id, v)| (format!("{seed}/{id}"), *v)));
         all_b.extend(er.iter().map(|(id, v)| (format!("{seed}/{id}"), *v)));
     }
