@@ -171,4 +171,43 @@ mod tests {
         let w = simcore::World::build(s, &Default::default()).unwrap();
         assert!(w.navmesh().area() > 1.0);
     }
+
+    /// The renderer's culling (tight pixel boxes, whole leaves rejected before set-up) is
+    /// built for fine meshes whose triangles are smaller than a pixel; on such a mesh, with
+    /// every material double-sided so that no back face is culled, it must show what a ray
+    /// cast per pixel shows.
+    #[test]
+    fn renders_of_a_fine_scan_match_per_pixel_ray_casting() {
+        use simcore::render::{CameraConfig, reference_triangle_ids};
+        let s = scan_fixture(&ScanFixtureConfig {
+            triangles: 30_000,
+            ..Default::default()
+        });
+        let w = simcore::World::build(s.clone(), &Default::default()).unwrap();
+        let rays = simcore::raycast::RayScene::new(&s);
+        let mut rng = <rand_pcg::Pcg64Mcg as rand::SeedableRng>::seed_from_u64(3);
+        let (mut same, mut total) = (0usize, 0usize);
+        for res in [64, 128] {
+            let cam = CameraConfig {
+                width: res,
+                height: res * 3 / 4,
+                ..Default::default()
+            };
+            for _ in 0..12 {
+                let p = w.navmesh().random_navigable_point(&mut rng);
+                let yaw =
+                    rand::Rng::random_range(&mut rng, -std::f32::consts::PI..std::f32::consts::PI);
+                let pose = simcore::Pose::new(p, yaw);
+                let fast = w.renderer.triangle_ids(&pose, &cam);
+                let slow = reference_triangle_ids(&rays, &pose, &cam);
+                same += fast.iter().zip(&slow).filter(|(a, b)| a == b).count();
+                total += fast.len();
+            }
+        }
+        let agreement = same as f64 / total as f64;
+        assert!(
+            agreement > 0.995,
+            "agreement {agreement} over {total} pixels"
+        );
+    }
 }

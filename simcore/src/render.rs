@@ -9,10 +9,19 @@
 //! of the pixel position, and a per-pixel nearest-hit buffer keeps the closest. The shading
 //! pass then evaluates the exact hit (perspective-correct barycentrics) of the winning triangle
 //! on each pixel's ray, which also interpolates vertex colours where the mesh has them. The
-//! result matches per-pixel ray casting (tested against parry).
+//! result matches per-pixel ray casting (tested against parry, here and on a fine scan-like
+//! mesh in `simcore-cli`).
+//!
+//! Real meshes have far more triangles than a 64×64 image has pixels, so the per-triangle cost
+//! decides the speed: a BVH leaf's eight triangles are projected and tested together in SIMD
+//! lanes (`render/raster.rs`), and a triangle whose projected box holds no pixel centre is
+//! dropped before its hit functions are set up.
 //!
 //! A frame is rendered by one thread, so output is bit-for-bit identical for any rayon thread
 //! count; batches of frames are spread over rayon.
+
+mod bvh;
+mod raster;
 
 use glam::{Vec3, Vec3A};
 use rayon::prelude::*;
@@ -20,6 +29,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::pose::Pose;
 use crate::scene::Scene;
+use bvh::{Node, build_bvh};
+use raster::{LeafLanes, Setup, View, scan};
 
 /// Camera intrinsics and placement; defaults are VLN-CE's RGB sensor at our quickstart size.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -112,47 +123,19 @@ const DIFFUSE: f32 = 0.55;
 /// A triangle prepared for rendering.
 #[derive(Clone, Copy, Debug)]
 struct Tri {
-    v: [Vec3A; 3],
-    /// Unnormalised counter-clockwise normal.
-    n: Vec3A,
     uv: [[f32; 2]; 3],
     tex: u32,
-    double_sided: bool,
     /// Linear albedo × light for the front and the back side.
     shade: [[f32; 3]; 2],
     /// The same, encoded, for untextured materials.
     flat: [[u8; 3]; 2],
 }
 
-#[derive(Clone, Copy, Debug)]
-struct Node {
-    lo: Vec3A,
-    hi: Vec3A,
-    /// Leaf: first triangle; inner: index of the second child (the first follows the node).
-    start: u32,
-    /// Leaf: triangle count; inner: 0.
-    count: u32,
-}
-
-/// Per-frame set-up of a triangle that may be visible: its three ray-hit functions
-/// `λ_i(x, y) = a_i·x + b_i·y + c_i` over pixel coordinates (all ≥ 0 where the pixel's ray
-/// hits the triangle, their sum the inverse hit depth).
-#[derive(Clone, Copy, Debug, Default)]
-struct Setup {
-    a: [f32; 3],
-    b: [f32; 3],
-    c: [f32; 3],
-    tri: u32,
-    back: bool,
-    /// Pixel-centre bounds the triangle can cover (`[x0, x1, y0, y1]`, inclusive of the
-    /// projected extent; the whole image when a corner is behind the camera).
-    bounds: [f32; 4],
-}
-
 /// A scene prepared for rendering: triangles in BVH order with shading constants.
 pub struct Renderer {
     tris: Vec<Tri>,
     nodes: Vec<Node>,
+    leaves: Vec<LeafLanes>,
     textures: Vec<(u32, u32, Vec<[u8; 3]>)>,
     /// Linear vertex colours of each render triangle (empty when the mesh has none); kept
     /// apart from `tris` so that visibility, which never reads them, touches less memory.
@@ -224,6 +207,12 @@ impl Renderer {
             .collect();
         let mut nodes = Vec::new();
         build_bvh(m, &centroids, &mut idx, 0, &mut nodes);
+        let mut leaves = Vec::new();
+        for node in nodes.iter_mut().filter(|n| n.count > 0) {
+            let tris = &idx[node.start as usize..(node.start + node.count) as usize];
+            node.leaf = leaves.len() as u32;
+            leaves.push(LeafLanes::new(scene, tris));
+        }
         let light = LIGHT_DIR.normalize();
         let tris = idx
             .iter()
@@ -244,11 +233,8 @@ impl Renderer {
                 let flat = shade.map(|s| s.map(encode));
                 let [i0, i1, i2] = m.triangles[t as usize];
                 Tri {
-                    v: [a.into(), b.into(), c.into()],
-                    n: nrm.into(),
                     uv: [m.uvs[i0 as usize], m.uvs[i1 as usize], m.uvs[i2 as usize]],
                     tex: mat.texture.unwrap_or(NO_TEX),
-                    double_sided: mat.double_sided,
                     shade,
                     flat,
                 }
@@ -269,6 +255,7 @@ impl Renderer {
         Self {
             tris,
             nodes,
+            leaves,
             textures,
             colors,
             order: idx,
@@ -279,6 +266,7 @@ impl Renderer {
     pub fn byte_size(&self) -> usize {
         self.tris.len() * std::mem::size_of::<Tri>()
             + self.nodes.len() * std::mem::size_of::<Node>()
+            + self.leaves.len() * std::mem::size_of::<LeafLanes>()
             + self.order.len() * 4
             + self.colors.len() * std::mem::size_of::<[[f32; 3]; 3]>()
             + self.textures.iter().map(|t| t.2.len() * 3).sum::<usize>()
@@ -360,29 +348,28 @@ impl Renderer {
                 t.stack.push(ni + 1);
                 continue;
             }
-            for ti in node.start..node.start + node.count {
-                let tri = &self.tris[ti as usize];
-                let facing = tri.n.dot(view.eye - tri.v[0]);
-                let back = facing < 0.0;
-                if (back && !tri.double_sided) || facing == 0.0 {
-                    continue;
-                }
-                if let Some(setup) = view.setup(tri, ti, back) {
-                    let id = t.setups.len() as u32;
-                    t.setups.push(setup);
-                    scan(&setup, &view, w, h, id, &mut t.inv_depth, &mut t.ids);
-                }
-            }
+            let leaf = &self.leaves[node.leaf as usize];
+            view.setup_leaf(leaf, node.start, node.count, (w, h), &mut t.setups);
+        }
+        for id in 0..t.setups.len() {
+            scan(&t.setups[id], w, id as u32, &mut t.inv_depth, &mut t.ids);
         }
     }
 
     fn shade(&self, t: &RenderTarget, rgb: &mut [u8], mut depth: Option<&mut [f32]>, w: usize) {
         let lin = srgb_to_linear_table();
+        let enc = linear_to_srgb_table();
+        let encode = |c: f32| {
+            let i = (c.clamp(0.0, 1.0) * (ENC_STEPS - 1) as f32 + 0.5) as usize;
+            enc[i.min(ENC_STEPS - 1)]
+        };
         let colored = !self.colors.is_empty();
-        for (i, &id) in t.ids.iter().enumerate() {
+        for i in 0..t.ids.len() {
+            let id = t.ids[i];
             if id == NO_HIT {
                 continue;
             }
+            let (x, y) = (i % w, i / w);
             let s = &t.setups[id as usize];
             let tri = &self.tris[s.tri as usize];
             let side = s.back as usize;
@@ -394,7 +381,7 @@ impl Renderer {
                 out.copy_from_slice(&tri.flat[side]);
                 continue;
             }
-            let (x, y) = ((i % w) as f32 + 0.5, (i / w) as f32 + 0.5);
+            let (x, y) = (x as f32 + 0.5, y as f32 + 0.5);
             let l = [0, 1, 2].map(|k| s.a[k] * x + s.b[k] * y + s.c[k]);
             let inv = 1.0 / (l[0] + l[1] + l[2]);
             let (b1, b2) = (l[1] * inv, l[2] * inv);
@@ -430,221 +417,6 @@ impl Renderer {
             }
         }
     }
-}
-
-/// Camera basis and projection of one frame.
-struct View {
-    eye: Vec3A,
-    right: Vec3A,
-    up: Vec3A,
-    fwd: Vec3A,
-    f: f32,
-    cx: f32,
-    cy: f32,
-    tan_h: f32,
-    tan_v: f32,
-}
-
-impl View {
-    fn new(pose: &Pose, cam: &CameraConfig) -> Self {
-        let tan_h = (cam.hfov_deg.to_radians() * 0.5).tan();
-        let f = cam.width as f32 * 0.5 / tan_h;
-        Self {
-            eye: Vec3A::from(pose.position + Vec3::Y * cam.camera_height),
-            right: pose.right().into(),
-            up: Vec3A::Y,
-            fwd: pose.forward().into(),
-            f,
-            cx: cam.width as f32 * 0.5,
-            cy: cam.height as f32 * 0.5,
-            tan_h,
-            tan_v: tan_h * cam.height as f32 / cam.width as f32,
-        }
-    }
-
-    /// The direction of the ray through pixel coordinates `(x, y)` (not normalised; its
-    /// forward component is 1, so hit distance along it is depth).
-    fn ray(&self, x: f32, y: f32) -> Vec3A {
-        self.fwd + self.right * ((x - self.cx) / self.f) + self.up * ((self.cy - y) / self.f)
-    }
-
-    /// Inward-facing frustum planes `(n, d)` with `n·p >= d` inside.
-    fn frustum_planes(&self) -> [(Vec3A, f32); 5] {
-        let mk = |n: Vec3A| (n, n.dot(self.eye));
-        [
-            mk(self.fwd * self.tan_h - self.right),
-            mk(self.fwd * self.tan_h + self.right),
-            mk(self.fwd * self.tan_v - self.up),
-            mk(self.fwd * self.tan_v + self.up),
-            (self.fwd, self.fwd.dot(self.eye) + NEAR),
-        ]
-    }
-
-    /// Homogeneous screen coordinates (X, Y, W) of a world point: pixel = (X/W, Y/W).
-    #[inline]
-    fn project(&self, p: Vec3A) -> Vec3A {
-        let q = p - self.eye;
-        let (x, y, z) = (q.dot(self.right), q.dot(self.up), q.dot(self.fwd));
-        Vec3A::new(self.f * x + self.cx * z, -self.f * y + self.cy * z, z)
-    }
-
-    fn setup(&self, tri: &Tri, ti: u32, back: bool) -> Option<Setup> {
-        let v = tri.v.map(|p| self.project(p));
-        if v.iter().all(|p| p.z < NEAR) {
-            return None;
-        }
-        let e = [v[1].cross(v[2]), v[2].cross(v[0]), v[0].cross(v[1])];
-        let det = v[0].dot(e[0]);
-        if det.abs() < 1e-20 {
-            return None;
-        }
-        let inv = 1.0 / det;
-        // With every corner in front of the camera the projection is a plain 2-D triangle and
-        // its bounding box limits the scan; otherwise the hit functions alone decide.
-        let bounds = if v.iter().all(|p| p.z >= NEAR) {
-            let (mut x0, mut x1, mut y0, mut y1) = (
-                f32::INFINITY,
-                f32::NEG_INFINITY,
-                f32::INFINITY,
-                f32::NEG_INFINITY,
-            );
-            for p in &v {
-                let (x, y) = (p.x / p.z, p.y / p.z);
-                (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
-            }
-            [x0 - 1.0, x1 + 1.0, y0 - 1.0, y1 + 1.0]
-        } else {
-            [
-                f32::NEG_INFINITY,
-                f32::INFINITY,
-                f32::NEG_INFINITY,
-                f32::INFINITY,
-            ]
-        };
-        Some(Setup {
-            a: [e[0].x * inv, e[1].x * inv, e[2].x * inv],
-            b: [e[0].y * inv, e[1].y * inv, e[2].y * inv],
-            c: [e[0].z * inv, e[1].z * inv, e[2].z * inv],
-            tri: ti,
-            back,
-            bounds,
-        })
-    }
-}
-
-/// Scans one triangle: per row, the pixel interval where all three hit functions are
-/// non-negative, then the nearest-hit test.
-#[inline]
-fn scan(
-    s: &Setup,
-    view: &View,
-    w: usize,
-    h: usize,
-    id: u32,
-    inv_depth: &mut [f32],
-    ids: &mut [u32],
-) {
-    let _ = view;
-    let max_inv = 1.0 / NEAR;
-    let sa = s.a[0] + s.a[1] + s.a[2];
-    let sb = s.b[0] + s.b[1] + s.b[2];
-    let sc = s.c[0] + s.c[1] + s.c[2];
-    let [bx0, bx1, by0, by1] = s.bounds;
-    let y0 = (by0 - 0.5).ceil().clamp(0.0, h as f32) as usize;
-    let y1 = ((by1 - 0.5).floor() + 1.0).clamp(0.0, h as f32) as usize;
-    for y in y0..y1 {
-        let py = y as f32 + 0.5;
-        // Interval [lo, hi] of pixel-centre x where every λ_k(x) = a_k x + r_k >= 0.
-        let (mut lo, mut hi) = (bx0.max(0.5), bx1.min(w as f32 - 0.5));
-        for k in 0..3 {
-            let r = s.b[k] * py + s.c[k];
-            let a = s.a[k];
-            if a > 0.0 {
-                lo = lo.max(-r / a);
-            } else if a < 0.0 {
-                hi = hi.min(-r / a);
-            } else if r < 0.0 {
-                hi = -1.0;
-            }
-        }
-        if lo > hi {
-            continue;
-        }
-        let x0 = (lo - 0.5).ceil().max(0.0) as usize;
-        let x1 = ((hi - 0.5).floor() as isize).min(w as isize - 1);
-        if x1 < x0 as isize {
-            continue;
-        }
-        let row = y * w;
-        let rs = sb * py + sc;
-        for x in x0..=x1 as usize {
-            let px = x as f32 + 0.5;
-            // Re-check exactly at the pixel (the interval ends are rounded).
-            let l0 = s.a[0] * px + s.b[0] * py + s.c[0];
-            let l1 = s.a[1] * px + s.b[1] * py + s.c[1];
-            let l2 = s.a[2] * px + s.b[2] * py + s.c[2];
-            if l0 < 0.0 || l1 < 0.0 || l2 < 0.0 {
-                continue;
-            }
-            let z = sa * px + rs;
-            let i = row + x;
-            if z > inv_depth[i] && z <= max_inv {
-                inv_depth[i] = z;
-                ids[i] = id;
-            }
-        }
-    }
-}
-
-/// Median-split BVH over triangle centroids, leaves of at most 8 triangles, nodes in
-/// depth-first order (first child right after its parent).
-fn build_bvh(
-    m: &crate::scene::Mesh,
-    centroids: &[Vec3A],
-    idx: &mut [u32],
-    offset: u32,
-    nodes: &mut Vec<Node>,
-) {
-    let (mut lo, mut hi) = (Vec3A::splat(f32::INFINITY), Vec3A::splat(f32::NEG_INFINITY));
-    let (mut clo, mut chi) = (lo, hi);
-    for &t in idx.iter() {
-        for p in m.corners(t as usize) {
-            lo = lo.min(p.into());
-            hi = hi.max(p.into());
-        }
-        clo = clo.min(centroids[t as usize]);
-        chi = chi.max(centroids[t as usize]);
-    }
-    let me = nodes.len();
-    nodes.push(Node {
-        lo,
-        hi,
-        start: offset,
-        count: idx.len() as u32,
-    });
-    if idx.len() <= 8 {
-        return;
-    }
-    let ext = chi - clo;
-    let axis = if ext.x >= ext.y && ext.x >= ext.z {
-        0
-    } else if ext.y >= ext.z {
-        1
-    } else {
-        2
-    };
-    let mid = idx.len() / 2;
-    idx.select_nth_unstable_by(mid, |&a, &b| {
-        centroids[a as usize][axis]
-            .total_cmp(&centroids[b as usize][axis])
-            .then(a.cmp(&b))
-    });
-    let (left, right) = idx.split_at_mut(mid);
-    build_bvh(m, centroids, left, offset, nodes);
-    let second = nodes.len() as u32;
-    build_bvh(m, centroids, right, offset + mid as u32, nodes);
-    nodes[me].start = second;
-    nodes[me].count = 0;
 }
 
 /// Reference renderer: one parry ray cast per pixel, nearest hit's triangle id. Slow; used to
