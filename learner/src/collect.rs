@@ -113,6 +113,9 @@ pub struct CollectSummary {
     pub reissued: u64,
     /// Actor restarts seen.
     pub restarts: u64,
+    /// Actors declared dead for silence that were heard from again and given work.
+    #[serde(default)]
+    pub revived: u64,
     /// Turn records received.
     pub turn_records: u64,
     /// Wall time of the stage in seconds.
@@ -375,13 +378,19 @@ impl Collector {
             LearnerEvent::HelloRefused { hello, error } => {
                 tracing::error!(actor = hello.actor_id, pid = hello.pid, "refused actor: {error}");
             }
-            LearnerEvent::Heartbeat(h) => sched.on_heartbeat(h.actor_id, now),
+            LearnerEvent::Heartbeat(h) => {
+                if sched.on_heartbeat(h.actor_id, now) {
+                    tracing::warn!(actor = h.actor_id, "actor heard from again after falling silent; giving it work");
+                }
+            }
             LearnerEvent::Turn(t) => {
                 *turns += 1;
                 on_turn(t.header, t.frame);
             }
             LearnerEvent::EpisodeEnd(end) => {
-                sched.on_heartbeat(end.actor_id, now);
+                if sched.on_heartbeat(end.actor_id, now) {
+                    tracing::warn!(actor = end.actor_id, "actor heard from again after falling silent; giving it work");
+                }
                 match sched.on_episode_end(&end) {
                     Ok(()) => {
                         let rec = EpisodeRecord::new(&end, id_of.get(&end.task_id).map_or("?", |s| s.as_str()));

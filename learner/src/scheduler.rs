@@ -1,7 +1,8 @@
 //! The learner's task scheduler: hands tasks to connected actors (a few queued per actor so
 //! their preloaders can look ahead), tracks what is in flight where, re-issues an actor's
 //! in-flight tasks when it restarts (a new hello with another pid) or falls silent (no heartbeat
-//! within the timeout), and counts every task's episode end exactly once.
+//! within the timeout), gives work again to a silent actor that is heard from again (a stalled
+//! process resumed), and counts every task's episode end exactly once.
 //!
 //! Pure bookkeeping: the caller moves messages between it and the transport.
 
@@ -38,6 +39,8 @@ pub struct SchedulerStats {
     pub ignored: u64,
     /// Actor restarts seen (a hello from a known actor id with a new pid).
     pub restarts: u64,
+    /// Actors declared dead for silence and later heard from again (heartbeat or result).
+    pub revived: u64,
 }
 
 /// Task bookkeeping for one batch of work.
@@ -137,11 +140,20 @@ impl Scheduler {
         }
     }
 
-    /// An actor is alive.
-    pub fn on_heartbeat(&mut self, actor: u32, now: Instant) {
-        if let Some(a) = self.actors.get_mut(&actor) {
-            a.last_seen = now;
+    /// An actor is alive. One declared dead for silence takes work again (its tasks were
+    /// re-issued when it fell silent; whatever it still finishes of them counts once, first
+    /// come). Returns whether the actor was revived by this message.
+    pub fn on_heartbeat(&mut self, actor: u32, now: Instant) -> bool {
+        let Some(a) = self.actors.get_mut(&actor) else {
+            return false;
+        };
+        a.last_seen = now;
+        if a.alive {
+            return false;
         }
+        a.alive = true;
+        self.stats.revived += 1;
+        true
     }
 
     /// How long a task may stay in flight before it is re-issued even though its actor is
@@ -369,6 +381,47 @@ mod tests {
             Ok(())
         });
         assert_eq!(got, vec![(1, 1)], "task 1 moved to the live actor");
+    }
+
+    /// A stalled actor (SIGSTOP, a long pause) is declared dead and its tasks re-issued; when
+    /// it is heard from again it gets new work, and its late result of a re-issued task counts
+    /// once, whoever reports first.
+    #[test]
+    fn a_silent_actor_heard_from_again_gets_work_again() {
+        let t0 = Instant::now();
+        let ms = |m| t0 + Duration::from_millis(m);
+        let mut s = Scheduler::new(1, Duration::from_millis(100));
+        s.submit((1..=4).map(task));
+        s.on_hello(0, 1, t0);
+        s.on_hello(1, 2, t0);
+        let mut sent = Vec::new();
+        let mut record = |s: &mut Scheduler, sent: &mut Vec<(u32, u64)>| {
+            s.dispatch(|a, t| -> Result<(), ()> {
+                sent.push((a, t.task_id));
+                Ok(())
+            });
+        };
+        record(&mut s, &mut sent);
+        assert_eq!(sent, vec![(0, 1), (1, 2)]);
+        // Actor 0 stalls; actor 1 keeps beating and gets task 1 once it finished task 2.
+        s.on_heartbeat(1, ms(150));
+        assert_eq!(s.check_timeouts(ms(150)), vec![0]);
+        s.on_episode_end(&end(2)).unwrap();
+        sent.clear();
+        record(&mut s, &mut sent);
+        assert_eq!(sent, vec![(1, 1)]);
+        // Actor 0 resumes: revived once, and dispatch gives it the next task.
+        assert!(s.on_heartbeat(0, ms(300)));
+        assert!(!s.on_heartbeat(0, ms(310)));
+        assert_eq!((s.live_actors(), s.stats().revived), (2, 1));
+        sent.clear();
+        record(&mut s, &mut sent);
+        assert_eq!(sent, vec![(0, 3)]);
+        // Its late report of task 1 counts; actor 1's copy is the duplicate.
+        s.on_episode_end(&end(1)).unwrap();
+        assert_eq!(s.on_episode_end(&end(1)), Err(Ignored::Duplicate));
+        s.on_heartbeat(1, ms(310));
+        assert!(s.check_timeouts(ms(320)).is_empty());
     }
 
     #[test]

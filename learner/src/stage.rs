@@ -127,6 +127,7 @@ impl StageCtx<'_> {
         let st = self.sched.stats();
         summary.reissued = st.reissued - before.reissued;
         summary.restarts = st.restarts - before.restarts;
+        summary.revived = st.revived - before.revived;
         summary.turn_records = collector.turn_records();
         summary.seconds = t0.elapsed().as_secs_f64();
         summary.env_steps = records.iter().map(|r| r.steps as u64).sum();

@@ -120,6 +120,53 @@ fn a_killed_actor_is_restarted_and_every_episode_still_counts_once() {
     );
 }
 
+/// SIGSTOP stalls an actor past the heartbeat timeout: its tasks go to the other actor; after
+/// SIGCONT it is heard from again, takes new work, and every episode still counts once.
+#[test]
+fn a_stalled_actor_gets_work_again_once_it_resumes() {
+    let sb = Sandbox::new("stall");
+    let body = COLLECT_50.replace("[run]\n", "[run]\nheartbeat_timeout_s = 1.0\n");
+    let cfg = sb.run_config(&format!("{body}[actor]\nturn_delay_ms = 15\n"));
+    let child = sb
+        .launch(&cfg)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while sb.episodes().len() < 6 {
+        assert!(Instant::now() < deadline, "the run did not start");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let victim = actor_pid(&sb, 0)
+        .expect("actor 0's pid in its log")
+        .to_string();
+    let signal = |sig: &str| {
+        std::process::Command::new("kill")
+            .args([sig, &victim])
+            .status()
+            .unwrap()
+    };
+    signal("-STOP");
+    std::thread::sleep(Duration::from_millis(2500));
+    let during = sb.episodes().len();
+    signal("-CONT");
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    check_fifty(&sb);
+    let log = std::fs::read_to_string(sb.path("run/logs/learner.log")).unwrap();
+    assert!(
+        log.contains("silent") && log.contains("heard from again"),
+        "the learner logs the stall and the return:\n{log}"
+    );
+    // Actor 0 finished episodes after it resumed: more than the tasks_per_actor (2) it held
+    // when it stalled, so it was given new work.
+    let after = (sb.episodes().into_iter().skip(during))
+        .filter(|e| e["actor_id"].as_u64() == Some(0))
+        .count();
+    assert!(after > 2, "actor 0 ended {after} episodes after SIGCONT");
+}
+
 /// The 50-episode collection with slow turns (so it is still going when something is killed),
 /// started and waited on until `episodes` episodes have ended.
 fn slow_run_under_way(sb: &Sandbox, episodes: usize) -> std::process::Child {
