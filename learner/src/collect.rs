@@ -313,13 +313,27 @@ pub struct Collector {
 }
 
 impl Collector {
-    /// A collector appending one line per episode to `<run_dir>/<log_name>`.
+    /// A collector writing one line per episode to a fresh `<run_dir>/<log_name>`: a log a
+    /// resumed run writes again (its demonstrations, a validation it re-runs) replaces the
+    /// interrupted attempt's, torn last line included, instead of doubling it.
     pub fn new(cfg: &RunConfig, run_dir: &Path, log_name: &str) -> anyhow::Result<Self> {
+        Self::open(cfg, run_dir, log_name, false)
+    }
+
+    /// A collector appending to `<run_dir>/<log_name>` (RL's episode log, which a resume has
+    /// cut back to its checkpoint first).
+    pub fn appending(cfg: &RunConfig, run_dir: &Path, log_name: &str) -> anyhow::Result<Self> {
+        Self::open(cfg, run_dir, log_name, true)
+    }
+
+    fn open(cfg: &RunConfig, run_dir: &Path, log_name: &str, append: bool) -> anyhow::Result<Self> {
         use anyhow::Context;
         let log_path = run_dir.join(log_name);
         let log = std::fs::OpenOptions::new()
             .create(true)
-            .append(true)
+            .write(true)
+            .append(append)
+            .truncate(!append)
             .open(&log_path)
             .with_context(|| format!("opening {}", log_path.display()))?;
         Ok(Self {

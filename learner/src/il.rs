@@ -179,6 +179,9 @@ pub fn run_il(ctx: &mut StageCtx, il: &IlSection) -> Result<IlOutcome> {
     let train = ctx.dataset.split("train")?;
     let train = &train.dataset;
     let pcfg = ctx.cfg.policy_for_vocab(ctx.dataset.vocab()?.len());
+    if ctx.opts.resume {
+        IlLog::cut_back(ctx.run_dir)?;
+    }
     let mut log = IlLog::open(ctx.run_dir)?;
     let random = random_baseline(ctx, il, &mut log)?;
     let demos = demonstrations(ctx, il.train_episodes, train)?;
@@ -203,11 +206,32 @@ pub fn run_il(ctx: &mut StageCtx, il: &IlSection) -> Result<IlOutcome> {
 struct IlLog(std::fs::File);
 
 impl IlLog {
+    const NAME: &str = "il_log.jsonl";
+
+    /// Cuts the log back to the newest IL checkpoint (to nothing without one) before a resume
+    /// writes on: the random baseline, which the resumed run measures again, and the steps after
+    /// the checkpoint, which it trains again, would otherwise appear twice.
+    fn cut_back(run_dir: &Path) -> Result<()> {
+        let step = match Checkpoint::latest_of_stage(run_dir, Stage::Il)? {
+            Some(dir) => Checkpoint::read_meta(&dir)?.run.step,
+            None => 0,
+        };
+        crate::jsonl::keep_lines(&run_dir.join(Self::NAME), |v| {
+            let at = crate::jsonl::field_u64(v, "step");
+            match v.get("kind").and_then(|k| k.as_str()) {
+                Some("train") => at < step,
+                Some("val") => at <= step,
+                Some("resume") => at < step,
+                _ => false,
+            }
+        })
+    }
+
     fn open(run_dir: &Path) -> Result<Self> {
         let file = std::fs::OpenOptions::new()
             .create(true)
             .append(true)
-            .open(run_dir.join("il_log.jsonl"))
+            .open(run_dir.join(Self::NAME))
             .context("opening il_log.jsonl")?;
         Ok(Self(file))
     }
@@ -454,7 +478,13 @@ impl<'s> Trainer<'s> {
             .with_context(|| format!("{}: no optimiser state to resume", dir.display()))?
             .apply(il_optimizer(self.il));
         self.first_step = meta.run.step;
-        ctx.version = self.first_step.div_ceil(self.il.val_every) + 1;
+        // The version the checkpoint's validation published: the resumed run publishes the
+        // next validations under the numbers the uninterrupted run gives them.
+        ctx.version = meta.run.policy_version;
+        // Likewise task ids (an episode's seed derives from its task id): the demonstrations
+        // collected again took the ids they had, the validations before the checkpoint are not
+        // run again.
+        ctx.next_task = ctx.next_task.max(meta.run.next_task);
         println!(
             "IL resumed from {} (step {} of {})",
             dir.display(),

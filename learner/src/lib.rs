@@ -30,6 +30,7 @@ pub mod dagger;
 pub mod error;
 pub mod grpo;
 pub mod il;
+mod jsonl;
 pub mod plots;
 pub mod predictions;
 pub mod rl;

@@ -271,7 +271,7 @@ impl RlLogs {
     /// Cuts the logs back to `resumed`'s iteration (to nothing without a checkpoint): the
     /// interrupted run may have gone on past it.
     fn cut_back(run_dir: &Path, resumed: Option<&resume::Resumed>) -> Result<()> {
-        use resume::{field_u64, keep_lines};
+        use crate::jsonl::{field_u64, keep_lines};
         let upto_checkpoint = |v: &serde_json::Value| {
             resumed.is_some_and(|r| field_u64(v, "iteration") <= r.iteration)
         };
@@ -366,7 +366,7 @@ impl<'c, 'a> RlStage<'c, 'a> {
         };
         let (templates, template_ids) =
             episode_tasks(ctx.cfg, ctx.dataset, &every_train_episode, 0)?;
-        let collector = Collector::new(ctx.cfg, ctx.run_dir, EPISODES_LOG)?;
+        let collector = Collector::appending(ctx.cfg, ctx.run_dir, EPISODES_LOG)?;
         let mut stage = Self {
             ctx,
             rl,
@@ -419,12 +419,12 @@ impl<'c, 'a> RlStage<'c, 'a> {
         (self.ctx.version, self.ctx.next_task) = (r.version, r.next_task);
         (self.done, self.optimizer_steps) = (r.iteration, r.optimizer_steps);
         let val_path = self.ctx.run_dir.join(RlLogs::VALIDATIONS);
-        self.vals = resume::read_lines(&val_path)?;
+        self.vals = crate::jsonl::read_lines(&val_path)?;
         if self.vals.is_empty() {
             anyhow::bail!("{}: no validation to resume from", val_path.display());
         }
         let lines: Vec<resume::CurveLine> =
-            resume::read_lines(&self.ctx.run_dir.join(RlLogs::ITERATIONS))?;
+            crate::jsonl::read_lines(&self.ctx.run_dir.join(RlLogs::ITERATIONS))?;
         self.curves.extend(lines.iter().map(|l| {
             (
                 l.iteration as f64,

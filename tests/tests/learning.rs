@@ -154,5 +154,53 @@ random_baseline = false
         &whole.path("run/checkpoints/step_000040"),
         &cut.path("run/checkpoints/step_000040"),
     );
+    // Every record once: the resumed run's logs hold what the uninterrupted run's hold (the
+    // demonstrations collected again replace the first attempt's; the IL log is cut back to
+    // the checkpoint and gains one `resume` line).
+    let kinds_steps = |sb: &Sandbox| -> Vec<(String, u64)> {
+        jsonl(&sb.path("run/il_log.jsonl"))
+            .iter()
+            .filter(|v| v["kind"] != "resume")
+            .map(|v| {
+                (
+                    v["kind"].as_str().unwrap().to_string(),
+                    v["step"].as_u64().unwrap(),
+                )
+            })
+            .collect()
+    };
+    assert_eq!(kinds_steps(&whole), kinds_steps(&cut), "il_log.jsonl");
+    let val_logs = |sb: &Sandbox| -> Vec<String> {
+        let mut v: Vec<String> = std::fs::read_dir(sb.path("run"))
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .filter(|n| n.starts_with("val_") && n.ends_with(".jsonl"))
+            .collect();
+        v.sort();
+        v
+    };
+    let vals = val_logs(&whole);
+    assert_eq!(vals, val_logs(&cut), "the same validations");
+    for log in std::iter::once("demonstrations.jsonl").chain(vals.iter().map(|v| v.as_str())) {
+        let tasks = |sb: &Sandbox| -> Vec<u64> {
+            let mut t: Vec<u64> = jsonl(&sb.path(&format!("run/{log}")))
+                .iter()
+                .map(|v| v["task_id"].as_u64().unwrap())
+                .collect();
+            t.sort();
+            t
+        };
+        let (a, b) = (tasks(&whole), tasks(&cut));
+        assert!(!a.is_empty(), "{log} of the uninterrupted run is empty");
+        assert_eq!(a, b, "{log}: the same episodes, each once");
+    }
     assert!(cut.stale_shm().is_empty(), "{:?}", cut.stale_shm());
+}
+
+/// The lines of a JSONL file.
+fn jsonl(path: &std::path::Path) -> Vec<serde_json::Value> {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    text.lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{}: {e}", path.display())))
+        .collect()
 }
