@@ -308,6 +308,7 @@ pub struct Collector {
     log: std::fs::File,
     log_path: std::path::PathBuf,
     timeout: Duration,
+    actor_wait: Duration,
     last_progress: Instant,
     turns: u64,
 }
@@ -342,6 +343,7 @@ impl Collector {
             log,
             log_path,
             timeout: Duration::from_secs_f64(cfg.run.heartbeat_timeout_s),
+            actor_wait: Duration::from_secs_f64(cfg.run.actor_wait_s),
             last_progress: Instant::now(),
             turns: 0,
         })
@@ -439,13 +441,29 @@ impl Collector {
         if n == 0 && sent == 0 {
             endpoint.wait(Duration::from_millis(20))?;
         }
-        if !self.outstanding.is_empty() && self.last_progress.elapsed() > self.timeout * 6 {
-            anyhow::bail!(
-                "no episode finished for {:?} ({} live actors, {} tasks outstanding); giving up",
-                self.last_progress.elapsed(),
-                sched.live_actors(),
-                self.outstanding.len()
-            );
+        // Live actors that finish nothing are stuck; with every actor silent the run waits
+        // longer for one to come back (a stalled or paused process resumes, launch restarts a
+        // crashed one).
+        let stuck_for = self.last_progress.elapsed();
+        if !self.outstanding.is_empty() {
+            let live = sched.live_actors();
+            let limit = if live == 0 {
+                self.actor_wait
+            } else {
+                self.timeout * 6
+            };
+            if stuck_for > limit {
+                let silent = sched
+                    .silent_for(Instant::now())
+                    .map_or("no actor ever connected".to_string(), |d| {
+                        format!("the last actor heard from {:.0} s ago", d.as_secs_f64())
+                    });
+                anyhow::bail!(
+                    "no episode finished for {:.0} s ({live} live actors, {silent}, {} tasks outstanding); giving up",
+                    stuck_for.as_secs_f64(),
+                    self.outstanding.len()
+                );
+            }
         }
         Ok(new_records)
     }

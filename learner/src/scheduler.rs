@@ -295,6 +295,12 @@ impl Scheduler {
         self.total - self.done.len()
     }
 
+    /// How long since any actor was last heard from (`None` before the first hello).
+    pub fn silent_for(&self, now: Instant) -> Option<Duration> {
+        let last = self.actors.values().map(|a| a.last_seen).max()?;
+        Some(now.saturating_duration_since(last))
+    }
+
     /// Actors currently believed alive.
     pub fn live_actors(&self) -> usize {
         self.actors.values().filter(|a| a.alive).count()
@@ -395,7 +401,7 @@ mod tests {
         s.on_hello(0, 1, t0);
         s.on_hello(1, 2, t0);
         let mut sent = Vec::new();
-        let mut record = |s: &mut Scheduler, sent: &mut Vec<(u32, u64)>| {
+        let record = |s: &mut Scheduler, sent: &mut Vec<(u32, u64)>| {
             s.dispatch(|a, t| -> Result<(), ()> {
                 sent.push((a, t.task_id));
                 Ok(())

@@ -45,8 +45,14 @@ pub struct RunSection {
     pub seed: u64,
     /// Restarts allowed per actor before the run fails (default 3).
     pub max_restarts: u32,
-    /// An actor silent this long is declared dead and its tasks re-issued (default 20 s).
+    /// An actor silent this long is declared dead and its tasks re-issued (default 20 s); it
+    /// gets work again when it is heard from again. While some actor is alive but no episode
+    /// finishes for six of these, the run fails.
     pub heartbeat_timeout_s: f64,
+    /// With every actor silent (stalled, paused, restarting), how long the learner waits for one
+    /// to come back, counted from the last finished episode, before the run fails (default
+    /// 600 s).
+    pub actor_wait_s: f64,
     /// Tasks queued at each actor at once, so its preloader can look ahead (default 2). RL
     /// with `staleness` > 0 needs more (e.g. 8) for actors to keep working during updates.
     pub tasks_per_actor: u32,
@@ -86,6 +92,7 @@ impl Default for RunSection {
             seed: 0,
             max_restarts: 3,
             heartbeat_timeout_s: 20.0,
+            actor_wait_s: 600.0,
             tasks_per_actor: 2,
             device: policy::DeviceChoice::Flex,
             spin_wait_us: None,
@@ -352,11 +359,15 @@ impl RunConfig {
             p.push(format!("run.actors {} is outside 1..=64", r.actors));
         }
         // A duration the scheduler can hold: positive, finite and at most a day.
-        if !(r.heartbeat_timeout_s > 0.0 && r.heartbeat_timeout_s <= MAX_TIMEOUT_S) {
-            p.push(format!(
-                "run.heartbeat_timeout_s {} must be in (0, {MAX_TIMEOUT_S}] seconds",
-                r.heartbeat_timeout_s
-            ));
+        for (key, v) in [
+            ("heartbeat_timeout_s", r.heartbeat_timeout_s),
+            ("actor_wait_s", r.actor_wait_s),
+        ] {
+            if !(v > 0.0 && v <= MAX_TIMEOUT_S) {
+                p.push(format!(
+                    "run.{key} {v} must be in (0, {MAX_TIMEOUT_S}] seconds"
+                ));
+            }
         }
         if !r.device.available() {
             p.push(format!(
@@ -589,12 +600,13 @@ mod tests {
     #[test]
     fn non_finite_and_unrepresentable_numbers_are_refused() {
         // TOML spells them `nan` and `inf`; each would run silently wrong or panic later.
-        let text = "[run]\nheartbeat_timeout_s = inf\n[actor]\nearly_stop_alpha = inf\nscene_cache_mb = 17592186044416\n[il]\nweight_decay = nan\nmax_grad_norm = inf\n[rl]\ntemperature = inf\n[dagger]\nlr = nan\n";
+        let text = "[run]\nheartbeat_timeout_s = inf\nactor_wait_s = nan\n[actor]\nearly_stop_alpha = inf\nscene_cache_mb = 17592186044416\n[il]\nweight_decay = nan\nmax_grad_norm = inf\n[rl]\ntemperature = inf\n[dagger]\nlr = nan\n";
         let e = RunConfig::from_toml(text, "n.toml")
             .unwrap_err()
             .to_string();
         for needle in [
             "run.heartbeat_timeout_s inf",
+            "run.actor_wait_s NaN",
             "actor.early_stop_alpha inf",
             "actor.scene_cache_mb 17592186044416",
             "il.weight_decay NaN",

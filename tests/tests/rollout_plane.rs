@@ -124,7 +124,22 @@ fn a_killed_actor_is_restarted_and_every_episode_still_counts_once() {
 /// SIGCONT it is heard from again, takes new work, and every episode still counts once.
 #[test]
 fn a_stalled_actor_gets_work_again_once_it_resumes() {
-    let sb = Sandbox::new("stall");
+    stalled_run("stall", &[0], 2500);
+}
+
+/// Both actors stalled for longer than six heartbeat timeouts (when a run with live but stuck
+/// actors would give up): the learner waits (`run.actor_wait_s`) and the run heals.
+#[test]
+fn a_run_whose_actors_all_stall_heals_when_they_resume() {
+    stalled_run("stallall", &[0, 1], 8000);
+}
+
+/// The 50-episode collection (heartbeat timeout 1 s) with `victims` stopped for `stall_ms`
+/// after a few episodes, then continued: it finishes with every episode once, the learner
+/// logged the silence and the return, and each victim ended more episodes after it resumed
+/// than the tasks_per_actor (2) it held when it stalled, so it was given new work.
+fn stalled_run(name: &str, victims: &[u32], stall_ms: u64) {
+    let sb = Sandbox::new(name);
     let body = COLLECT_50.replace("[run]\n", "[run]\nheartbeat_timeout_s = 1.0\n");
     let cfg = sb.run_config(&format!("{body}[actor]\nturn_delay_ms = 15\n"));
     let child = sb
@@ -138,17 +153,23 @@ fn a_stalled_actor_gets_work_again_once_it_resumes() {
         assert!(Instant::now() < deadline, "the run did not start");
         std::thread::sleep(Duration::from_millis(20));
     }
-    let victim = actor_pid(&sb, 0)
-        .expect("actor 0's pid in its log")
-        .to_string();
+    let pids: Vec<String> = (victims.iter())
+        .map(|&i| {
+            actor_pid(&sb, i)
+                .expect("the actor's pid in its log")
+                .to_string()
+        })
+        .collect();
     let signal = |sig: &str| {
-        std::process::Command::new("kill")
-            .args([sig, &victim])
-            .status()
-            .unwrap()
+        for pid in &pids {
+            std::process::Command::new("kill")
+                .args([sig, pid])
+                .status()
+                .unwrap();
+        }
     };
     signal("-STOP");
-    std::thread::sleep(Duration::from_millis(2500));
+    std::thread::sleep(Duration::from_millis(stall_ms));
     let during = sb.episodes().len();
     signal("-CONT");
     let out = child.wait_with_output().unwrap();
@@ -159,12 +180,13 @@ fn a_stalled_actor_gets_work_again_once_it_resumes() {
         log.contains("silent") && log.contains("heard from again"),
         "the learner logs the stall and the return:\n{log}"
     );
-    // Actor 0 finished episodes after it resumed: more than the tasks_per_actor (2) it held
-    // when it stalled, so it was given new work.
-    let after = (sb.episodes().into_iter().skip(during))
-        .filter(|e| e["actor_id"].as_u64() == Some(0))
-        .count();
-    assert!(after > 2, "actor 0 ended {after} episodes after SIGCONT");
+    let after: Vec<_> = sb.episodes().into_iter().skip(during).collect();
+    for &v in victims {
+        let n = (after.iter())
+            .filter(|e| e["actor_id"].as_u64() == Some(v as u64))
+            .count();
+        assert!(n > 2, "actor {v} ended {n} episodes after SIGCONT");
+    }
 }
 
 /// The 50-episode collection with slow turns (so it is still going when something is killed),
