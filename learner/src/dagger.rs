@@ -359,12 +359,11 @@ fn train_round(
     aggregate: &Aggregate,
     log: &mut DaggerLog,
 ) -> Result<Policy> {
-    let pb = indicatif::ProgressBar::new(d.steps_per_round);
-    pb.set_style(
-        indicatif::ProgressStyle::with_template(&format!(
-            "DAgger round {round} [{{bar:30}}] {{pos}}/{{len}} steps ({{eta}}) {{msg}}"
-        ))
-        .expect("static template"),
+    let pb = crate::console::bar(
+        d.steps_per_round,
+        &format!(
+            "DAgger round {round} [{{bar:30}}] {{pos}}/{{len}} steps, {{per_sec}} ({{eta}}) {{msg}}"
+        ),
     );
     let first = (round - 1) * d.steps_per_round;
     for step in first..first + d.steps_per_round {

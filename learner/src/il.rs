@@ -506,12 +506,9 @@ impl<'s> Trainer<'s> {
         log: &mut IlLog,
     ) -> Result<(Policy, CollectSummary)> {
         let il = self.il;
-        let pb = indicatif::ProgressBar::new(il.steps);
-        pb.set_style(
-            indicatif::ProgressStyle::with_template(
-                "IL [{bar:30}] {pos}/{len} steps ({eta}) {msg}",
-            )
-            .expect("static template"),
+        let pb = crate::console::bar(
+            il.steps,
+            "IL [{bar:30}] {pos}/{len} steps, {per_sec} ({eta}) {msg}",
         );
         pb.set_position(self.first_step);
         let mut last_val = CollectSummary::default();

@@ -33,6 +33,7 @@ pub mod il;
 mod jsonl;
 pub mod plots;
 pub mod predictions;
+pub mod console;
 pub mod rl;
 pub mod scheduler;
 pub mod shards;

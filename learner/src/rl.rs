@@ -326,6 +326,8 @@ struct RlStage<'c, 'a> {
     inflight: VecDeque<BatchGen>,
     /// The last iteration whose batch was started.
     started: u64,
+    /// Rate and ETA of the iterations this process runs.
+    eta: crate::console::Eta,
 }
 
 impl<'c, 'a> RlStage<'c, 'a> {
@@ -388,11 +390,13 @@ impl<'c, 'a> RlStage<'c, 'a> {
             buffers: BTreeMap::new(),
             inflight: VecDeque::new(),
             started: 0,
+            eta: crate::console::Eta::new(0, rl.iterations),
         };
         match resumed {
             Some(r) => stage.resume(r)?,
             None => stage.validate_start()?,
         }
+        stage.eta = crate::console::Eta::new(stage.done, rl.iterations);
         stage.ema = match rl.ema_decay {
             d if d > 0.0 && stage.done > 0 => Some(ema::WeightEma::resume(
                 &stage.ctx.run_dir.join(ema_dir(stage.done)),
@@ -691,7 +695,7 @@ impl<'c, 'a> RlStage<'c, 'a> {
             line.early_stop_rate,
         ));
         println!(
-            "RL it {it:>3}: reward {:.2}±{:.2} SR {:.2} steps {:.1} early-stop {:.2} re-rolled {} lag {} | rollout {:.1}s update {:.2}s",
+            "RL it {it:>3}: reward {:.2}±{:.2} SR {:.2} steps {:.1} early-stop {:.2} re-rolled {} lag {} | rollout {:.1}s update {:.2}s | {}",
             line.reward_mean,
             line.reward_std,
             line.success_rate,
@@ -700,7 +704,8 @@ impl<'c, 'a> RlStage<'c, 'a> {
             line.groups_rerolled,
             line.policy_lag,
             seconds.rollout,
-            seconds.update
+            seconds.update,
+            self.eta.line(it)
         );
         Ok(())
     }

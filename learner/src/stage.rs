@@ -106,12 +106,9 @@ impl StageCtx<'_> {
             .and_then(|t| run_contract::splits::split_name(t.episode.split));
         let mut collector = Collector::new(self.cfg, self.run_dir, log_name)?;
         collector.submit(self.sched, tasks, episode_ids);
-        let pb = indicatif::ProgressBar::new(total as u64);
-        pb.set_style(
-            indicatif::ProgressStyle::with_template(
-                "{msg} [{bar:30}] {pos}/{len} episodes ({eta})",
-            )
-            .expect("static template"),
+        let pb = crate::console::bar(
+            total as u64,
+            "{msg} [{bar:30}] {pos}/{len} episodes, {per_sec} ({eta})",
         );
         pb.set_message(log_name.trim_end_matches(".jsonl").to_string());
         let mut records = Vec::new();
