@@ -109,3 +109,50 @@ pub(super) fn base64_decode(text: &str) -> std::result::Result<Vec<u8>, String> 
         .decode(compact.as_bytes())
         .map_err(|e| format!("bad base64 data: {e}"))
 }
+
+/// The largest file a scene may pull in beside itself (a buffer, an image, a material
+/// library): 4 GiB, far above any real scan's, far below what a device file would stream.
+pub(super) const MAX_SIDE_FILE_BYTES: u64 = 4 << 30;
+
+/// `path` (relative to `dir`, or absolute) if it names a regular file inside `dir` of at most
+/// [`MAX_SIDE_FILE_BYTES`], else why not. A scene file names its buffers, images and material
+/// libraries; following `../` or an absolute path out of the scene's folder would let a
+/// downloaded scene read any file the user can (`/etc/passwd`), or never stop (`/dev/zero`).
+pub(super) fn confined(dir: &Path, path: &Path) -> std::result::Result<std::path::PathBuf, String> {
+    // The parent of a bare file name is the empty path: the current directory.
+    let dir = if dir.as_os_str().is_empty() {
+        Path::new(".")
+    } else {
+        dir
+    };
+    let joined = dir.join(path);
+    let root = dir
+        .canonicalize()
+        .map_err(|e| format!("cannot resolve the scene's folder {}: {e}", dir.display()))?;
+    let real = joined
+        .canonicalize()
+        .map_err(|e| format!("cannot read {}: {e}", joined.display()))?;
+    if !real.starts_with(&root) {
+        return Err(format!(
+            "{} is outside the scene's folder {} (refused)",
+            path.display(),
+            root.display()
+        ));
+    }
+    let meta =
+        std::fs::metadata(&real).map_err(|e| format!("cannot read {}: {e}", real.display()))?;
+    if !meta.is_file() {
+        return Err(format!(
+            "{} is not a regular file (refused)",
+            path.display()
+        ));
+    }
+    if meta.len() > MAX_SIDE_FILE_BYTES {
+        return Err(format!(
+            "{} is {} bytes, more than the {MAX_SIDE_FILE_BYTES} a scene's file may have",
+            path.display(),
+            meta.len()
+        ));
+    }
+    Ok(real)
+}

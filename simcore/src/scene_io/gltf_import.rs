@@ -15,7 +15,7 @@ use glam::{Mat4, Vec3};
 use gltf::json as gj;
 
 use super::common::{
-    CHUNK_BIN, CHUNK_JSON, GLB_MAGIC, NodeExtras, NodeInfo, SceneExtras, base64_decode,
+    CHUNK_BIN, CHUNK_JSON, GLB_MAGIC, NodeExtras, NodeInfo, SceneExtras, base64_decode, confined,
     default_material, extension, parse_extras, stem_id,
 };
 use crate::error::{Error, Result};
@@ -49,8 +49,9 @@ fn read_uri(uri: &str, base: &Path) -> std::result::Result<Vec<u8>, String> {
     } else if uri.contains("://") {
         return Err(format!("unsupported URI scheme in '{uri}'"));
     } else {
-        base.join(percent_decode(uri))
+        std::path::PathBuf::from(percent_decode(uri))
     };
+    let file = confined(base, &file).map_err(|e| format!("URI '{uri}': {e}"))?;
     std::fs::read(&file).map_err(|e| format!("cannot read {}: {e}", file.display()))
 }
 

@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 
 use glam::Vec3;
 
-use super::common::{DEFAULT_GREY, default_material, stem_id};
+use super::common::{DEFAULT_GREY, confined, default_material, stem_id};
 use crate::error::{Error, Result};
 use crate::scene::{Material, Mesh, Scene, Segment, SegmentLabel, Texture};
 
@@ -64,10 +64,15 @@ pub fn import_obj(path: &Path) -> Result<Scene> {
     };
     let dir = path.parent().unwrap_or(Path::new("."));
     // Material libraries are found as `tobj::load_obj` finds them: beside the OBJ.
-    let (models, mtl) = tobj::load_obj_buf(&mut &text[..], &options, |mtl| {
-        tobj::load_mtl(dir.join(mtl))
-    })
-    .map_err(|e| Error::bad_scene(path, format!("cannot parse OBJ: {e}")))?;
+    let (models, mtl) =
+        tobj::load_obj_buf(&mut &text[..], &options, |mtl| match confined(dir, mtl) {
+            Ok(file) => tobj::load_mtl(file),
+            Err(why) => {
+                tracing::warn!("{}: material library {why}", path.display());
+                Err(tobj::LoadError::OpenFileFailed)
+            }
+        })
+        .map_err(|e| Error::bad_scene(path, format!("cannot parse OBJ: {e}")))?;
 
     let obj_materials = material_library(path, mtl);
     let (mut materials, textures) = convert_materials(&obj_materials, dir, path)?;
@@ -211,6 +216,8 @@ impl TextureSet {
                 ),
             ));
         }
+        let file = confined(dir, &file)
+            .map_err(|e| Error::bad_scene(path, format!("material {} texture: {e}", m.name)))?;
         Ok(Some(match self.texture_of.get(&file) {
             Some(&t) => t,
             None => {

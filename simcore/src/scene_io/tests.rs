@@ -920,3 +920,72 @@ fn color_0_round_trips_and_mixes_with_uncoloured_primitives() {
     let p = write(dir.path(), "vec2.gltf", &serde_json::to_vec(&v).unwrap());
     assert_bad(&p, "COLOR_0");
 }
+
+/// A scene names its side files (buffers, images, material libraries) relative to itself; one
+/// that points outside its folder, at a device, or through `../` is refused by name, while a
+/// sibling file (also through `./` or a subfolder) still loads.
+#[test]
+fn side_files_are_confined_to_the_scenes_folder() {
+    let root = tempfile::tempdir().unwrap();
+    let scene_dir = root.path().join("scene");
+    std::fs::create_dir_all(scene_dir.join("bin")).unwrap();
+    // The data the foreign test file carries inline, as a sibling file and one level up.
+    let v: serde_json::Value = serde_json::from_slice(&foreign_nested_gltf(false)).unwrap();
+    let uri = v["buffers"][0]["uri"].as_str().unwrap();
+    let bin = base64_decode(uri.split_once(";base64,").unwrap().1).unwrap();
+    std::fs::write(scene_dir.join("bin/mesh.bin"), &bin).unwrap();
+    std::fs::write(root.path().join("outside.bin"), &bin).unwrap();
+    let with_uri = |name: &str, uri: &str| {
+        let mut v = v.clone();
+        v["buffers"][0]["uri"] = uri.into();
+        write(&scene_dir, name, &serde_json::to_vec(&v).unwrap())
+    };
+    for (name, uri) in [
+        ("ok.gltf", "bin/mesh.bin"),
+        ("dot.gltf", "./bin/../bin/mesh.bin"),
+    ] {
+        let s = import_gltf(&with_uri(name, uri)).unwrap();
+        let inline = import_gltf(&write(
+            &scene_dir,
+            "inline.gltf",
+            &foreign_nested_gltf(false),
+        ));
+        assert_eq!(s.mesh.positions, inline.unwrap().mesh.positions, "{uri}");
+    }
+    let outside = root.path().join("outside.bin");
+    let file_uri = format!("file://{}", outside.display());
+    for (name, uri, needle) in [
+        ("up.gltf", "../outside.bin", "outside the scene's folder"),
+        ("abs.gltf", file_uri.as_str(), "outside the scene's folder"),
+        (
+            "passwd.gltf",
+            "file:///etc/passwd",
+            "outside the scene's folder",
+        ),
+        (
+            "zero.gltf",
+            "file:///dev/zero",
+            "outside the scene's folder",
+        ),
+        ("dir.gltf", "bin", "not a regular file"),
+    ] {
+        assert_bad(&with_uri(name, uri), needle);
+    }
+    // OBJ: a texture outside the folder is refused; the material library's is only skipped.
+    std::fs::write(root.path().join("outside.png"), b"not even a png").unwrap();
+    std::fs::write(
+        scene_dir.join("m.mtl"),
+        "newmtl wall\nKd 1 1 1\nmap_Kd ../outside.png\n",
+    )
+    .unwrap();
+    let obj = write(
+        &scene_dir,
+        "room.obj",
+        b"mtllib m.mtl\nv 0 0 0\nv 1 0 0\nv 0 0 1\nusemtl wall\nf 1 2 3\n",
+    );
+    let err = crate::scene_io::import_obj(&obj).unwrap_err().to_string();
+    assert!(
+        err.contains("outside the scene's folder") && err.contains("room.obj"),
+        "{err}"
+    );
+}
