@@ -98,7 +98,7 @@ fn the_http_baseline_carries_the_same_run() {
 #[test]
 fn a_killed_actor_is_restarted_and_every_episode_still_counts_once() {
     let sb = Sandbox::new("kill");
-    let child = slow_run_under_way(&sb, 8);
+    let child = slow_run_under_way(&sb, 8, "");
     let victim = actor_pid(&sb, 0).expect("actor 0's pid in its log");
     std::process::Command::new("kill")
         .args(["-9", &victim.to_string()])
@@ -140,19 +140,7 @@ fn a_run_whose_actors_all_stall_heals_when_they_resume() {
 /// than the tasks_per_actor (2) it held when it stalled, so it was given new work.
 fn stalled_run(name: &str, victims: &[u32], stall_ms: u64) {
     let sb = Sandbox::new(name);
-    let body = COLLECT_50.replace("[run]\n", "[run]\nheartbeat_timeout_s = 1.0\n");
-    let cfg = sb.run_config(&format!("{body}[actor]\nturn_delay_ms = 15\n"));
-    let child = sb
-        .launch(&cfg)
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let deadline = Instant::now() + Duration::from_secs(120);
-    while sb.episodes().len() < 6 {
-        assert!(Instant::now() < deadline, "the run did not start");
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let child = slow_run_under_way(&sb, 6, "heartbeat_timeout_s = 1.0\n");
     let pids: Vec<String> = (victims.iter())
         .map(|&i| {
             actor_pid(&sb, i)
@@ -190,9 +178,11 @@ fn stalled_run(name: &str, victims: &[u32], stall_ms: u64) {
 }
 
 /// The 50-episode collection with slow turns (so it is still going when something is killed),
-/// started and waited on until `episodes` episodes have ended.
-fn slow_run_under_way(sb: &Sandbox, episodes: usize) -> std::process::Child {
-    let cfg = sb.run_config(&format!("{COLLECT_50}[actor]\nturn_delay_ms = 15\n"));
+/// `run_keys` added to its `[run]` section, started and waited on until `episodes` episodes
+/// have ended.
+fn slow_run_under_way(sb: &Sandbox, episodes: usize, run_keys: &str) -> std::process::Child {
+    let body = COLLECT_50.replace("[run]\n", &format!("[run]\n{run_keys}"));
+    let cfg = sb.run_config(&format!("{body}[actor]\nturn_delay_ms = 15\n"));
     let child = sb
         .launch(&cfg)
         .stdout(std::process::Stdio::piped())
@@ -310,7 +300,7 @@ fn a_malformed_config_is_refused_with_every_problem() {
 #[test]
 fn a_learner_killed_by_a_signal_is_named_by_launch() {
     let sb = Sandbox::new("abrt");
-    let child = slow_run_under_way(&sb, 4);
+    let child = slow_run_under_way(&sb, 4, "");
     // The learner is launch's child whose command line is `learner run …`.
     let learner = std::fs::read_dir("/proc")
         .unwrap()
