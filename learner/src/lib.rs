@@ -26,14 +26,15 @@
 pub mod checkpoint;
 pub mod collect;
 pub mod compare;
+pub mod console;
 pub mod dagger;
 pub mod error;
 pub mod grpo;
 pub mod il;
 mod jsonl;
+pub mod overrides;
 pub mod plots;
 pub mod predictions;
-pub mod console;
 pub mod rl;
 pub mod scheduler;
 pub mod shards;

@@ -23,6 +23,7 @@ pub use chart::draw;
 pub use table::{ArmResult, Cell, PairedDiff, SplitResult, StudyResult, markdown, tabulate};
 
 use crate::error::{Error, Result};
+pub use crate::overrides::{Override, remove_key};
 
 /// A study file (TOML).
 #[derive(Clone, Debug, Deserialize, Serialize)]
@@ -176,29 +177,6 @@ pub fn merge(base: &mut toml::Table, overlay: &toml::Table) {
     }
 }
 
-/// The table a dotted key lives in and the key's last part (`rl.grpo.lr` → `[rl.grpo]`,
-/// `lr`), if every table on the way exists.
-fn parent_table<'t>(
-    table: &'t mut toml::Table,
-    dotted: &'t str,
-) -> Option<(&'t mut toml::Table, &'t str)> {
-    let mut parts: Vec<&str> = dotted.split('.').collect();
-    let last = parts.pop().unwrap_or_default();
-    let mut t = table;
-    for p in parts {
-        match t.get_mut(p) {
-            Some(toml::Value::Table(sub)) => t = sub,
-            _ => return None,
-        }
-    }
-    Some((t, last))
-}
-
-/// Removes a top-level section or a dotted key; false when it was not there.
-pub fn remove_key(table: &mut toml::Table, dotted: &str) -> bool {
-    parent_table(table, dotted).is_some_and(|(t, last)| t.remove(last).is_some())
-}
-
 /// One run of the study.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PlannedRun {
@@ -289,51 +267,6 @@ pub struct Plan {
     /// The run directory of every (arm, seed); an IL-only arm of a shared-IL study is the
     /// shared IL run.
     pub dirs: std::collections::BTreeMap<(String, u64), PathBuf>,
-}
-
-/// A `--set KEY=VALUE` of `learner study`: a dotted key set in every run whose config has the
-/// key's table (`rl.iterations=30` changes the RL arms only); the value is TOML (`0.5`,
-/// `true`, `"text"`), a bare word a string.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Override {
-    /// The dotted key.
-    pub key: String,
-    /// Its value.
-    pub value: toml::Value,
-}
-
-impl std::str::FromStr for Override {
-    type Err = String;
-
-    fn from_str(text: &str) -> std::result::Result<Self, String> {
-        let (key, value) = text
-            .split_once('=')
-            .ok_or_else(|| format!("{text:?} is not KEY=VALUE"))?;
-        let key = key.trim();
-        if key.is_empty() || key.split('.').any(str::is_empty) {
-            return Err(format!("{text:?}: bad key {key:?}"));
-        }
-        let value = value.trim();
-        let parsed = toml::from_str::<toml::Table>(&format!("v = {value}"))
-            .ok()
-            .and_then(|mut t| t.remove("v"))
-            .unwrap_or_else(|| toml::Value::String(value.to_string()));
-        Ok(Self {
-            key: key.to_string(),
-            value: parsed,
-        })
-    }
-}
-
-impl Override {
-    /// Sets the key in `cfg` when its table exists there; whether it did.
-    fn apply(&self, cfg: &mut toml::Table) -> bool {
-        let Some((t, last)) = parent_table(cfg, &self.key) else {
-            return false;
-        };
-        t.insert(last.to_string(), self.value.clone());
-        true
-    }
 }
 
 /// The plan of `study` under `out`; `base` is the base config's text, `overrides` the

@@ -284,6 +284,33 @@ fn a_task_with_a_missing_scene_or_episode_fails_alone_with_its_reason_logged() {
     );
 }
 
+/// `launch --set` changes the run (here 8 episodes instead of 50 and another seed), the run
+/// directory's config records it, and a bad value is refused naming the key and the override.
+#[test]
+fn set_overrides_reach_the_run_and_its_recorded_config() {
+    let sb = Sandbox::new("setcfg");
+    let cfg = sb.run_config(COLLECT_50);
+    let out = (sb.launch(&cfg))
+        .args(["--set", "collect.episodes=8", "--set", "run.seed=5"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    assert_eq!(sb.episodes().len(), 8, "collect.episodes=8 ran 8 episodes");
+    let resolved = std::fs::read_to_string(sb.path("run/config.toml")).unwrap();
+    assert!(resolved.contains("seed = 5"), "{resolved}");
+    let bad = Sandbox::new("setbad");
+    let out = (bad.launch(&bad.run_config(COLLECT_50)))
+        .args(["--set", "run.actors=0"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("run.actors") && err.contains("--set run.actors"),
+        "{err}"
+    );
+}
+
 #[test]
 fn a_malformed_config_is_refused_with_every_problem() {
     let sb = Sandbox::new("badcfg");

@@ -37,6 +37,12 @@ struct Args {
     /// Override `run.actors`.
     #[arg(long)]
     actors: Option<u32>,
+    /// Set a config key, e.g. `--set il.steps=200 --set run.seed=3` (dotted key, TOML value;
+    /// missing tables are created). Repeatable; applied before `--actors`/`--transport`, and
+    /// the run directory's config.toml records the result. Not with `--resume`, which continues
+    /// the run's own config.
+    #[arg(long = "set", value_name = "KEY=VALUE", conflicts_with = "resume")]
+    set: Vec<learner::overrides::Override>,
     /// Override `run.transport` (iceoryx2 or http).
     #[arg(long)]
     transport: Option<String>,
@@ -144,7 +150,12 @@ fn load_config(args: &mut Args) -> Result<Option<RunConfig>> {
             );
         }
     }
-    let mut cfg = match RunConfig::load(&args.config) {
+    let loaded = if args.set.is_empty() {
+        RunConfig::load(&args.config)
+    } else {
+        with_overrides(&args.config, &args.set)?
+    };
+    let mut cfg = match loaded {
         Ok(c) => c,
         Err(e) => {
             eprintln!("error: {e}");
@@ -170,6 +181,24 @@ fn load_config(args: &mut Args) -> Result<Option<RunConfig>> {
         return Ok(None);
     }
     Ok(Some(cfg))
+}
+
+/// The config at `path` with `sets` applied, parsed and validated as one (its problems name
+/// the file and the overrides).
+fn with_overrides(
+    path: &Path,
+    sets: &[learner::overrides::Override],
+) -> Result<run_contract::Result<RunConfig>> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut table: toml::Table =
+        toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    for o in sets {
+        o.set(&mut table).map_err(anyhow::Error::msg)?;
+    }
+    let keys: Vec<&str> = sets.iter().map(|o| o.key.as_str()).collect();
+    let origin = format!("{} with --set {}", path.display(), keys.join(", "));
+    Ok(RunConfig::from_toml(&toml::to_string(&table)?, &origin))
 }
 
 /// The directory holding launch, which must also hold the learner and actor binaries.
