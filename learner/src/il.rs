@@ -202,8 +202,9 @@ pub fn run_il(ctx: &mut StageCtx, il: &IlSection) -> Result<IlOutcome> {
     })
 }
 
-/// `il_log.jsonl`, appended to.
-struct IlLog(std::fs::File);
+/// `il_log.jsonl`, appended to, and the same lines as TensorBoard scalars (`il/...` for
+/// training lines, `il_val/...` for validations, at the IL step).
+struct IlLog(std::fs::File, crate::tensorboard::EventWriter);
 
 impl IlLog {
     const NAME: &str = "il_log.jsonl";
@@ -233,13 +234,21 @@ impl IlLog {
             .append(true)
             .open(run_dir.join(Self::NAME))
             .context("opening il_log.jsonl")?;
-        Ok(Self(file))
+        Ok(Self(
+            file,
+            crate::tensorboard::EventWriter::create(run_dir)?,
+        ))
     }
 
     fn write(&mut self, line: &LogLine) -> Result<()> {
         serde_json::to_writer(&mut self.0, line)?;
         self.0.write_all(b"\n")?;
-        Ok(())
+        match line {
+            LogLine::Train { step, .. } => self.1.json_line(*step, "il", line, &["step"]),
+            LogLine::Val { step, summary, .. } => self.1.json_line(*step, "il_val", summary, &[]),
+            LogLine::RandomBaseline { summary } => self.1.json_line(0, "random", summary, &[]),
+            LogLine::Resume { .. } => Ok(()),
+        }
     }
 }
 

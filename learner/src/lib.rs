@@ -41,6 +41,7 @@ pub mod shards;
 pub mod stage;
 pub mod streams;
 pub mod study;
+pub mod tensorboard;
 
 pub use checkpoint::{Checkpoint, Meta, OptimizerState, RunState, Stage};
 pub use error::{Error, Result};

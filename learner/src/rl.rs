@@ -246,6 +246,9 @@ struct RlLogs {
     trajectories: std::fs::File,
     /// `rl_val.jsonl`: one line per validation.
     validations: std::fs::File,
+    /// The iteration and validation lines as TensorBoard scalars (`rl/...`, `rl_val/...`, at
+    /// the iteration).
+    tensorboard: crate::tensorboard::EventWriter,
 }
 
 impl RlLogs {
@@ -265,6 +268,7 @@ impl RlLogs {
             validations: open(Self::VALIDATIONS)?,
             iterations: open(Self::ITERATIONS)?,
             trajectories: open(Self::TRAJECTORIES)?,
+            tensorboard: crate::tensorboard::EventWriter::create(run_dir)?,
         })
     }
 
@@ -688,6 +692,7 @@ impl<'c, 'a> RlStage<'c, 'a> {
             seconds_publish: seconds.publish,
         };
         write_line(&mut self.logs.iterations, &line)?;
+        (self.logs.tensorboard).json_line(it, "rl", &line, &["iteration", "policy_version"])?;
         self.curves.push((
             it as f64,
             line.reward_mean,
@@ -818,6 +823,7 @@ impl<'c, 'a> RlStage<'c, 'a> {
             ema,
         };
         write_line(&mut self.logs.validations, &line)?;
+        (self.logs.tensorboard).json_line(it, "rl_val", &line, &["iteration", "policy_version"])?;
         Ok(line)
     }
 

@@ -44,6 +44,23 @@ fn ci_sized_imitation_learning_beats_the_random_policy() {
         .output()
         .unwrap();
     assert!(verify.status.success(), "{}", text(&verify));
+    // TensorBoard event files beside the logs, holding the IL curves and validations.
+    let events: Vec<u8> = std::fs::read_dir(sb.path("run/tensorboard"))
+        .unwrap()
+        .flat_map(|e| std::fs::read(e.unwrap().path()).unwrap())
+        .collect();
+    for tag in [
+        "il/loss",
+        "il/accuracy",
+        "il_val/sr",
+        "il_val/spl",
+        "random/sr",
+    ] {
+        assert!(
+            events.windows(tag.len()).any(|w| w == tag.as_bytes()),
+            "{tag} is not in run/tensorboard"
+        );
+    }
 }
 
 /// The evaluation's submission file, scored by `simcore eval-predictions`, gives the
