@@ -138,8 +138,9 @@ enum LogLine<'a> {
     },
 }
 
-/// Appends lines to `dagger_log.jsonl`.
-struct DaggerLog(std::fs::File);
+/// Appends lines to `dagger_log.jsonl`, and writes them as TensorBoard scalars:
+/// `dagger/...` at the training step, `dagger_round/...` and `dagger_val/...` at the round.
+struct DaggerLog(std::fs::File, crate::tensorboard::EventWriter);
 
 impl DaggerLog {
     fn open(run_dir: &Path) -> Result<Self> {
@@ -149,13 +150,18 @@ impl DaggerLog {
             .append(true)
             .open(&path)
             .with_context(|| format!("opening {}", path.display()))?;
-        Ok(Self(file))
+        Ok(Self(file, crate::tensorboard::EventWriter::create(run_dir)?))
     }
 
     fn write(&mut self, line: &LogLine) -> Result<()> {
         serde_json::to_writer(&mut self.0, line)?;
         self.0.write_all(b"\n")?;
-        Ok(())
+        let skip = ["round", "step", "policy_version"];
+        match line {
+            LogLine::Round { round, .. } => self.1.json_line(*round, "dagger_round", line, &skip),
+            LogLine::Train { step, .. } => self.1.json_line(*step, "dagger", line, &skip),
+            LogLine::Val { round, .. } => self.1.json_line(*round, "dagger_val", line, &skip),
+        }
     }
 }
 
