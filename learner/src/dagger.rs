@@ -150,7 +150,10 @@ impl DaggerLog {
             .append(true)
             .open(&path)
             .with_context(|| format!("opening {}", path.display()))?;
-        Ok(Self(file, crate::tensorboard::EventWriter::create(run_dir)?))
+        Ok(Self(
+            file,
+            crate::tensorboard::EventWriter::create(run_dir)?,
+        ))
     }
 
     fn write(&mut self, line: &LogLine) -> Result<()> {

@@ -188,6 +188,7 @@ pub fn run_il(ctx: &mut StageCtx, il: &IlSection) -> Result<IlOutcome> {
     let trainer = Trainer::start(ctx, il, &pcfg, &mut log)?;
     let t_train = Instant::now();
     let (policy, last_val) = trainer.train(ctx, &demos, &mut log)?;
+    IlLog::plot(ctx.run_dir)?;
     println!(
         "IL: {} steps in {:.1} s",
         il.steps,
@@ -238,6 +239,78 @@ impl IlLog {
             file,
             crate::tensorboard::EventWriter::create(run_dir)?,
         ))
+    }
+
+    /// Draws `il_curves.png` from the log: training loss and token accuracy per step, and the
+    /// validations' SR (± standard error, the random baseline beside it) and SPL.
+    fn plot(run_dir: &Path) -> Result<()> {
+        use crate::plots::{Curve, Second, save_panels, success_se};
+        let lines: Vec<serde_json::Value> = crate::jsonl::read_lines(&run_dir.join(Self::NAME))?;
+        let of_kind =
+            |kind: &'static str| (lines.iter()).filter(move |l| l["kind"].as_str() == Some(kind));
+        let train = |key: &str| -> Vec<(f64, f64)> {
+            (of_kind("train"))
+                .filter_map(|l| Some((l["step"].as_f64()?, l[key].as_f64()?)))
+                .collect()
+        };
+        // (step, SR, SPL, episodes) of each validation.
+        let vals: Vec<(f64, f64, f64, f64)> = (of_kind("val"))
+            .filter_map(|l| {
+                let s = &l["summary"];
+                Some((
+                    l["step"].as_f64()?,
+                    s["sr"].as_f64()?,
+                    s["spl"].as_f64()?,
+                    s["episodes"].as_f64()?,
+                ))
+            })
+            .collect();
+        let random_sr = of_kind("random_baseline").find_map(|l| l["summary"]["sr"].as_f64());
+        let span = |v: f64| {
+            vals.first()
+                .zip(vals.last())
+                .map(|(a, b)| vec![(a.0, v), (b.0, v)])
+        };
+        let panel = |title, y_label, points| Curve {
+            title,
+            y_label,
+            points,
+            band: Vec::new(),
+            second: None,
+        };
+        let panels = [
+            panel(
+                "IL loss",
+                "cross-entropy, nats per action token",
+                train("loss"),
+            ),
+            panel(
+                "action-token accuracy (training batch)",
+                "share of tokens",
+                train("accuracy"),
+            ),
+            Curve {
+                band: (vals.iter())
+                    .map(|&(x, sr, _, n)| {
+                        let se = success_se(sr, n as usize);
+                        (x, sr - se, sr + se)
+                    })
+                    .collect(),
+                second: random_sr.and_then(span).map(|points| Second {
+                    label: "random policy",
+                    first_label: "policy (greedy)",
+                    points,
+                }),
+                ..panel(
+                    "val SR (± standard error)",
+                    "success rate",
+                    vals.iter().map(|v| (v.0, v.1)).collect(),
+                )
+            },
+            panel("val SPL", "SPL", vals.iter().map(|v| (v.0, v.2)).collect()),
+        ];
+        save_panels(&run_dir.join("il_curves.png"), "IL step", &panels)?;
+        Ok(())
     }
 
     fn write(&mut self, line: &LogLine) -> Result<()> {

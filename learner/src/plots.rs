@@ -1,18 +1,25 @@
 //! Training curves as PNG (plotters, bitmap backend, DejaVu Sans from the system fonts): the
-//! paper's training-dynamics figure — training reward, validation SR, episode length and
-//! early-stop rate per RL iteration (val SR with the weight EMA's beside it when kept).
+//! paper's training-dynamics figure — training reward (± its spread), validation SR (± its
+//! standard error, the weight EMA's beside it when kept), episode length and early-stop rate
+//! per RL iteration, with the update's diagnostics (entropy, approx KL, clip fractions,
+//! gradient norm); IL's loss, accuracy and validation SR per step.
 
 use std::path::Path;
 
 use plotters::prelude::*;
 
-/// One panel: a title and `(x, y)` points, optionally with a second, labelled series (then
-/// both are in the legend, the first as `first_label`).
+/// One panel: a title, the y axis's label (with its unit) and `(x, y)` points, optionally
+/// with a band of spread around them and a second, labelled series (then both are in the
+/// legend, the first as `first_label`).
 pub struct Curve<'a> {
     /// Panel title.
     pub title: &'a str,
+    /// The y axis's label.
+    pub y_label: &'a str,
     /// Points.
     pub points: Vec<(f64, f64)>,
+    /// `(x, low, high)` drawn as a shaded band (empty: none).
+    pub band: Vec<(f64, f64, f64)>,
     /// A second series drawn in red: its label, the first series' label and its points.
     pub second: Option<Second<'a>>,
 }
@@ -47,6 +54,11 @@ pub(crate) fn register_font() -> bool {
     })
 }
 
+/// The standard error of a success rate `sr` measured over `n` episodes (binomial).
+pub fn success_se(sr: f64, n: usize) -> f64 {
+    (sr * (1.0 - sr) / n.max(1) as f64).sqrt()
+}
+
 /// Draws `curves` as a grid of panels (two columns) into `path`. Returns false (and draws
 /// nothing) when no font is available for the labels.
 pub fn save_panels(path: &Path, x_label: &str, curves: &[Curve<'_>]) -> anyhow::Result<bool> {
@@ -59,10 +71,12 @@ pub fn save_panels(path: &Path, x_label: &str, curves: &[Curve<'_>]) -> anyhow::
     root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e}"))?;
     let panels = root.split_evenly((rows as usize, 2));
     for (panel, c) in panels.iter().zip(curves) {
+        let band = c.band.iter().flat_map(|&(x, lo, hi)| [(x, lo), (x, hi)]);
         let all = || {
-            c.points
-                .iter()
-                .chain(c.second.iter().flat_map(|s| s.points.iter()))
+            (c.points.iter().copied())
+                .chain(c.second.iter().flat_map(|s| s.points.iter().copied()))
+                .chain(band.clone())
+                .filter(|p| p.0.is_finite() && p.1.is_finite())
         };
         let (x0, x1) = all().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
             (a.min(p.0), b.max(p.0))
@@ -84,14 +98,25 @@ pub fn save_panels(path: &Path, x_label: &str, curves: &[Curve<'_>]) -> anyhow::
             .caption(c.title, ("sans-serif", 20))
             .margin(12)
             .x_label_area_size(30)
-            .y_label_area_size(50)
+            .y_label_area_size(70)
             .build_cartesian_2d(x0..x1, y0..y1)
             .map_err(|e| anyhow::anyhow!("{e}"))?;
         chart
             .configure_mesh()
             .x_desc(x_label)
+            .y_desc(c.y_label)
             .draw()
             .map_err(|e| anyhow::anyhow!("{e}"))?;
+        if c.band.len() > 1 {
+            let upper = c.band.iter().map(|&(x, _, hi)| (x, hi));
+            let lower = c.band.iter().rev().map(|&(x, lo, _)| (x, lo));
+            chart
+                .draw_series(std::iter::once(Polygon::new(
+                    upper.chain(lower).collect::<Vec<_>>(),
+                    BLUE.mix(0.15).filled(),
+                )))
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+        }
         let first = chart
             .draw_series(LineSeries::new(
                 c.points.iter().copied(),
@@ -234,12 +259,18 @@ mod tests {
         let panels = [
             Curve {
                 title: "one",
+                y_label: "y",
                 points: line(1.0),
+                band: (0..5)
+                    .map(|i| (i as f64, i as f64 - 1.0, i as f64 + 1.0))
+                    .collect(),
                 second: None,
             },
             Curve {
                 title: "two",
+                y_label: "y",
                 points: line(1.0),
+                band: Vec::new(),
                 second: Some(Second {
                     label: "b",
                     first_label: "a",
@@ -260,5 +291,18 @@ mod tests {
         };
         assert_eq!(red_in(0, w / 2), 0, "the single-series panel has no red");
         assert!(red_in(w / 2, w) > 100, "the second series is drawn");
+        // The band: BLUE at 15 % over white, (217, 217, 255), filling an area in the first
+        // panel; in the second only the lines' anti-aliased edges come near that colour.
+        let pale = |x0: u32, x1: u32| {
+            (img.enumerate_pixels())
+                .filter(|(x, _, p)| {
+                    let [r, g, b] = p.0;
+                    (x0..x1).contains(x) && b == 255 && r == g && r.abs_diff(217) <= 2
+                })
+                .count()
+        };
+        let (with, without) = (pale(0, w / 2), pale(w / 2, w));
+        assert!(with > 2000, "the band is drawn ({with} px)");
+        assert!(with > 20 * without, "no band without one ({without} px)");
     }
 }

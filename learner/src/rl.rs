@@ -33,7 +33,7 @@ use crate::checkpoint::{Checkpoint, RunState, Stage};
 use crate::collect::{CollectSummary, Collector, EpisodeRecord, TaskSpec, episode_tasks};
 use crate::grpo::batch_advantages;
 use crate::grpo::progress::{turn_advantages, turn_progress};
-use crate::plots::{Curve, Second, save_panels};
+use crate::plots::{Curve, Second, save_panels, success_se};
 use crate::scheduler::Scheduler;
 use crate::stage::StageCtx;
 use crate::streams::{Purpose, stream};
@@ -288,9 +288,6 @@ impl RlLogs {
     }
 }
 
-/// One point of the training curves: iteration, mean reward, mean steps, early-stop rate.
-type CurvePoint = (f64, f64, f64, f64);
-
 /// What one iteration's batch gives the update: items to train on and the figures logged.
 struct Scored {
     rewards: Vec<f64>,
@@ -300,7 +297,7 @@ struct Scored {
     progress_per_turn: f64,
 }
 
-/// The GRPO stage while it runs: the policy and optimiser, the stage's logs and curves, the
+/// The GRPO stage while it runs: the policy and optimiser, the stage's logs, the
 /// batches in flight and the turns received for them.
 struct RlStage<'c, 'a> {
     ctx: &'c mut StageCtx<'a>,
@@ -318,7 +315,6 @@ struct RlStage<'c, 'a> {
     /// Task templates of every training episode (budgets, ids), built once.
     templates: Vec<TaskAssignment>,
     template_ids: Vec<String>,
-    curves: Vec<CurvePoint>,
     /// Every validation of the stage (the start policy's first): the curve, the outcome and
     /// model selection all read it.
     vals: Vec<resume::ValLine>,
@@ -386,7 +382,6 @@ impl<'c, 'a> RlStage<'c, 'a> {
             logs,
             templates,
             template_ids,
-            curves: Vec::new(),
             vals: Vec::new(),
             done: 0,
             optimizer_steps: 0,
@@ -414,7 +409,7 @@ impl<'c, 'a> RlStage<'c, 'a> {
         Ok(stage)
     }
 
-    /// Continues after the checkpoint's iteration; the curves so far come from the logs.
+    /// Continues after the checkpoint's iteration.
     fn resume(&mut self, r: resume::Resumed) -> Result<()> {
         println!(
             "RL resumed from {} (iteration {} of {})",
@@ -431,16 +426,6 @@ impl<'c, 'a> RlStage<'c, 'a> {
         if self.vals.is_empty() {
             anyhow::bail!("{}: no validation to resume from", val_path.display());
         }
-        let lines: Vec<resume::CurveLine> =
-            crate::jsonl::read_lines(&self.ctx.run_dir.join(RlLogs::ITERATIONS))?;
-        self.curves.extend(lines.iter().map(|l| {
-            (
-                l.iteration as f64,
-                l.reward_mean,
-                l.mean_steps,
-                l.early_stop_rate,
-            )
-        }));
         Ok(())
     }
 
@@ -644,7 +629,7 @@ impl<'c, 'a> RlStage<'c, 'a> {
         Ok(st)
     }
 
-    /// Writes iteration `it`'s line of `rl_log.jsonl`, extends the curves and prints a summary.
+    /// Writes iteration `it`'s line of `rl_log.jsonl` and prints a summary.
     fn log(
         &mut self,
         it: u64,
@@ -693,12 +678,6 @@ impl<'c, 'a> RlStage<'c, 'a> {
         };
         write_line(&mut self.logs.iterations, &line)?;
         (self.logs.tensorboard).json_line(it, "rl", &line, &["iteration", "policy_version"])?;
-        self.curves.push((
-            it as f64,
-            line.reward_mean,
-            line.mean_steps,
-            line.early_stop_rate,
-        ));
         println!(
             "RL it {it:>3}: reward {:.2}±{:.2} SR {:.2} steps {:.1} early-stop {:.2} re-rolled {} lag {} | rollout {:.1}s update {:.2}s | {}",
             line.reward_mean,
@@ -827,40 +806,99 @@ impl<'c, 'a> RlStage<'c, 'a> {
         Ok(line)
     }
 
-    /// Redraws `rl_curves.png`: reward, validation SR (and the EMA's), episode length,
-    /// early-stop rate.
+    /// Redraws `rl_curves.png`: training reward (± std), validation SR (± standard error, and
+    /// the EMA's), episode length, early-stop rate, and the update's entropy, approx KL, clip
+    /// fractions and gradient norm, from `rl_log.jsonl` and the validations.
     fn plot(&self) -> Result<()> {
-        let curves = &self.curves;
+        let lines: Vec<serde_json::Value> =
+            crate::jsonl::read_lines(&self.ctx.run_dir.join(RlLogs::ITERATIONS))?;
+        let field = |key: &str| -> Vec<(f64, f64)> {
+            (lines.iter())
+                .filter_map(|l| Some((l["iteration"].as_f64()?, l[key].as_f64()?)))
+                .collect()
+        };
+        let reward_band = (lines.iter())
+            .filter_map(|l| {
+                let (x, m, sd) = (
+                    l["iteration"].as_f64()?,
+                    l["reward_mean"].as_f64()?,
+                    l["reward_std"].as_f64()?,
+                );
+                Some((x, m - sd, m + sd))
+            })
+            .collect();
+        let sr_se = |s: &CollectSummary| success_se(s.sr, s.episodes);
         let ema_points: Vec<(f64, f64)> = (self.vals.iter())
             .filter_map(|v| v.ema.as_ref().map(|e| (v.iteration as f64, e.sr)))
             .collect();
+        let panel = |title, y_label, points| Curve {
+            title,
+            y_label,
+            points,
+            band: Vec::new(),
+            second: None,
+        };
         let panels = [
             Curve {
-                title: "training reward (mean)",
-                points: curves.iter().map(|c| (c.0, c.1)).collect(),
-                second: None,
+                band: reward_band,
+                ..panel(
+                    "training reward (mean ± std)",
+                    "reward per episode",
+                    field("reward_mean"),
+                )
             },
             Curve {
-                title: "val SR (greedy)",
-                points: (self.vals.iter())
-                    .map(|v| (v.iteration as f64, v.summary.sr))
+                band: (self.vals.iter())
+                    .map(|v| {
+                        (
+                            v.iteration as f64,
+                            v.summary.sr - sr_se(&v.summary),
+                            v.summary.sr + sr_se(&v.summary),
+                        )
+                    })
                     .collect(),
                 second: (!ema_points.is_empty()).then_some(Second {
                     label: "weight EMA",
                     first_label: "policy",
                     points: ema_points,
                 }),
+                ..panel(
+                    "val SR (greedy, ± standard error)",
+                    "success rate",
+                    (self.vals.iter())
+                        .map(|v| (v.iteration as f64, v.summary.sr))
+                        .collect(),
+                )
             },
+            panel("episode length", "primitive steps", field("mean_steps")),
+            panel(
+                "early-stop rate",
+                "share of rollouts",
+                field("early_stop_rate"),
+            ),
+            panel("policy entropy", "nats per action token", field("entropy")),
+            panel(
+                "approx KL to the behaviour policy",
+                "nats",
+                field("approx_kl"),
+            ),
             Curve {
-                title: "episode length (primitive steps)",
-                points: curves.iter().map(|c| (c.0, c.2)).collect(),
-                second: None,
+                second: Some(Second {
+                    label: "ratio above 1 + ε",
+                    first_label: "ratio below 1 − ε",
+                    points: field("clip_frac_high"),
+                }),
+                ..panel(
+                    "clipped share of tokens",
+                    "share of tokens",
+                    field("clip_frac_low"),
+                )
             },
-            Curve {
-                title: "early-stop rate",
-                points: curves.iter().map(|c| (c.0, c.3)).collect(),
-                second: None,
-            },
+            panel(
+                "gradient norm (before clipping)",
+                "global L2 norm",
+                field("grad_norm"),
+            ),
         ];
         save_panels(
             &self.ctx.run_dir.join("rl_curves.png"),

@@ -61,6 +61,8 @@ fn ci_sized_imitation_learning_beats_the_random_policy() {
             "{tag} is not in run/tensorboard"
         );
     }
+    let curves = image::open(sb.path("run/il_curves.png")).expect("il_curves.png drawn");
+    assert!(curves.width() > 500, "a figure, not an empty file");
 }
 
 /// The evaluation's submission file, scored by `simcore eval-predictions`, gives the

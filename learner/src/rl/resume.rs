@@ -69,12 +69,3 @@ pub(super) struct ValLine {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ema: Option<CollectSummary>,
 }
-
-/// The fields of an `rl_log.jsonl` line that the curves plot.
-#[derive(Clone, Debug, serde::Deserialize)]
-pub(super) struct CurveLine {
-    pub iteration: u64,
-    pub reward_mean: f64,
-    pub mean_steps: f64,
-    pub early_stop_rate: f64,
-}
