@@ -17,6 +17,8 @@
 //! - [`compare`]: paired bootstrap comparison of two evaluations on the same episodes;
 //! - [`plots`]: PNG training curves;
 //! - [`predictions`]: every evaluation's submission file (R2R-CE JSON, RxR-CE JSON lines);
+//! - [`serve`]: a checkpoint served over HTTP (`learner serve`): episodes, frames in, action
+//!   chunks out;
 //! - [`study`]: studies — arms × seeds of run configs, run by `learner study`, tabulated from
 //!   the runs' episode records.
 //!
@@ -37,6 +39,7 @@ pub mod plots;
 pub mod predictions;
 pub mod rl;
 pub mod scheduler;
+pub mod serve;
 pub mod shards;
 pub mod stage;
 pub mod streams;

@@ -9,6 +9,7 @@
 //! learner checkpoint diff <ckpt-a> <ckpt-b>
 //! learner compare <run>/val_0005.jsonl <run>/val_0116.jsonl   # paired bootstrap of metrics
 //! learner study studies/post_training.toml   # arms × seeds, then the table and chart
+//! learner serve runs/<run>   # its latest checkpoint over HTTP on 127.0.0.1:8100
 //! learner run --config <run>/config.toml --run-dir <run> --run-id <id>   # started by launch
 //! ```
 
@@ -27,6 +28,7 @@ mod cli {
     pub mod checkpoint;
     pub mod compare;
     pub mod run;
+    pub mod serve;
     pub mod study;
 }
 
@@ -49,6 +51,9 @@ enum Command {
     Compare(cli::compare::CompareArgs),
     /// Run the learner process of a run (started by `launch`)
     Run(cli::run::RunArgs),
+    /// Serve a checkpoint's policy over HTTP: open an episode with an instruction, send a
+    /// frame per turn, get the action chunk
+    Serve(cli::serve::ServeArgs),
     /// Run a study (arms × seeds of run configs), skipping finished runs and resuming
     /// interrupted ones, and write its table and chart
     Study(cli::study::StudyArgs),
@@ -62,6 +67,10 @@ fn main() -> ExitCode {
         Command::Checkpoint(cmd) => cli::checkpoint::run(cmd, &mut out),
         Command::Compare(args) => cli::compare::run(args, &mut out),
         Command::Study(args) => cli::study::run(args, &mut out),
+        Command::Serve(args) => {
+            run_contract::process::init_tracing();
+            cli::serve::run(args, &mut out)
+        }
         Command::Run(args) => {
             run_contract::process::init_tracing();
             cli::run::run(args)

@@ -1,0 +1,140 @@
+//! `drive`: a robot for a policy server. It runs a dataset split's episodes in simcore by the
+//! actors' rules (the run config's camera, motion, step budgets and metrics), asks a policy
+//! server (`learner serve`) for every turn's actions, and writes the trajectories as an R2R-CE
+//! predictions file with the metrics beside them. Against a greedy server it reproduces the
+//! run's in-process evaluation of the same checkpoint, trajectory for trajectory.
+//!
+//! ```text
+//! learner serve runs/<run> &
+//! drive --server http://127.0.0.1:8100 --config runs/<run>/config.toml --split val_unseen \
+//!       --episodes 100 --out preds.json
+//! simcore eval-predictions --dataset <dir> --split val_unseen --predictions preds.json
+//! ```
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use actor::remote::RemoteDriver;
+use actor::runner::{EpisodeRules, run_episode};
+use anyhow::{Context, Result, anyhow};
+use clap::Parser;
+use run_contract::RunConfig;
+use simcore::benchmark::GtSource;
+use simcore::metrics::{MetricsConfig, MetricsSummary};
+use simcore::world::World;
+
+/// Runs a split's episodes with the actions of a policy server.
+#[derive(Parser)]
+#[command(name = "drive", version)]
+struct Args {
+    /// The policy server (`learner serve`)
+    #[arg(long, default_value = "http://127.0.0.1:8100")]
+    server: String,
+    /// A run config (the dataset, camera, motion and step budgets)
+    #[arg(long)]
+    config: PathBuf,
+    /// The split
+    #[arg(long, default_value = "val_unseen")]
+    split: String,
+    /// The first this many episodes of the split (0: all)
+    #[arg(long, default_value_t = 0)]
+    episodes: usize,
+    /// The predictions file to write (R2R-CE JSON); metrics go beside it as `.metrics.json`
+    #[arg(long)]
+    out: PathBuf,
+}
+
+fn main() -> std::process::ExitCode {
+    match run(Args::parse()) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(args: Args) -> Result<()> {
+    let cfg = RunConfig::load(&args.config).map_err(|e| anyhow!("{e}"))?;
+    let dataset = cfg.dataset.open().context("opening the dataset")?;
+    let split = dataset.split(&args.split)?;
+    let loader = dataset.scenes.clone().loader(dataset.navmesh.clone());
+    let agent = ureq::AgentBuilder::new().build();
+    let base = args.server.trim_end_matches('/');
+    let n = match args.episodes {
+        0 => split.dataset.episodes.len(),
+        n => n.min(split.dataset.episodes.len()),
+    };
+    let mut world: Option<(String, Arc<World>)> = None;
+    let (mut predictions, mut metrics, mut latencies) = (BTreeMap::new(), Vec::new(), Vec::new());
+    let t0 = std::time::Instant::now();
+    for episode in &split.dataset.episodes[..n] {
+        if world.as_ref().is_none_or(|(id, _)| *id != episode.scene_id) {
+            let w =
+                loader(&episode.scene_id).with_context(|| format!("scene {}", episode.scene_id))?;
+            world = Some((episode.scene_id.clone(), Arc::new(w)));
+        }
+        let w = &world.as_ref().expect("loaded above").1;
+        // The budget the learner gives an evaluation task: from the dataset's gt length.
+        let expert_len = (split.gt.get(&episode.episode_id))
+            .map_or(cfg.actor.max_episode_steps as usize, |g| g.actions.len());
+        let expert_gt;
+        let gt = match split.gt.get(&episode.episode_id) {
+            Some(g) => g,
+            None if split.gt_source == GtSource::Dataset => {
+                anyhow::bail!("episode {} has no ground truth", episode.episode_id)
+            }
+            None => {
+                expert_gt =
+                    simcore::evaluate::expert_gt(w, episode, &dataset.motion, &dataset.expert)?;
+                &expert_gt
+            }
+        };
+        let instruction = episode.instruction.unpadded_tokens();
+        let mut driver = RemoteDriver::open(&agent, base, &instruction).map_err(|e| anyhow!(e))?;
+        let rules = EpisodeRules {
+            budget: cfg.actor.step_budget(expert_len),
+            camera: &cfg.actor.camera,
+            motion: &dataset.motion,
+            metrics: MetricsConfig::default(),
+        };
+        let run = run_episode(w, episode, gt, &mut driver, &rules, |_| {})
+            .map_err(|e| anyhow!("episode {}: {e}", episode.episode_id))?;
+        latencies.extend_from_slice(&driver.latencies);
+        driver.close();
+        predictions.insert(episode.episode_id.clone(), run.steps);
+        metrics.push(run.metrics);
+    }
+    let wall = t0.elapsed().as_secs_f64();
+    simcore::dataset::write_predictions(&args.out, &predictions)?;
+    latencies.sort_by(f64::total_cmp);
+    let pct = |q: f64| {
+        let i = ((latencies.len() as f64 - 1.0) * q).round() as usize;
+        latencies.get(i).map_or(0.0, |s| s * 1e3)
+    };
+    println!(
+        "{} turns in {wall:.1} s ({:.1} turns/s, simulation included); per turn p50 {:.2} ms, p99 {:.2} ms",
+        latencies.len(),
+        latencies.len() as f64 / wall.max(1e-9),
+        pct(0.5),
+        pct(0.99)
+    );
+    let summary = MetricsSummary::mean(&metrics);
+    let metrics_path = args.out.with_extension("metrics.json");
+    std::fs::write(&metrics_path, serde_json::to_string_pretty(&summary)?)
+        .with_context(|| format!("writing {}", metrics_path.display()))?;
+    println!(
+        "{} episodes of {}: SR {:.3} OSR {:.3} SPL {:.3} nDTW {:.3} NE {:.2}; {} and {}",
+        summary.episodes,
+        args.split,
+        summary.success,
+        summary.oracle_success,
+        summary.spl,
+        summary.ndtw,
+        summary.distance_to_goal,
+        args.out.display(),
+        metrics_path.display()
+    );
+    Ok(())
+}

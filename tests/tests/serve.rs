@@ -1,0 +1,171 @@
+//! A CI-trained checkpoint served over HTTP (`learner serve`): the `drive` robot runs the
+//! validation episodes with the server's actions and gets the run's own trajectories and
+//! metrics; the Python client runs turns; malformed requests get their 4xx and the server
+//! keeps serving.
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::TcpStream;
+use std::process::{Child, Command, Stdio};
+
+use e2e_tests::{Sandbox, bin_dir, text};
+
+/// `learner serve` on an ephemeral loopback port; killed when dropped.
+struct Served {
+    child: Child,
+    addr: String,
+}
+
+impl Drop for Served {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn serve(run_dir: &std::path::Path) -> Served {
+    let mut child = Command::new(bin_dir().join("learner"))
+        .arg("serve")
+        .arg(run_dir)
+        .args(["--addr", "127.0.0.1:0", "--max-body-bytes", "100000"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    // "serving <dir> (policy version N) on http://127.0.0.1:PORT (GET /v1/info)"
+    let addr = line
+        .split("http://")
+        .nth(1)
+        .and_then(|s| s.split_whitespace().next())
+        .unwrap_or_else(|| panic!("no address in {line:?}"))
+        .to_owned();
+    Served { child, addr }
+}
+
+/// One raw HTTP/1.1 request; the status code and body.
+fn raw(addr: &str, head: &str, body: &[u8]) -> (u16, String) {
+    let mut s = TcpStream::connect(addr).unwrap();
+    write!(
+        s,
+        "{head} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Length: {}\r\n\r\n",
+        body.len()
+    )
+    .unwrap();
+    // The server may answer (413) before reading everything; a reset then is fine.
+    let _ = s.write_all(body);
+    let mut reply = String::new();
+    let _ = s.read_to_string(&mut reply);
+    let status = reply
+        .split_whitespace()
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .unwrap_or_else(|| panic!("no status in {reply:?}"));
+    let body = reply.split("\r\n\r\n").nth(1).unwrap_or("").to_owned();
+    (status, body)
+}
+
+#[test]
+fn a_served_checkpoint_drives_the_validation_episodes_as_the_run_did() {
+    let sb = Sandbox::new("serve");
+    let full = std::fs::read_to_string(e2e_tests::workspace().join("configs/ci_il.toml")).unwrap();
+    let body = full
+        .replace("[dataset]\nconfig = \"configs/dataset_ci.toml\"\n", "")
+        .replace("steps = 300", "steps = 60")
+        .replace("val_every = 300", "val_every = 60");
+    let out = sb.launch(&sb.run_config(&body)).output().unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(sb.path("run/il_summary.json")).unwrap())
+            .unwrap();
+    let il = &summary["il"];
+    let val_log = il["log"].as_str().unwrap().trim_end_matches(".jsonl");
+    let server = serve(&sb.path("run"));
+
+    // The robot: the run's validation episodes, every turn answered by the server.
+    let out = Command::new(bin_dir().join("drive"))
+        .current_dir(sb.dir.path())
+        .args(["--server", &format!("http://{}", server.addr)])
+        .arg("--config")
+        .arg(sb.path("run/config.toml"))
+        .args(["--split", "val_unseen", "--episodes", "54", "--out"])
+        .arg(sb.path("driven.json"))
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    let read = |p: &str| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(sb.path(p)).unwrap()).unwrap()
+    };
+    let (driven, run) = (
+        read("driven.json"),
+        read(&format!("run/{val_log}_predictions.json")),
+    );
+    assert_eq!(driven.as_object().unwrap().len(), 54);
+    assert_eq!(
+        driven, run,
+        "trajectories driven through the server differ from the run's"
+    );
+    let metrics = read("driven.metrics.json");
+    for (ours, theirs) in [("sr", "success"), ("spl", "spl"), ("ndtw", "ndtw")] {
+        let (a, b) = (
+            il[ours].as_f64().unwrap(),
+            metrics[theirs].as_f64().unwrap(),
+        );
+        assert!((a - b).abs() < 1e-6, "{ours}: run {a}, driven {b}");
+    }
+
+    // Malformed requests: each its 4xx, and the server goes on serving.
+    let addr = &server.addr;
+    let cases: [(&str, &[u8], u16); 5] = [
+        ("POST /v1/episodes", b"{not json", 400),
+        ("POST /v1/episodes", &[b' '; 200_000], 413),
+        ("POST /v1/episodes/ffff/step", &[0; 12288], 404),
+        ("GET /v1/nothing", b"", 404),
+        ("PUT /v1/info", b"", 405),
+    ];
+    for (head, body, want) in cases {
+        let (status, reply) = raw(addr, head, body);
+        assert_eq!(status, want, "{head}: {reply}");
+    }
+    let (status, reply) = raw(
+        addr,
+        "POST /v1/episodes",
+        br#"{"instruction": "go to the sofa"}"#,
+    );
+    assert_eq!(status, 201, "{reply}");
+    let id = serde_json::from_str::<serde_json::Value>(&reply).unwrap()["episode"]
+        .as_str()
+        .unwrap()
+        .to_owned();
+    let (status, reply) = raw(addr, &format!("POST /v1/episodes/{id}/step"), &[0; 100]);
+    assert_eq!(status, 400, "a frame of the wrong size: {reply}");
+    assert!(reply.contains("12288 bytes"), "{reply}");
+    assert_eq!(raw(addr, "GET /v1/info", b"").0, 200, "still serving");
+
+    // The Python client (standard library only), where python3 exists.
+    let script = e2e_tests::workspace().join("examples/policy_client.py");
+    let frame = e2e_tests::workspace().join("docs/observation_64.png");
+    match Command::new("python3")
+        .arg(&script)
+        .args([
+            "--server",
+            &format!("http://{addr}"),
+            "--instruction",
+            "go to the sofa",
+        ])
+        .args([&frame, &frame, &frame])
+        .output()
+    {
+        Err(e) => println!("python3 not runnable ({e}): the Python client is not checked"),
+        Ok(out) => {
+            assert!(out.status.success(), "{}", text(&out));
+            let turns = String::from_utf8_lossy(&out.stdout)
+                .lines()
+                .filter(|l| l.contains("\"turn\""))
+                .count();
+            assert!(turns >= 1, "{}", text(&out));
+        }
+    }
+}
