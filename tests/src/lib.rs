@@ -26,7 +26,7 @@ pub fn bin_dir() -> PathBuf {
         .expect("target/<profile>")
         .to_path_buf();
     BUILD.call_once(|| {
-        if ["launch", "learner", "actor"]
+        if ["launch", "learner", "actor", "drive"]
             .iter()
             .all(|b| dir.join(b).exists())
         {
