@@ -11,6 +11,8 @@
 //!   turn-level credit;
 //! - [`checkpoint`]: atomic, hash-verified checkpoint directories (safetensors weights,
 //!   optimiser state, metadata) for resuming and exporting runs;
+//! - [`export`]: a checkpoint as a self-contained directory for other frameworks (weights,
+//!   vocabulary, action table, preprocessing, a check episode);
 //! - [`scheduler`]: task bookkeeping (queues, scene affinity, re-issue);
 //! - [`shards`]: data-parallel gradients, one thread and one autodiff graph per batch shard;
 //! - [`streams`]: the random streams of IL batches, RL batches and mini-batch shuffles;
@@ -31,6 +33,7 @@ pub mod compare;
 pub mod console;
 pub mod dagger;
 pub mod error;
+pub mod export;
 pub mod grpo;
 pub mod il;
 mod jsonl;

@@ -316,6 +316,10 @@ impl Shared {
         let decoder = (self.model.policy)
             .start_episode(&tokens)
             .map_err(|e| ApiError::bad_request(format!("the instruction: {e}")))?;
+        let max_len = self.model.policy.config().max_instruction_len;
+        let truncated = tokens.len() > max_len;
+        let mut tokens = tokens;
+        tokens.truncate(max_len);
         let unk = self.model.vocab.unk_index();
         let side = self.model.policy.config().image_size;
         let id = (self.episodes).open(Episode::new(decoder, sampling, req.seed.unwrap_or(0)))?;
@@ -323,6 +327,7 @@ impl Shared {
             episode: id,
             policy_version: self.model.version,
             unknown_words: tokens.iter().filter(|&&t| t == unk).count(),
+            instruction_truncated: truncated,
             instruction_tokens: tokens,
             frame_width: side,
             frame_height: side,

@@ -29,13 +29,18 @@ pub enum CheckpointCommand {
         /// Checkpoint directory
         ckpt_dir: PathBuf,
     },
-    /// Write the weights as a standalone safetensors file with the config in its header
+    /// Export for use outside this project: a directory with the weights (safetensors), the
+    /// vocabulary, manifest.json (config, tokenizer, action table, preprocessing, schema
+    /// version) and a check episode; with an --out ending in .safetensors, the weights alone
     Export {
         /// Checkpoint directory
         ckpt_dir: PathBuf,
-        /// Output file
+        /// Output directory (or .safetensors file)
         #[arg(long, short)]
         out: PathBuf,
+        /// The vocabulary; default: vocab.json of the checkpoint's run
+        #[arg(long)]
+        vocab: Option<PathBuf>,
     },
     /// Average checkpoints of one model shape parameter by parameter into a new checkpoint
     /// (no optimiser state; `latest` files are left alone); score it with an `[eval]` run
@@ -64,8 +69,9 @@ pub fn run(cmd: CheckpointCommand, out: &mut dyn Write) -> Result<ExitCode> {
         CheckpointCommand::Verify { ckpt_dir } => verify(out, &ckpt_dir),
         CheckpointCommand::Export {
             ckpt_dir,
-            out: file,
-        } => export(out, &ckpt_dir, &file),
+            out: to,
+            vocab,
+        } => export(out, &ckpt_dir, &to, vocab.as_deref()),
         CheckpointCommand::Average {
             ckpt_dirs,
             out: dir,
@@ -190,7 +196,24 @@ fn verify(out: &mut dyn Write, dir: &Path) -> Result<ExitCode> {
     }
 }
 
-fn export(out: &mut dyn Write, dir: &Path, file: &Path) -> Result<ExitCode> {
+fn export(out: &mut dyn Write, dir: &Path, to: &Path, vocab: Option<&Path>) -> Result<ExitCode> {
+    if to.extension().is_none_or(|e| e != "safetensors") {
+        let vocab_path = match vocab {
+            Some(p) => p.to_path_buf(),
+            None => super::serve::default_vocab(dir)?,
+        };
+        let vocab = super::serve::read_vocab(&vocab_path)?;
+        let manifest = learner::export::export_dir(dir, &vocab, to)
+            .with_context(|| format!("exporting {} to {}", dir.display(), to.display()))?;
+        writeln!(
+            out,
+            "wrote {}: model.safetensors, vocab.json, check_episode.json, manifest.json (policy version {})",
+            to.display(),
+            manifest["checkpoint"]["policy_version"]
+        )?;
+        return Ok(ExitCode::SUCCESS);
+    }
+    let file = to;
     let meta = Checkpoint::export(dir, file)
         .with_context(|| format!("exporting {} to {}", dir.display(), file.display()))?;
     writeln!(

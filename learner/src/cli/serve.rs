@@ -97,8 +97,9 @@ fn checkpoint_dir(path: &Path) -> Result<PathBuf> {
         })
 }
 
-/// `vocab.json` beside the checkpoint (an export) or in its run directory.
-fn default_vocab(ckpt: &Path) -> Result<PathBuf> {
+/// `vocab.json` beside the checkpoint (an export) or in its run directory (also what
+/// `checkpoint export` bundles).
+pub fn default_vocab(ckpt: &Path) -> Result<PathBuf> {
     let candidates = [
         Some(ckpt.join("vocab.json")),
         ckpt.parent()
@@ -116,7 +117,7 @@ fn default_vocab(ckpt: &Path) -> Result<PathBuf> {
         })
 }
 
-fn read_vocab(path: &Path) -> Result<Vocab> {
+pub fn read_vocab(path: &Path) -> Result<Vocab> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let value: serde_json::Value =

@@ -80,6 +80,9 @@ pub struct Opened {
     pub instruction_tokens: Vec<u32>,
     /// How many of them were not in the vocabulary (`<unk>`).
     pub unknown_words: usize,
+    /// The instruction was longer than the model's `max_instruction_len` and was cut to it
+    /// (`instruction_tokens` is what the model sees).
+    pub instruction_truncated: bool,
     /// The frame size the policy sees (other sizes are resized).
     pub frame_width: usize,
     /// The frame height (equal to the width).

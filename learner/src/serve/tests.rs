@@ -90,6 +90,11 @@ fn greedy_turns_over_http_equal_the_in_process_decoder() {
     let opened = open(&base, r#"{"instruction": "w5 w9 nowhere w3"}"#);
     assert_eq!(opened.instruction_tokens, vec![5, 9, 1, 3]);
     assert_eq!(opened.unknown_words, 1);
+    assert!(!opened.instruction_truncated);
+    let long = format!(r#"{{"instruction": "{}"}}"#, "w2 ".repeat(20));
+    let cut = open(&base, &long);
+    assert!(cut.instruction_truncated, "12 positions in the tiny policy");
+    assert_eq!(cut.instruction_tokens.len(), 12);
     let mut local = policy.start_episode(&opened.instruction_tokens).unwrap();
     let mut rng = <rand::rngs::StdRng as rand::SeedableRng>::seed_from_u64(0);
     for t in 0..6u8 {
