@@ -33,7 +33,9 @@ use transport::{ActorEndpoint, TransportError};
 #[derive(Parser)]
 #[command(
     name = "actor",
-    about = "An activevln-rs rollout worker (started by launch)"
+    version,
+    about = "An activevln-rs rollout worker (started by launch)",
+    after_help = run_contract::process::RUN_EXIT_CODES
 )]
 struct Args {
     #[command(flatten)]

@@ -188,7 +188,7 @@ pub fn run_il(ctx: &mut StageCtx, il: &IlSection) -> Result<IlOutcome> {
     let trainer = Trainer::start(ctx, il, &pcfg, &mut log)?;
     let t_train = Instant::now();
     let (policy, last_val) = trainer.train(ctx, &demos, &mut log)?;
-    IlLog::plot(ctx.run_dir)?;
+    log.plot(ctx.run_dir, il.steps)?;
     println!(
         "IL: {} steps in {:.1} s",
         il.steps,
@@ -242,8 +242,9 @@ impl IlLog {
     }
 
     /// Draws `il_curves.png` from the log: training loss and token accuracy per step, and the
-    /// validations' SR (± standard error, the random baseline beside it) and SPL.
-    fn plot(run_dir: &Path) -> Result<()> {
+    /// validations' SR (± standard error, the random baseline beside it) and SPL; the figure
+    /// also goes to TensorBoard at `step`.
+    fn plot(&mut self, run_dir: &Path, step: u64) -> Result<()> {
         use crate::plots::{Curve, Second, save_panels, success_se};
         let lines: Vec<serde_json::Value> = crate::jsonl::read_lines(&run_dir.join(Self::NAME))?;
         let of_kind =
@@ -309,7 +310,10 @@ impl IlLog {
             },
             panel("val SPL", "SPL", vals.iter().map(|v| (v.0, v.2)).collect()),
         ];
-        save_panels(&run_dir.join("il_curves.png"), "IL step", &panels)?;
+        let path = run_dir.join("il_curves.png");
+        if save_panels(&path, "IL step", &panels)? {
+            self.1.image_file(step, "figures/il_curves", &path)?;
+        }
         Ok(())
     }
 

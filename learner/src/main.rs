@@ -34,7 +34,11 @@ mod cli {
 
 /// Training-side tools for activevln-rs
 #[derive(Debug, Parser)]
-#[command(name = "learner", version)]
+#[command(
+    name = "learner",
+    version,
+    after_help = run_contract::process::TOOL_EXIT_CODES
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

@@ -463,11 +463,13 @@ impl<'c, 'a> RlStage<'c, 'a> {
             publish: seconds_publish,
         };
         self.log(it, &groups, &counts, &scored, &st, seconds)?;
-        if it.is_multiple_of(self.rl.val_every) || it == self.rl.iterations {
+        let validated = it.is_multiple_of(self.rl.val_every) || it == self.rl.iterations;
+        if validated {
             self.draw_group(it, &groups);
             self.validate_and_checkpoint(it)?;
         }
-        self.plot()
+        // The figure goes to TensorBoard at validations only (it is redrawn every iteration).
+        self.plot(validated.then_some(it))
     }
 
     /// Starts the batches up to `staleness` iterations ahead (never past the next validation)
@@ -696,7 +698,7 @@ impl<'c, 'a> RlStage<'c, 'a> {
 
     /// `rl_group_<it>.png`: the first group's rollouts against its reference path (a failure
     /// to draw is logged, never fatal).
-    fn draw_group(&self, it: u64, groups: &[batch::Group]) {
+    fn draw_group(&mut self, it: u64, groups: &[batch::Group]) {
         let Some(grp) = groups.first() else {
             return;
         };
@@ -707,7 +709,9 @@ impl<'c, 'a> RlStage<'c, 'a> {
             .map(|m| m.roll.turns.values().map(|t| t.position).collect())
             .collect();
         let path = self.ctx.run_dir.join(format!("rl_group_{it:04}.png"));
-        if let Err(e) = draw_group(self.ctx.dataset, ep, &paths, &path) {
+        let drawn = draw_group(self.ctx.dataset, ep, &paths, &path)
+            .and_then(|()| (self.logs.tensorboard).image_file(it, "figures/rl_group", &path));
+        if let Err(e) = drawn {
             tracing::warn!("drawing {}: {e:#}", path.display());
         }
     }
@@ -809,7 +813,8 @@ impl<'c, 'a> RlStage<'c, 'a> {
     /// Redraws `rl_curves.png`: training reward (± std), validation SR (± standard error, and
     /// the EMA's), episode length, early-stop rate, and the update's entropy, approx KL, clip
     /// fractions and gradient norm, from `rl_log.jsonl` and the validations.
-    fn plot(&self) -> Result<()> {
+    /// With `tensorboard_step`, the figure also goes to TensorBoard at that step.
+    fn plot(&mut self, tensorboard_step: Option<u64>) -> Result<()> {
         let lines: Vec<serde_json::Value> =
             crate::jsonl::read_lines(&self.ctx.run_dir.join(RlLogs::ITERATIONS))?;
         let field = |key: &str| -> Vec<(f64, f64)> {
@@ -900,11 +905,12 @@ impl<'c, 'a> RlStage<'c, 'a> {
                 field("grad_norm"),
             ),
         ];
-        save_panels(
-            &self.ctx.run_dir.join("rl_curves.png"),
-            "RL iteration",
-            &panels,
-        )?;
+        let path = self.ctx.run_dir.join("rl_curves.png");
+        if save_panels(&path, "RL iteration", &panels)?
+            && let Some(step) = tensorboard_step
+        {
+            (self.logs.tensorboard).image_file(step, "figures/rl_curves", &path)?;
+        }
         Ok(())
     }
 

@@ -1,6 +1,7 @@
 //! TensorBoard event files beside the JSONL logs: `<run>/tensorboard/events.out.tfevents.*`,
-//! scalars only (IL and DAgger training lines, RL iterations, every validation), so that
-//! `tensorboard --logdir runs/` shows a run's curves and compares runs.
+//! the scalars of IL and DAgger training lines, RL iterations and every validation, and the
+//! run's figures (training curves, group maps) as images, so that `tensorboard --logdir
+//! runs/` shows a run's curves and compares runs.
 //!
 //! Written here rather than with a crate: the Rust TensorBoard writers on crates.io are
 //! inactive (tensorboard-rs since 2022, pulling a protobuf 2 stack and image codecs;
@@ -8,7 +9,8 @@
 //! TFRecord framing (little-endian u64 length, masked CRC-32C of the length, the bytes, masked
 //! CRC-32C of the bytes) around `tensorflow.Event` messages — wall_time (1, double), step
 //! (2, int64), file_version (3, "brain.Event:2") or summary (5) — whose `Summary` holds
-//! `Value`s of a tag (1) and a simple_value (2, float).
+//! `Value`s of a tag (1) and a simple_value (2, float) or an image (4: height 1, width 2,
+//! colorspace 3, the encoded PNG 4).
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -86,6 +88,38 @@ impl EventWriter {
         let mut values = Vec::new();
         flatten(prefix, &serde_json::to_value(line)?, skip, &mut values);
         self.scalars(step, values.iter().map(|(t, v)| (t.as_str(), *v)))
+    }
+
+    /// Writes the PNG file at `path` as image `tag` at `step` (a figure the run drew).
+    pub fn image_file(&mut self, step: u64, tag: &str, path: &Path) -> Result<()> {
+        let png = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+        let img = image::load_from_memory_with_format(&png, image::ImageFormat::Png)
+            .with_context(|| format!("decoding {}", path.display()))?;
+        let colorspace = match img.color() {
+            image::ColorType::L8 | image::ColorType::L16 => 1,
+            image::ColorType::La8 | image::ColorType::La16 => 2,
+            image::ColorType::Rgba8 | image::ColorType::Rgba16 => 4,
+            _ => 3,
+        };
+        let mut encoded = Vec::new();
+        encoded.push(1 << 3); // height: varint
+        put_varint(&mut encoded, u64::from(img.height()));
+        encoded.push(2 << 3); // width
+        put_varint(&mut encoded, u64::from(img.width()));
+        encoded.push(3 << 3); // colorspace
+        put_varint(&mut encoded, colorspace);
+        put_bytes(&mut encoded, 4, &png);
+        let mut value = Vec::new();
+        put_bytes(&mut value, 1, tag.as_bytes());
+        put_bytes(&mut value, 4, &encoded);
+        let mut summary = Vec::new();
+        put_bytes(&mut summary, 1, &value);
+        let mut event = Vec::new();
+        put_wall_time(&mut event);
+        event.push(2 << 3);
+        put_varint(&mut event, step);
+        put_bytes(&mut event, 5, &summary);
+        self.record(&event)
     }
 
     fn record(&mut self, data: &[u8]) -> Result<()> {
@@ -184,10 +218,14 @@ pub(crate) mod tests {
                                         tag = String::from_utf8(t.to_vec()).unwrap()
                                     }
                                     (2, Field::Fixed32(b)) => x = f32::from_le_bytes(b),
+                                    // An image, read by `read_images`.
+                                    (4, Field::Bytes(_)) => {}
                                     other => panic!("unexpected value field {other:?}"),
                                 }
                             }
-                            out.push((step, tag, x));
+                            if !x.is_nan() {
+                                out.push((step, tag, x));
+                            }
                         }
                     }
                     _ => {}
@@ -296,5 +334,59 @@ pub(crate) mod tests {
                 (300, "val/sr".to_string(), 0.125)
             ]
         );
+    }
+
+    #[test]
+    fn a_figure_reads_back_as_an_image_value() {
+        let dir = tempfile::tempdir().unwrap();
+        let png = dir.path().join("fig.png");
+        image::RgbImage::from_pixel(5, 3, image::Rgb([9, 8, 7]))
+            .save(&png)
+            .unwrap();
+        let mut w = EventWriter::create(dir.path()).unwrap();
+        w.image_file(12, "figures/rl_curves", &png).unwrap();
+        w.scalars(12, [("rl/reward", 2.0)]).unwrap();
+        let file = std::fs::read_dir(dir.path().join(DIR))
+            .unwrap()
+            .next()
+            .unwrap()
+            .unwrap()
+            .path();
+        assert_eq!(
+            read_scalars(&file),
+            vec![(12, "rl/reward".to_string(), 2.0)]
+        );
+        // The image event: summary (5) → value (1) → tag (1) and image (4) → height, width,
+        // colorspace, the PNG itself.
+        let bytes = std::fs::read(&file).unwrap();
+        let (mut at, mut found) = (0, None);
+        while at < bytes.len() {
+            let len = u64::from_le_bytes(bytes[at..at + 8].try_into().unwrap()) as usize;
+            for (field, v) in fields(&bytes[at + 12..at + 12 + len]) {
+                let (5, Field::Bytes(summary)) = (field, v) else {
+                    continue;
+                };
+                for (_, value) in fields(summary) {
+                    let Field::Bytes(value) = value else { panic!() };
+                    let parts = fields(value);
+                    if let Some((_, Field::Bytes(img))) = parts.iter().find(|(f, _)| *f == 4) {
+                        let img = fields(img);
+                        let num = |k| match img.iter().find(|(f, _)| *f == k) {
+                            Some((_, Field::Varint(v))) => *v,
+                            _ => panic!("field {k}"),
+                        };
+                        let Some((_, Field::Bytes(encoded))) = img.iter().find(|(f, _)| *f == 4)
+                        else {
+                            panic!("no encoded image")
+                        };
+                        found = Some((num(1), num(2), num(3), encoded.to_vec()));
+                    }
+                }
+            }
+            at += 16 + len;
+        }
+        let (h, w_, c, encoded) = found.expect("an image value");
+        assert_eq!((h, w_, c), (3, 5, 3));
+        assert_eq!(encoded, std::fs::read(&png).unwrap());
     }
 }

@@ -87,6 +87,21 @@ pub const EXIT_SCHEMA_MISMATCH: i32 = 3;
 /// Exit code of a process that could not start (bad config, missing files).
 pub const EXIT_BAD_SETUP: i32 = 2;
 
+/// The exit codes of a run's processes (`launch`, `learner run`, `actor`), for `--help`.
+pub const RUN_EXIT_CODES: &str = "Exit codes:
+  0    finished
+  1    failed (the error and its causes are printed, one line)
+  2    the command line, the config or its files are invalid (every problem listed)
+  3    an actor and the learner were built with different message layouts
+  130  interrupted (Ctrl-C)
+launch exits with the learner's code.";
+
+/// The exit codes of the tools (`simcore`, `learner` subcommands, `drive`), for `--help`.
+pub const TOOL_EXIT_CODES: &str = "Exit codes:
+  0    done
+  1    failed (the error and its causes are printed, one line)
+  2    the command line is invalid";
+
 /// Logs through `tracing` to stderr (colour on a terminal), `RUST_LOG` overriding the default
 /// `info`; every process of a run calls it once at start.
 pub fn init_tracing() {

@@ -15,7 +15,9 @@ use clap::{Parser, Subcommand};
 #[command(
     name = "simcore",
     version,
-    about = "The activevln-rs continuous VLN simulator"
+    about = "The activevln-rs continuous VLN simulator",
+    // run-contract's TOOL_EXIT_CODES (simcore-cli does not depend on it).
+    after_help = "Exit codes:\n  0    done\n  1    failed (the error and its causes are printed, one line)\n  2    the command line is invalid"
 )]
 struct Cli {
     #[command(subcommand)]

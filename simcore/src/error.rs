@@ -5,13 +5,14 @@ use std::path::PathBuf;
 /// Everything that can go wrong in simcore, each variant naming the file or field at fault.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
-    /// A file could not be read or written.
-    #[error("{path}: {source}")]
+    /// A file could not be read or written. The cause is in the message and not a
+    /// `source()`: a chain printed by the binaries (`{:#}`) would name it twice.
+    #[error("{path}: {cause}")]
     Io {
         /// The file.
         path: PathBuf,
         /// The cause.
-        source: std::io::Error,
+        cause: std::io::Error,
     },
     /// A scene file is malformed or unsupported.
     #[error("{path}: {problem}")]
@@ -45,13 +46,13 @@ pub enum Error {
         /// Why.
         problem: String,
     },
-    /// Anything else while encoding an image.
-    #[error("{path}: {source}")]
+    /// Anything else while encoding an image (the cause in the message, as for `Io`).
+    #[error("{path}: {cause}")]
     Image {
         /// The file.
         path: PathBuf,
         /// The cause.
-        source: image::ImageError,
+        cause: image::ImageError,
     },
 }
 
@@ -63,7 +64,7 @@ impl Error {
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         Error::Io {
             path: path.into(),
-            source,
+            cause: source,
         }
     }
     /// A malformed scene file.

@@ -106,9 +106,9 @@ impl Frame {
             self.height,
             image::ColorType::Rgb8,
         )
-        .map_err(|source| crate::Error::Image {
+        .map_err(|cause| crate::Error::Image {
             path: path.to_path_buf(),
-            source,
+            cause,
         })
     }
 }

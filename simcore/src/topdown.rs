@@ -196,9 +196,9 @@ fn blend(img: &mut RgbImage, u: i32, v: i32, color: [u8; 3], alpha: f32) {
 
 /// Writes a map as PNG.
 pub fn save_png(img: &RgbImage, path: &std::path::Path) -> crate::Result<()> {
-    img.save(path).map_err(|source| crate::Error::Image {
+    img.save(path).map_err(|cause| crate::Error::Image {
         path: path.to_path_buf(),
-        source,
+        cause,
     })
 }
 

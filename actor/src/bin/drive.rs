@@ -26,7 +26,11 @@ use simcore::world::World;
 
 /// Runs a split's episodes with the actions of a policy server.
 #[derive(Parser)]
-#[command(name = "drive", version)]
+#[command(
+    name = "drive",
+    version,
+    after_help = run_contract::process::TOOL_EXIT_CODES
+)]
 struct Args {
     /// The policy server (`learner serve`)
     #[arg(long, default_value = "http://127.0.0.1:8100")]

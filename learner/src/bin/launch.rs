@@ -21,7 +21,8 @@ use run_contract::process::{EXIT_BAD_SETUP, EXIT_SCHEMA_MISMATCH, ProcessArgs};
 #[command(
     name = "launch",
     version,
-    about = "Start an activevln-rs run: the learner and N actors"
+    about = "Start an activevln-rs run: the learner and N actors",
+    after_help = run_contract::process::RUN_EXIT_CODES
 )]
 struct Args {
     /// Run config (TOML).

@@ -23,6 +23,7 @@ use simcore::benchmark::Benchmark;
 
 /// Arguments of `learner run`.
 #[derive(Debug, clap::Args)]
+#[command(after_help = run_contract::process::RUN_EXIT_CODES)]
 pub struct RunArgs {
     #[command(flatten)]
     process: ProcessArgs,
