@@ -13,7 +13,7 @@ use shm_schema::{EpisodeEnd, EpisodeRef, EpisodeStatus, PolicyKind, SceneId, Tas
 use simcore::benchmark::Benchmark;
 use transport::{LearnerEndpoint, LearnerEvent};
 
-use crate::scheduler::Scheduler;
+use crate::scheduler::{Ignored, Scheduler};
 use run_contract::config::RunConfig;
 use run_contract::splits::{split_code, split_names};
 
@@ -399,6 +399,10 @@ impl Collector {
                     tracing::warn!(actor = h.actor_id, "actor heard from again after falling silent; giving it work");
                 }
             }
+            // Only turns of unfinished tasks, from an actor each was given to.
+            LearnerEvent::Turn(t) if !sched.was_given(t.header.task_id, t.header.actor_id) => {
+                tracing::debug!(task = t.header.task_id, actor = t.header.actor_id, "turn record not taken");
+            }
             LearnerEvent::Turn(t) => {
                 *turns += 1;
                 on_turn(t.header, t.frame);
@@ -417,6 +421,7 @@ impl Collector {
                         }
                         new_records.push(rec);
                     }
+                    Err(Ignored::NotLeased) => tracing::warn!(task = end.task_id, actor = end.actor_id, "episode end from an actor the task was never given to: not counted"),
                     Err(why) => tracing::debug!(task = end.task_id, ?why, "episode end not counted"),
                 }
             }

@@ -21,6 +21,7 @@
 //! - [`predictions`]: every evaluation's submission file (R2R-CE JSON, RxR-CE JSON lines);
 //! - [`serve`]: a checkpoint served over HTTP (`learner serve`): episodes, frames in, action
 //!   chunks out;
+//! - [`videos`]: GIFs of evaluation episodes (the agent's view beside the map);
 //! - [`study`]: studies — arms × seeds of run configs, run by `learner study`, tabulated from
 //!   the runs' episode records.
 //!
@@ -48,6 +49,7 @@ pub mod stage;
 pub mod streams;
 pub mod study;
 pub mod tensorboard;
+pub mod videos;
 
 pub use checkpoint::{Checkpoint, Meta, OptimizerState, RunState, Stage};
 pub use error::{Error, Result};

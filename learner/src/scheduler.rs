@@ -26,6 +26,8 @@ pub enum Ignored {
     Duplicate,
     /// No such task was ever issued.
     Unknown,
+    /// The task was never given to the actor that reported it (a forged or misrouted result).
+    NotLeased,
 }
 
 /// Counters for logs.
@@ -35,8 +37,11 @@ pub struct SchedulerStats {
     pub sent: u64,
     /// Tasks put back in the queue because their actor restarted or went silent.
     pub reissued: u64,
-    /// Episode ends not counted (duplicates, unknown tasks).
+    /// Episode ends not counted (duplicates, unknown tasks, results from an actor the task was
+    /// never given to).
     pub ignored: u64,
+    /// Of those, results from an actor the task was never given to.
+    pub not_leased: u64,
     /// Actor restarts seen (a hello from a known actor id with a new pid).
     pub restarts: u64,
     /// Actors declared dead for silence and later heard from again (heartbeat or result).
@@ -50,6 +55,9 @@ pub struct Scheduler {
     queue: VecDeque<TaskAssignment>,
     in_flight: BTreeMap<u64, (u32, TaskAssignment)>,
     sent_at: BTreeMap<u64, Instant>,
+    /// Every actor each unfinished task was sent to: only they may report it (an actor whose
+    /// task was re-issued while it was silent may still finish it first).
+    holders: BTreeMap<u64, Vec<u32>>,
     lease: Duration,
     done: BTreeMap<u64, EpisodeEnd>,
     actors: BTreeMap<u32, ActorSlot>,
@@ -71,6 +79,7 @@ impl Scheduler {
             queue: VecDeque::new(),
             in_flight: BTreeMap::new(),
             sent_at: BTreeMap::new(),
+            holders: BTreeMap::new(),
             lease: heartbeat_timeout * 6,
             done: BTreeMap::new(),
             actors: BTreeMap::new(),
@@ -250,6 +259,7 @@ impl Scheduler {
                 }
                 self.in_flight.insert(task.task_id, (actor, task));
                 self.sent_at.insert(task.task_id, Instant::now());
+                self.holders.entry(task.task_id).or_default().push(actor);
                 self.stats.sent += 1;
                 sent += 1;
                 progressed = true;
@@ -267,7 +277,18 @@ impl Scheduler {
             self.stats.ignored += 1;
             return Err(Ignored::Duplicate);
         }
+        if !self.was_given(end.task_id, end.actor_id) {
+            self.stats.ignored += 1;
+            let known = self.in_flight.contains_key(&end.task_id)
+                || self.queue.iter().any(|t| t.task_id == end.task_id);
+            if !known {
+                return Err(Ignored::Unknown);
+            }
+            self.stats.not_leased += 1;
+            return Err(Ignored::NotLeased);
+        }
         self.sent_at.remove(&end.task_id);
+        self.holders.remove(&end.task_id);
         let known = self.in_flight.remove(&end.task_id).is_some()
             || self.queue.iter().any(|t| t.task_id == end.task_id);
         if !known {
@@ -278,6 +299,14 @@ impl Scheduler {
         self.queue.retain(|t| t.task_id != end.task_id);
         self.done.insert(end.task_id, *end);
         Ok(())
+    }
+
+    /// Whether `task_id` (unfinished) was ever sent to `actor`: only such an actor's turn
+    /// records and result are taken.
+    pub fn was_given(&self, task_id: u64, actor: u32) -> bool {
+        self.holders
+            .get(&task_id)
+            .is_some_and(|h| h.contains(&actor))
     }
 
     /// Whether every submitted task has finished.
@@ -330,6 +359,36 @@ mod tests {
         }
     }
 
+    /// The end of task `id` as reported by the first actor it was given to (actor 0 when
+    /// none was).
+    fn ended(s: &Scheduler, id: u64) -> EpisodeEnd {
+        EpisodeEnd {
+            actor_id: s.holders.get(&id).map_or(0, |h| h[0]),
+            ..end(id)
+        }
+    }
+
+    #[test]
+    fn a_result_from_an_actor_never_given_the_task_is_not_counted() {
+        let t0 = Instant::now();
+        let mut s = Scheduler::new(1, Duration::from_secs(5));
+        s.submit((1..=2).map(task));
+        s.on_hello(0, 100, t0);
+        s.on_hello(1, 200, t0);
+        s.dispatch(|_, _| -> Result<(), ()> { Ok(()) });
+        let holder = s.holders[&1][0];
+        let forged = EpisodeEnd {
+            actor_id: 1 - holder,
+            ..end(1)
+        };
+        assert_eq!(s.on_episode_end(&forged), Err(Ignored::NotLeased));
+        assert_eq!(s.stats().not_leased, 1);
+        assert!(s.was_given(1, holder) && !s.was_given(1, 1 - holder));
+        s.on_episode_end(&ended(&s, 1)).unwrap();
+        assert_eq!(s.results()[&1].actor_id, holder);
+        assert_eq!(s.remaining(), 1);
+    }
+
     #[test]
     fn restart_reissues_in_flight_tasks_and_counts_each_once() {
         let t0 = Instant::now();
@@ -346,7 +405,7 @@ mod tests {
             4
         );
         assert_eq!(sent, vec![(0, 1), (1, 2), (0, 3), (1, 4)]);
-        s.on_episode_end(&end(1)).unwrap();
+        s.on_episode_end(&ended(&s, 1)).unwrap();
         // Actor 1 crashes and comes back with a new pid: tasks 2 and 4 are re-issued first.
         s.on_hello(1, 201, t0);
         assert_eq!(s.stats().restarts, 1);
@@ -357,14 +416,14 @@ mod tests {
         });
         assert_eq!(again, vec![(0, 2), (1, 4), (1, 5)]);
         // A late report of task 2 from before the crash counts; the re-run's report does not.
-        s.on_episode_end(&end(2)).unwrap();
-        assert_eq!(s.on_episode_end(&end(2)), Err(Ignored::Duplicate));
-        assert_eq!(s.on_episode_end(&end(99)), Err(Ignored::Unknown));
+        s.on_episode_end(&ended(&s, 2)).unwrap();
+        assert_eq!(s.on_episode_end(&ended(&s, 2)), Err(Ignored::Duplicate));
+        assert_eq!(s.on_episode_end(&ended(&s, 99)), Err(Ignored::Unknown));
         for id in [3, 4, 5] {
-            s.on_episode_end(&end(id)).unwrap();
+            s.on_episode_end(&ended(&s, id)).unwrap();
         }
         s.dispatch(|_, _| -> Result<(), ()> { Ok(()) });
-        s.on_episode_end(&end(6)).unwrap();
+        s.on_episode_end(&ended(&s, 6)).unwrap();
         assert!(s.finished());
         assert_eq!(s.results().len(), 6);
     }
@@ -412,7 +471,7 @@ mod tests {
         // Actor 0 stalls; actor 1 keeps beating and gets task 1 once it finished task 2.
         s.on_heartbeat(1, ms(150));
         assert_eq!(s.check_timeouts(ms(150)), vec![0]);
-        s.on_episode_end(&end(2)).unwrap();
+        s.on_episode_end(&ended(&s, 2)).unwrap();
         sent.clear();
         record(&mut s, &mut sent);
         assert_eq!(sent, vec![(1, 1)]);
@@ -424,8 +483,8 @@ mod tests {
         record(&mut s, &mut sent);
         assert_eq!(sent, vec![(0, 3)]);
         // Its late report of task 1 counts; actor 1's copy is the duplicate.
-        s.on_episode_end(&end(1)).unwrap();
-        assert_eq!(s.on_episode_end(&end(1)), Err(Ignored::Duplicate));
+        s.on_episode_end(&ended(&s, 1)).unwrap();
+        assert_eq!(s.on_episode_end(&ended(&s, 1)), Err(Ignored::Duplicate));
         s.on_heartbeat(1, ms(310));
         assert!(s.check_timeouts(ms(320)).is_empty());
     }
@@ -484,8 +543,8 @@ mod tests {
         assert_eq!(sent, vec![(0, 0), (1, 1)]);
         for round in 0..3 {
             let (done0, done1) = (sent[sent.len() - 2].1, sent[sent.len() - 1].1);
-            s.on_episode_end(&end(100 + done0)).unwrap();
-            s.on_episode_end(&end(100 + done1)).unwrap();
+            s.on_episode_end(&ended(&s, 100 + done0)).unwrap();
+            s.on_episode_end(&ended(&s, 100 + done1)).unwrap();
             take(&mut s, &mut sent);
             assert!(
                 sent.len() >= 2 * (round + 2) - 1,

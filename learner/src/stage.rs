@@ -133,6 +133,18 @@ impl StageCtx<'_> {
         if let Some(split) = eval_split {
             let traj = self.trajectories.take(self.run_dir, &records)?;
             let ok = records.len() - summary.errors;
+            let videos = crate::videos::write_eval_videos(
+                self.run_dir,
+                log_name,
+                self.dataset,
+                split,
+                &self.cfg.actor.camera,
+                &traj,
+                self.cfg.run.eval_videos,
+            );
+            if let Err(e) = videos {
+                tracing::warn!("{log_name}: episode videos not drawn: {e:#}");
+            }
             crate::predictions::write_submission(
                 self.run_dir,
                 log_name,

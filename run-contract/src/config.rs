@@ -69,6 +69,9 @@ pub struct RunSection {
     /// whole batch on one thread). Results depend on this number (float summation order), not
     /// on the machine's cores. Default 1.
     pub grad_shards: usize,
+    /// Episode videos (GIF: the agent's view beside the map with its path so far) of the
+    /// first this many episodes of every evaluation, in `<run>/videos/` (default 2; 0: none).
+    pub eval_videos: usize,
 }
 
 impl RunSection {
@@ -97,6 +100,7 @@ impl Default for RunSection {
             device: policy::DeviceChoice::Flex,
             spin_wait_us: None,
             grad_shards: 1,
+            eval_videos: 2,
         }
     }
 }

@@ -13,6 +13,10 @@ use crate::config::{RunConfig, TransportChoice};
 /// every evaluation's submission file.
 pub const TRAJECTORIES_DIR: &str = "trajectories";
 
+/// The run secret's file in the run directory (mode 0600, written by `launch` at every start):
+/// the transports require it from every peer ([`TransportConfig::secret`]).
+pub const SECRET_FILE: &str = "secret";
+
 /// Command-line arguments shared by the learner and actor processes (launch fills them in).
 #[derive(Clone, Debug, clap::Args)]
 pub struct ProcessArgs {
@@ -28,8 +32,8 @@ pub struct ProcessArgs {
     /// iceoryx2 file prefix (isolates test suites).
     #[arg(long, default_value = "avln_")]
     pub iox_prefix: String,
-    /// iceoryx2 root directory (absolute).
-    #[arg(long, default_value = "/tmp/iceoryx2/activevln/")]
+    /// iceoryx2 root directory (absolute; see `transport::secure_root`).
+    #[arg(long, default_value_os_t = transport::default_iox_root())]
     pub iox_root: PathBuf,
     /// HTTP transport: the learner's address.
     #[arg(long, default_value = "127.0.0.1:0")]
@@ -56,6 +60,10 @@ impl ProcessArgs {
         t.send_timeout = Duration::from_secs(5);
         t.layout_version_override = self.layout_version;
         t.spin_wait = cfg.run.spin_wait();
+        t.secret = std::fs::read_to_string(self.run_dir.join(SECRET_FILE))
+            .ok()
+            .map(|s| s.trim().to_owned())
+            .filter(|s| !s.is_empty());
         t
     }
 

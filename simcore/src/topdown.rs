@@ -92,11 +92,8 @@ pub fn render_topdown_level(
     px_per_m: f32,
     level: Option<f32>,
 ) -> RgbImage {
-    let (lo, hi) = world.scene.mesh.bounds().unwrap_or((Vec3::ZERO, Vec3::ONE));
-    let margin = 0.3;
-    let (x0, z0) = (lo.x - margin, lo.z - margin);
-    let w = (((hi.x - lo.x) + 2.0 * margin) * px_per_m).ceil().max(1.0) as u32;
-    let h = (((hi.z - lo.z) + 2.0 * margin) * px_per_m).ceil().max(1.0) as u32;
+    let frame = MapFrame::of(world, px_per_m);
+    let (x0, z0, w, h) = (frame.x0, frame.z0, frame.width, frame.height);
     let nav = world.navmesh();
     let shown =
         |s: u32| nav.on_floor(s) && level.is_none_or(|y| (nav.cell_y(s) - y).abs() <= LEVEL_BAND);
@@ -121,7 +118,7 @@ pub fn render_topdown_level(
             img.put_pixel(u, v, Rgb(c));
         }
     }
-    let to_px = |p: Vec3| ((p.x - x0) * px_per_m, (p.z - z0) * px_per_m);
+    let to_px = |p: Vec3| frame.to_px(p);
     for o in &world.scene.objects {
         let (a, b) = (to_px(o.aabb_min), to_px(o.aabb_max));
         let col = named_color(&o.color);
@@ -148,29 +145,75 @@ pub fn render_topdown_level(
         }
     }
     for path in paths {
-        let pts: Vec<(f32, f32)> = path.points.iter().map(|&p| to_px(p)).collect();
-        for seg in pts.windows(2) {
-            let ((ua, va), (ub, vb)) = (seg[0], seg[1]);
-            let len = ((ub - ua).powi(2) + (vb - va).powi(2)).sqrt();
-            let steps = (len * 2.0).ceil().max(1.0) as usize;
-            for k in 0..=steps {
-                let t = k as f32 / steps as f32;
-                disc(
-                    &mut img,
-                    ua + (ub - ua) * t,
-                    va + (vb - va) * t,
-                    path.width_px * 0.5,
-                    path.color,
-                );
-            }
-        }
-        if let (Some(&(us, vs)), Some(&(ue, ve))) = (pts.first(), pts.last()) {
-            disc(&mut img, us, vs, path.width_px * 1.6, path.color);
-            disc(&mut img, ue, ve, path.width_px * 1.1, [0, 0, 0]);
-            disc(&mut img, ue, ve, path.width_px * 0.7, path.color);
-        }
+        draw_path(&mut img, &frame, path);
     }
     img
+}
+
+/// Where a map drawn by [`render_topdown`] at `px_per_m` puts the world: its pixel size and
+/// the world point of its top-left corner, so that more can be drawn on it later (a video's
+/// path so far).
+#[derive(Clone, Copy, Debug)]
+pub struct MapFrame {
+    /// World x of pixel column 0's left edge.
+    pub x0: f32,
+    /// World z of pixel row 0's top edge.
+    pub z0: f32,
+    /// Pixels per metre.
+    pub px_per_m: f32,
+    /// Map width in pixels.
+    pub width: u32,
+    /// Map height in pixels.
+    pub height: u32,
+}
+
+impl MapFrame {
+    /// The frame of `world`'s map: its mesh bounds with a 0.3 m margin.
+    pub fn of(world: &World, px_per_m: f32) -> Self {
+        let (lo, hi) = world.scene.mesh.bounds().unwrap_or((Vec3::ZERO, Vec3::ONE));
+        let margin = 0.3;
+        Self {
+            x0: lo.x - margin,
+            z0: lo.z - margin,
+            px_per_m,
+            width: (((hi.x - lo.x) + 2.0 * margin) * px_per_m).ceil().max(1.0) as u32,
+            height: (((hi.z - lo.z) + 2.0 * margin) * px_per_m).ceil().max(1.0) as u32,
+        }
+    }
+
+    /// The pixel of world point `p` (x and z).
+    pub fn to_px(&self, p: Vec3) -> (f32, f32) {
+        (
+            (p.x - self.x0) * self.px_per_m,
+            (p.z - self.z0) * self.px_per_m,
+        )
+    }
+}
+
+/// Draws `path` onto a map of frame `frame`: the polyline, a disc at its start and a ringed
+/// disc at its end.
+pub fn draw_path(img: &mut RgbImage, frame: &MapFrame, path: &MapPath) {
+    let pts: Vec<(f32, f32)> = path.points.iter().map(|&p| frame.to_px(p)).collect();
+    for seg in pts.windows(2) {
+        let ((ua, va), (ub, vb)) = (seg[0], seg[1]);
+        let len = ((ub - ua).powi(2) + (vb - va).powi(2)).sqrt();
+        let steps = (len * 2.0).ceil().max(1.0) as usize;
+        for k in 0..=steps {
+            let t = k as f32 / steps as f32;
+            disc(
+                img,
+                ua + (ub - ua) * t,
+                va + (vb - va) * t,
+                path.width_px * 0.5,
+                path.color,
+            );
+        }
+    }
+    if let (Some(&(us, vs)), Some(&(ue, ve))) = (pts.first(), pts.last()) {
+        disc(img, us, vs, path.width_px * 1.6, path.color);
+        disc(img, ue, ve, path.width_px * 1.1, [0, 0, 0]);
+        disc(img, ue, ve, path.width_px * 0.7, path.color);
+    }
 }
 
 fn disc(img: &mut RgbImage, cu: f32, cv: f32, r: f32, color: [u8; 3]) {

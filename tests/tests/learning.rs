@@ -63,6 +63,31 @@ fn ci_sized_imitation_learning_beats_the_random_policy() {
     }
     let curves = image::open(sb.path("run/il_curves.png")).expect("il_curves.png drawn");
     assert!(curves.width() > 500, "a figure, not an empty file");
+    // Videos of the first two episodes of each evaluation: one frame per step.
+    let videos: Vec<_> = std::fs::read_dir(sb.path("run/videos"))
+        .expect("run/videos")
+        .map(|e| e.unwrap().path())
+        .collect();
+    let val = summary["il"]["log"]
+        .as_str()
+        .unwrap()
+        .trim_end_matches(".jsonl");
+    let of_val: Vec<_> = (videos.iter())
+        .filter(|p| {
+            p.file_name()
+                .unwrap()
+                .to_string_lossy()
+                .starts_with(&format!("{val}_"))
+        })
+        .collect();
+    assert_eq!(of_val.len(), 2, "{videos:?}");
+    let gif = std::io::BufReader::new(std::fs::File::open(of_val[0]).unwrap());
+    let frames = image::AnimationDecoder::into_frames(
+        image::codecs::gif::GifDecoder::new(gif).expect("a GIF"),
+    )
+    .collect_frames()
+    .unwrap();
+    assert!(frames.len() > 3, "{} frames", frames.len());
 }
 
 /// The evaluation's submission file, scored by `simcore eval-predictions`, gives the

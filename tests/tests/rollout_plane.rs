@@ -93,6 +93,16 @@ fn the_http_baseline_carries_the_same_run() {
         .unwrap();
     assert!(out.status.success(), "{}", text(&out));
     check_fifty(&sb);
+    // The run's secret, which every request carried: this user's only.
+    use std::os::unix::fs::PermissionsExt;
+    let secret = std::fs::metadata(sb.path("run/secret")).expect("run/secret");
+    assert_eq!(secret.permissions().mode() & 0o777, 0o600);
+    assert_eq!(
+        std::fs::read_to_string(sb.path("run/secret"))
+            .unwrap()
+            .len(),
+        64
+    );
 }
 
 #[test]

@@ -25,7 +25,8 @@ pub struct TransportConfig {
     pub run_id: String,
     /// iceoryx2 file prefix (isolates runs and test suites). Default: `avln_`.
     pub iox_prefix: String,
-    /// iceoryx2 root directory for service and node files. Default: `/tmp/iceoryx2/activevln/`.
+    /// iceoryx2 root directory for service and node files, this user's only (created 0700,
+    /// refused when another user could write in it). Default: [`crate::default_iox_root`].
     pub iox_root: PathBuf,
     /// Most actors in the run; actor ids are `0..max_actors`. Default: 8.
     pub max_actors: usize,
@@ -49,6 +50,11 @@ pub struct TransportConfig {
     /// Announce this layout version in hellos instead of [`shm_schema::LAYOUT_VERSION`]. Only
     /// for testing that a mismatched peer is refused; `None` in every real run.
     pub layout_version_override: Option<u32>,
+    /// The run's secret. HTTP: when set, the learner answers every request that does not
+    /// carry `Authorization: Bearer <secret>` with 401 (logged), and actors send it. `launch`
+    /// creates one per run (`<run>/secret`, mode 0600). Default: none (an open server, for
+    /// tests of the transport alone).
+    pub secret: Option<String>,
 }
 
 impl TransportConfig {
@@ -58,7 +64,7 @@ impl TransportConfig {
             kind,
             run_id: run_id.to_owned(),
             iox_prefix: "avln_".to_owned(),
-            iox_root: PathBuf::from("/tmp/iceoryx2/activevln/"),
+            iox_root: crate::iox::default_iox_root(),
             max_actors: 8,
             max_frame_bytes: 128 * 128 * 3,
             max_snapshot_bytes: 16 << 20,
@@ -67,6 +73,7 @@ impl TransportConfig {
             spin_wait: Duration::from_micros(50),
             http_addr: "127.0.0.1:0".to_owned(),
             layout_version_override: None,
+            secret: None,
         }
     }
 

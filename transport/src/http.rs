@@ -5,6 +5,12 @@
 //!
 //! Routes: `GET/POST /hello`, `GET /tasks/<actor>?wait_ms=N` (long poll), `POST /turns`,
 //! `POST /episode-ends`, `POST /heartbeat`, `GET /policy?after=V`, `GET /control?after=SEQ`.
+//!
+//! With a run secret ([`TransportConfig::secret`]) every request must carry it as a bearer
+//! token; others get 401 before their body is read. Bodies are capped per route (a turn: its
+//! largest frame as base64 PNG; the rest 64 KiB), refused with 413 before reading when the
+//! declared length is over, and long polls are held at most 5 s, so a flood from outside the
+//! run costs a worker a few microseconds per request, not the run.
 
 use std::collections::{HashMap, VecDeque};
 use std::io::{Cursor, Read};
@@ -30,6 +36,8 @@ use crate::{
 
 /// Longest a task long-poll is held on the server.
 const MAX_LONG_POLL: Duration = Duration::from_secs(5);
+/// Largest body of a request other than a turn record.
+const MAX_SMALL_BODY: usize = 64 << 10;
 
 #[derive(Serialize, Deserialize)]
 struct TurnJson {
@@ -97,6 +105,10 @@ struct Shared {
     hello: Hello,
     max_frame_bytes: usize,
     stop: AtomicBool,
+    /// `Bearer <secret>` every request must carry, when the run has a secret.
+    expected_auth: Option<String>,
+    /// Requests refused for a missing or wrong secret.
+    refused: std::sync::atomic::AtomicU64,
 }
 
 impl Shared {
@@ -144,12 +156,59 @@ fn query_u64(url: &str, key: &str) -> Option<u64> {
     })
 }
 
-fn body_json<T: for<'de> Deserialize<'de>>(req: &mut tiny_http::Request) -> Result<T, Reply> {
+/// The JSON body, refused with 413 above `limit` bytes (before reading when it says so).
+fn body_json<T: for<'de> Deserialize<'de>>(
+    req: &mut tiny_http::Request,
+    limit: usize,
+) -> Result<T, Reply> {
+    let too_big = || text(413, &format!("body over {limit} bytes"));
+    if req.body_length().is_some_and(|n| n > limit) {
+        return Err(too_big());
+    }
     let mut buf = Vec::new();
-    req.as_reader()
+    (req.as_reader().take(limit as u64 + 1))
         .read_to_end(&mut buf)
         .map_err(|e| text(400, &e.to_string()))?;
+    if buf.len() > limit {
+        return Err(too_big());
+    }
     serde_json::from_slice(&buf).map_err(|e| text(400, &format!("bad json: {e}")))
+}
+
+/// Equal bytes, in time independent of where they differ.
+fn same_secret(a: &[u8], b: &[u8]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).fold(0u8, |d, (x, y)| d | (x ^ y)) == 0
+}
+
+impl Shared {
+    /// Whether `req` carries the run's secret (always, without one); a refusal is logged
+    /// (the first and every 100th, naming the peer).
+    fn authorized(&self, req: &tiny_http::Request) -> bool {
+        let Some(want) = &self.expected_auth else {
+            return true;
+        };
+        let given = (req.headers().iter())
+            .find(|h| h.field.equiv("Authorization"))
+            .map(|h| h.value.as_str().as_bytes());
+        if given.is_some_and(|g| same_secret(g, want.as_bytes())) {
+            return true;
+        }
+        let n = self.refused.fetch_add(1, Ordering::Relaxed) + 1;
+        if n == 1 || n.is_multiple_of(100) {
+            tracing::warn!(
+                peer = ?req.remote_addr(),
+                url = req.url(),
+                "refused a request without the run's secret ({n} so far)"
+            );
+        }
+        false
+    }
+
+    /// The largest body of a turn record: its largest frame as base64 of a PNG (which can
+    /// exceed the raw bytes on noise) plus the header.
+    fn max_turn_body(&self) -> usize {
+        self.max_frame_bytes * 3 / 2 + MAX_SMALL_BODY
+    }
 }
 
 fn handle(sh: &Shared, mut req: tiny_http::Request) {
@@ -157,9 +216,14 @@ fn handle(sh: &Shared, mut req: tiny_http::Request) {
     let path = url.split('?').next().unwrap_or("").to_owned();
     let method = req.method().clone();
     use tiny_http::Method::{Get, Post};
+    if !sh.authorized(&req) {
+        let _ = req.respond(text(401, "missing or wrong run secret"));
+        return;
+    }
+    let small = MAX_SMALL_BODY;
     let reply: Reply = match (&method, path.as_str()) {
         (Get, "/hello") => json(&sh.hello),
-        (Post, "/hello") => match body_json::<Hello>(&mut req) {
+        (Post, "/hello") => match body_json::<Hello>(&mut req, small) {
             Ok(hello) => match check_hello(&sh.hello, &hello) {
                 Ok(()) => {
                     sh.push_event(OwnedLearnerEvent::Hello(hello));
@@ -173,7 +237,7 @@ fn handle(sh: &Shared, mut req: tiny_http::Request) {
             },
             Err(r) => r,
         },
-        (Post, "/turns") => match body_json::<TurnJson>(&mut req) {
+        (Post, "/turns") => match body_json::<TurnJson>(&mut req, sh.max_turn_body()) {
             Ok(t) if t.header.frame_len() > sh.max_frame_bytes => text(413, "frame too large"),
             Ok(t) => match decode_frame(&t.header, &t.png_b64) {
                 Ok(frame) => {
@@ -187,14 +251,14 @@ fn handle(sh: &Shared, mut req: tiny_http::Request) {
             },
             Err(r) => r,
         },
-        (Post, "/episode-ends") => match body_json::<EpisodeEnd>(&mut req) {
+        (Post, "/episode-ends") => match body_json::<EpisodeEnd>(&mut req, small) {
             Ok(e) => {
                 sh.push_event(OwnedLearnerEvent::EpisodeEnd(e));
                 text(200, "ok")
             }
             Err(r) => r,
         },
-        (Post, "/heartbeat") => match body_json::<Heartbeat>(&mut req) {
+        (Post, "/heartbeat") => match body_json::<Heartbeat>(&mut req, small) {
             Ok(h) => {
                 sh.push_event(OwnedLearnerEvent::Heartbeat(h));
                 text(200, "ok")
@@ -284,6 +348,8 @@ impl HttpLearner {
             hello: cfg.hello(Role::Learner, 0),
             max_frame_bytes: cfg.max_frame_bytes,
             stop: AtomicBool::new(false),
+            expected_auth: cfg.secret.as_ref().map(|s| format!("Bearer {s}")),
+            refused: 0.into(),
         });
         // Long polls hold a worker each, so there is one per actor plus some for the rest.
         let n_workers = cfg.max_actors + 4;
@@ -407,6 +473,8 @@ pub(crate) struct HttpActor {
     actor_id: u32,
     base: String,
     agent: ureq::Agent,
+    /// `Bearer <secret>`, sent with every request when the run has a secret.
+    auth: Option<String>,
     max_frame_bytes: usize,
     last_policy: Option<u64>,
     last_control: u64,
@@ -443,6 +511,7 @@ impl HttpActor {
             actor_id,
             base: format!("http://{}", cfg.http_addr),
             agent,
+            auth: cfg.secret.as_ref().map(|s| format!("Bearer {s}")),
             max_frame_bytes: cfg.max_frame_bytes,
             last_policy: None,
             last_control: 0,
@@ -450,8 +519,7 @@ impl HttpActor {
         };
         let hello = cfg.hello(Role::Actor, actor_id);
         let learner: Hello = me
-            .agent
-            .get(&format!("{}/hello", me.base))
+            .http_get(&format!("{}/hello", me.base))
             .call()
             .map_err(http_err("get hello"))?
             .into_json()
@@ -461,9 +529,25 @@ impl HttpActor {
         Ok(me)
     }
 
+    /// A GET of `url` with the run's secret.
+    fn http_get(&self, url: &str) -> ureq::Request {
+        self.authorize(self.agent.get(url))
+    }
+
+    /// A POST to `url` with the run's secret.
+    fn http_post(&self, url: &str) -> ureq::Request {
+        self.authorize(self.agent.post(url))
+    }
+
+    fn authorize(&self, req: ureq::Request) -> ureq::Request {
+        match &self.auth {
+            Some(a) => req.set("Authorization", a),
+            None => req,
+        }
+    }
+
     fn post<T: Serialize>(&self, route: &str, v: &T) -> Result<(), TransportError> {
-        self.agent
-            .post(&format!("{}{route}", self.base))
+        self.http_post(&format!("{}{route}", self.base))
             .send_json(v)
             .map_err(http_err("post"))?;
         Ok(())
@@ -471,8 +555,7 @@ impl HttpActor {
 
     fn get_task(&self, wait: Duration) -> Result<Option<TaskAssignment>, TransportError> {
         let resp = self
-            .agent
-            .get(&format!("{}/tasks/{}", self.base, self.actor_id))
+            .http_get(&format!("{}/tasks/{}", self.base, self.actor_id))
             .query("wait_ms", &wait.as_millis().to_string())
             .call()
             .map_err(http_err("get task"))?;
@@ -490,8 +573,7 @@ impl ActorEndpoint for HttpActor {
 
     fn send_hello(&mut self, hello: &Hello) -> Result<(), TransportError> {
         match self
-            .agent
-            .post(&format!("{}/hello", self.base))
+            .http_post(&format!("{}/hello", self.base))
             .send_json(hello)
         {
             Ok(_) => Ok(()),
@@ -527,7 +609,7 @@ impl ActorEndpoint for HttpActor {
     }
 
     fn latest_policy(&mut self) -> Result<Option<PolicySnapshot>, TransportError> {
-        let mut req = self.agent.get(&format!("{}/policy", self.base));
+        let mut req = self.http_get(&format!("{}/policy", self.base));
         if let Some(v) = self.last_policy {
             req = req.query("after", &v.to_string());
         }
@@ -558,8 +640,7 @@ impl ActorEndpoint for HttpActor {
     fn try_recv_control(&mut self) -> Result<Option<Control>, TransportError> {
         if self.controls.is_empty() {
             let list: Vec<Control> = self
-                .agent
-                .get(&format!("{}/control", self.base))
+                .http_get(&format!("{}/control", self.base))
                 .query("after", &self.last_control.to_string())
                 .call()
                 .map_err(http_err("get control"))?

@@ -63,6 +63,62 @@ pub struct CleanupReport {
     pub failed: usize,
 }
 
+/// The default iceoryx2 root: this user's own, `$XDG_RUNTIME_DIR/activevln-iceoryx2/` where
+/// the session has one, else `/tmp/activevln-iceoryx2-<uid>/`.
+pub fn default_iox_root() -> std::path::PathBuf {
+    match std::env::var_os("XDG_RUNTIME_DIR").map(std::path::PathBuf::from) {
+        Some(dir) if dir.is_absolute() => dir.join("activevln-iceoryx2/"),
+        _ => std::path::PathBuf::from(format!(
+            "/tmp/activevln-iceoryx2-{}/",
+            nix::unistd::getuid()
+        )),
+    }
+}
+
+/// Makes `root` a directory only this user can write (created 0700), and refuses it when
+/// another user could change what is inside: the root owned by someone else or writable by
+/// group or others, or an ancestor that another user owns or that others may write without
+/// the sticky bit (as `/tmp` has). Whoever controls the root could otherwise rename a run's
+/// `nodes/` and `services/` or plant files in them.
+pub fn secure_root(root: &std::path::Path) -> Result<(), TransportError> {
+    use std::os::unix::fs::{DirBuilderExt, MetadataExt};
+    let bad =
+        |why: String| TransportError::Config(format!("iceoryx2 root {}: {why}", root.display()));
+    std::fs::DirBuilder::new()
+        .recursive(true)
+        .mode(0o700)
+        .create(root)
+        .map_err(|e| bad(format!("cannot create it: {e}")))?;
+    let me = nix::unistd::getuid().as_raw();
+    let meta = std::fs::metadata(root).map_err(|e| bad(e.to_string()))?;
+    if meta.uid() != me {
+        return Err(bad(format!(
+            "owned by uid {}, not this user ({me}): choose another root (--iox-root)",
+            meta.uid()
+        )));
+    }
+    if meta.mode() & 0o022 != 0 {
+        return Err(bad(format!(
+            "mode {:o} lets other users write in it (chmod 700 it, or choose another root)",
+            meta.mode() & 0o7777
+        )));
+    }
+    for dir in root.ancestors().skip(1) {
+        let Ok(m) = std::fs::metadata(dir) else {
+            continue;
+        };
+        let sticky = m.mode() & 0o1000 != 0;
+        if (m.uid() != me && m.uid() != 0) || (m.mode() & 0o002 != 0 && !sticky) {
+            return Err(bad(format!(
+                "its ancestor {} is owned by uid {} or writable by others: choose another root",
+                dir.display(),
+                m.uid()
+            )));
+        }
+    }
+    Ok(())
+}
+
 /// The iceoryx2 config isolated by `cfg.iox_prefix` and `cfg.iox_root`.
 fn iox_config(cfg: &TransportConfig) -> Result<Config, TransportError> {
     set_log_level_from_env_or(LogLevel::Error);
@@ -72,8 +128,7 @@ fn iox_config(cfg: &TransportConfig) -> Result<Config, TransportError> {
     if !root.ends_with('/') {
         root.push('/');
     }
-    std::fs::create_dir_all(&root)
-        .map_err(|e| TransportError::Config(format!("cannot create iox_root {root}: {e}")))?;
+    secure_root(&cfg.iox_root)?;
     c.global
         .set_root_path(&Path::new(root.as_bytes()).map_err(iox_err("root path"))?);
     Ok(c)
@@ -810,5 +865,32 @@ impl ActorEndpoint for IoxActor {
             .send_copy(*heartbeat)
             .map_err(send_err("heartbeat"))?;
         notify(&self.heartbeats_n)
+    }
+}
+
+#[cfg(test)]
+mod root_tests {
+    use super::secure_root;
+    use std::os::unix::fs::PermissionsExt;
+
+    #[test]
+    fn a_root_is_made_private_and_a_writable_one_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().join("a/b/iox");
+        secure_root(&root).unwrap();
+        let mode = std::fs::metadata(&root).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode, 0o700);
+        std::fs::set_permissions(&root, std::fs::Permissions::from_mode(0o777)).unwrap();
+        let e = secure_root(&root).unwrap_err().to_string();
+        assert!(e.contains("lets other users write"), "{e}");
+        // A world-writable ancestor without the sticky bit.
+        std::fs::set_permissions(&root, std::fs::Permissions::from_mode(0o700)).unwrap();
+        let parent = dir.path().join("a");
+        std::fs::set_permissions(&parent, std::fs::Permissions::from_mode(0o777)).unwrap();
+        let e = secure_root(&root).unwrap_err().to_string();
+        assert!(e.contains("ancestor"), "{e}");
+        // With the sticky bit (as /tmp has) it is fine.
+        std::fs::set_permissions(&parent, std::fs::Permissions::from_mode(0o1777)).unwrap();
+        secure_root(&root).unwrap();
     }
 }

@@ -25,7 +25,7 @@ use std::time::Duration;
 
 pub use config::{TransportConfig, TransportKind};
 pub use error::TransportError;
-pub use iox::{CleanupReport, cleanup_stale};
+pub use iox::{CleanupReport, cleanup_stale, default_iox_root, secure_root};
 
 use shm_schema::{
     Control, ControlCommand, EpisodeEnd, Heartbeat, Hello, PolicySnapshotHeader, SchemaError,

@@ -50,8 +50,9 @@ struct Args {
     /// iceoryx2 file prefix (default: unique per run, so runs and test suites never meet).
     #[arg(long)]
     iox_prefix: Option<String>,
-    /// iceoryx2 root directory (absolute).
-    #[arg(long, default_value = "/tmp/iceoryx2/activevln/")]
+    /// iceoryx2 root directory (absolute; this user's only: created 0700, refused when another
+    /// user could write in it)
+    #[arg(long, default_value_os_t = transport::default_iox_root())]
     iox_root: PathBuf,
     /// Testing hook: start the learner announcing this schema layout version.
     #[arg(long, hide = true)]
@@ -81,6 +82,7 @@ fn run(mut args: Args) -> Result<ExitCode> {
     let bin = sibling_binaries()?;
     prepare_dataset(&mut cfg)?;
     let run_dir = create_run_dir(&args, &cfg)?;
+    write_secret(&run_dir)?;
     let process = process_args(&args, &cfg, &run_dir)?;
     let run_id = process.run_id.clone();
     let tcfg = process.transport(&cfg);
@@ -353,6 +355,34 @@ fn process_args(args: &Args, cfg: &RunConfig, run_dir: &Path) -> Result<ProcessA
         http_addr,
         layout_version: None,
     })
+}
+
+/// A new run secret in `<run>/secret`, readable by this user only (a resumed run gets a new
+/// one: its processes are all new). The transports require it from every peer.
+fn write_secret(run_dir: &Path) -> Result<()> {
+    use rand::TryRngCore;
+    use std::io::Write;
+    use std::os::unix::fs::{OpenOptionsExt, PermissionsExt};
+    let mut bytes = [0u8; 32];
+    rand::rngs::OsRng
+        .try_fill_bytes(&mut bytes)
+        .context("drawing the run secret")?;
+    let hex: String = bytes.iter().map(|b| format!("{b:02x}")).collect();
+    let path = run_dir.join(run_contract::process::SECRET_FILE);
+    if path.exists() {
+        // An old one's mode is narrowed before it is overwritten.
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600))
+            .with_context(|| format!("restricting {}", path.display()))?;
+    }
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .create(true)
+        .truncate(true)
+        .mode(0o600)
+        .open(&path)
+        .with_context(|| format!("creating {}", path.display()))?;
+    f.write_all(hex.as_bytes())
+        .with_context(|| format!("writing {}", path.display()))
 }
 
 /// `learner run` with the process arguments and the testing hooks asked for.

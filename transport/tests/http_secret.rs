@@ -1,0 +1,77 @@
+//! The HTTP transport with a run secret: an actor without it, or with another, is refused
+//! (401) and the learner keeps serving the run's actors; oversized bodies get 413 before
+//! they are read.
+
+use std::io::{Read, Write};
+use std::net::TcpStream;
+use std::time::Duration;
+
+use transport::{TransportConfig, TransportKind, connect_actor, connect_learner};
+
+fn config(secret: Option<&str>) -> TransportConfig {
+    let mut c = TransportConfig::new(TransportKind::Http, "secret-test");
+    c.secret = secret.map(str::to_owned);
+    c
+}
+
+/// Status code of one raw request.
+fn status(addr: &str, head: &str, extra_headers: &str, body: &[u8]) -> u16 {
+    let mut s = TcpStream::connect(addr).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+    write!(
+        s,
+        "{head} HTTP/1.1\r\nHost: x\r\nConnection: close\r\n{extra_headers}Content-Length: {}\r\n\r\n",
+        body.len()
+    )
+    .unwrap();
+    let _ = s.write_all(body);
+    let mut reply = String::new();
+    let _ = s.read_to_string(&mut reply);
+    reply
+        .split_whitespace()
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .unwrap_or_else(|| panic!("no status in {reply:?}"))
+}
+
+#[test]
+fn peers_without_the_run_secret_are_refused() {
+    let learner = connect_learner(&config(Some("s3cret"))).unwrap();
+    let actor_cfg = learner.actor_config();
+    let addr = actor_cfg.http_addr.clone();
+    assert_eq!(
+        actor_cfg.secret.as_deref(),
+        Some("s3cret"),
+        "actors are told the secret"
+    );
+
+    let mut wrong = actor_cfg.clone();
+    wrong.secret = Some("guess".into());
+    let refused = connect_actor(&wrong, 0)
+        .err()
+        .expect("a wrong secret is refused");
+    assert!(refused.to_string().contains("401"), "{refused}");
+    let mut none = actor_cfg.clone();
+    none.secret = None;
+    assert!(connect_actor(&none, 0).is_err(), "no secret is refused");
+    assert_eq!(status(&addr, "GET /hello", "", b""), 401);
+    assert_eq!(
+        status(
+            &addr,
+            "GET /tasks/0?wait_ms=5000",
+            "Authorization: Bearer guess\r\n",
+            b""
+        ),
+        401
+    );
+
+    // The run's own actor connects, and oversized bodies are refused before reading.
+    connect_actor(&actor_cfg, 0).expect("the run's actor connects");
+    let auth = "Authorization: Bearer s3cret\r\n";
+    assert_eq!(
+        status(&addr, "POST /heartbeat", auth, &[b' '; 100_000]),
+        413
+    );
+    assert_eq!(status(&addr, "POST /heartbeat", auth, b"{nope"), 400);
+    drop(learner);
+}
