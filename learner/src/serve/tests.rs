@@ -259,3 +259,34 @@ fn idle_episodes_expire() {
     assert!(body.contains("expired"), "{body}");
     s.shutdown();
 }
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig { cases: 64, ..Default::default() })]
+
+    /// Arbitrary bodies to every route: a 2xx or a 4xx, never a 5xx, and the server answers
+    /// `/v1/info` afterwards.
+    #[test]
+    fn arbitrary_bodies_get_an_answer_never_a_server_error(
+        body in proptest::collection::vec(proptest::prelude::any::<u8>(), 0..300),
+        json_like in "[{}\\[\\]\":,a-z0-9 ._-]{0,80}",
+        route in 0usize..3,
+    ) {
+        use std::sync::OnceLock;
+        static SERVER: OnceLock<(Server, String)> = OnceLock::new();
+        let opts = ServeOptions { max_episodes: 10_000, ..ServeOptions::default() };
+        let (_, base) = SERVER.get_or_init(|| server(opts));
+        let opened = open(base, r#"{"instruction": "w2"}"#);
+        let step = format!("/v1/episodes/{}/step", opened.episode);
+        let (path, ctype) = [
+            ("/v1/episodes", "application/json"),
+            (step.as_str(), "image/png"),
+            (step.as_str(), "application/octet-stream"),
+        ][route];
+        for b in [&body[..], json_like.as_bytes()] {
+            let (status, text) = call(ureq::post(&format!("{base}{path}")), Some((ctype, b)));
+            proptest::prop_assert!(status < 500, "{status}: {text}");
+        }
+        let (status, _) = call(ureq::get(&format!("{base}/v1/info")), None);
+        proptest::prop_assert_eq!(status, 200);
+    }
+}
