@@ -497,7 +497,24 @@ impl Policy {
             ln_f: LayerNormConfig::new(d).init(device),
             head: LinearConfig::new(d, ACTION_VOCAB_SIZE).init(device),
             config: config.clone(),
-        })
+        }
+        .materialized())
+    }
+
+    /// Draws every parameter now, in module order. burn initialises a parameter lazily, when
+    /// it is first used; left lazy, the backend seed's draws would go to parameters in the
+    /// order of first use — which the number of gradient shards (threads forking the policy)
+    /// changes — so the initial weights would depend on `run.grad_shards`, not on the seed
+    /// alone.
+    fn materialized(self) -> Self {
+        struct Touch;
+        impl burn::module::ModuleVisitor for Touch {
+            fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
+                let _ = param.val();
+            }
+        }
+        self.visit(&mut Touch);
+        self
     }
 
     /// The configuration this policy was built with.
