@@ -440,7 +440,7 @@ fn weights(p: &Policy) -> Vec<f32> {
     impl burn::module::ModuleVisitor for Gather {
         fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
             self.0
-                .extend(param.val().into_data().to_vec::<f32>().unwrap());
+                .extend(param.val().into_data().try_to_vec::<f32>().unwrap());
         }
     }
     let mut g = Gather(Vec::new());
