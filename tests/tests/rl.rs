@@ -103,10 +103,12 @@ fn ci_sized_grpo_run_logs_consistent_advantages_and_improves_reward() {
     println!(
         "training reward: first {k} iterations {first:.2}, last {k} {last:.2}; all {rewards:.2?}"
     );
-    // On its pool of 16 prompts GRPO more than doubled the reward here (1.22 -> 2.75); ask for
-    // a clear rise, not just any.
+    // On its pool of 16 prompts GRPO raised the last third's mean reward over the first
+    // third's by 1.53 (1.22 -> 2.75) from the initial weights before Policy::new drew them in
+    // module order, and by 0.74 (2.59 -> 3.33) from today's, whose IL start is better; the
+    // iterations' means scatter by about 1 around the trend. Ask for half a reward point.
     assert!(
-        last > 1.5 * first,
+        last > first + 0.5,
         "mean training reward over the last {k} iterations ({last:.2}) is not clearly above the first {k} ({first:.2}): {rewards:?}"
     );
 }

@@ -185,7 +185,21 @@ pub(super) fn decode(raw: Vec<u8>, path: &Path) -> Result<Meta> {
             "sha256 mismatch: {actual}, expected {stored}"
         )));
     }
-    serde_json::from_value(value).map_err(|e| corrupt(format!("bad metadata: {e}")))
+    let meta: Meta =
+        serde_json::from_value(value).map_err(|e| corrupt(format!("bad metadata: {e}")))?;
+    // Every listed file is a plain name inside the checkpoint directory: a crafted meta.json
+    // (whose self-hash anyone can recompute) must not make a reader open a path elsewhere.
+    if let Some(name) = meta.files.keys().find(|n| !is_plain_file_name(n)) {
+        return Err(corrupt(format!(
+            "lists {name:?}, which is not a plain file name in the checkpoint directory"
+        )));
+    }
+    Ok(meta)
+}
+
+/// A name without directories, `..` or anything a path would read as leaving the folder.
+fn is_plain_file_name(name: &str) -> bool {
+    !name.is_empty() && name != "." && name != ".." && !name.contains(['/', '\\', '\0'])
 }
 
 fn meta_hash_field(hash: &str) -> String {

@@ -197,6 +197,31 @@ fn trained(seed: u64) -> (Policy, ModuleOptimizer) {
     (policy, optim)
 }
 
+#[test]
+fn a_meta_listing_a_path_outside_the_checkpoint_is_refused() {
+    let (_run, dir) = saved_checkpoint();
+    let path = dir.join(META_FILE);
+    let mut meta = Checkpoint::read_meta(&dir).unwrap();
+    for name in ["../../escape", "/etc/passwd", "a/b", ".."] {
+        let mut crafted = meta.clone();
+        crafted.files.insert(
+            name.to_owned(),
+            FileDigest {
+                sha256: "0".repeat(64),
+                bytes: 1,
+            },
+        );
+        // A valid self-hash, as anyone can compute one.
+        crafted.meta_sha256 = super::meta::PLACEHOLDER_HASH.to_owned();
+        fs::write(&path, super::meta::encode(&mut crafted).unwrap()).unwrap();
+        let e = Checkpoint::read_meta(&dir).unwrap_err().to_string();
+        assert!(e.contains("not a plain file name"), "{name}: {e}");
+    }
+    meta.meta_sha256 = super::meta::PLACEHOLDER_HASH.to_owned();
+    fs::write(&path, super::meta::encode(&mut meta).unwrap()).unwrap();
+    Checkpoint::read_meta(&dir).expect("the untouched meta reads");
+}
+
 fn saved_checkpoint() -> (tempfile::TempDir, PathBuf) {
     let (policy, optim) = trained(3);
     let run = tempfile::tempdir().unwrap();

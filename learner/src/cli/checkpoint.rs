@@ -19,7 +19,8 @@ pub enum CheckpointCommand {
         /// Run directory (holding `checkpoints/`) or the checkpoints directory itself
         run_dir: PathBuf,
     },
-    /// Show a checkpoint's config, step, stage, parameter counts, metrics and schema version
+    /// Show a checkpoint's config, step, stage, parameter counts, metrics and schema version;
+    /// exits non-zero when a data file is missing or altered
     Inspect {
         /// Checkpoint directory
         ckpt_dir: PathBuf,
@@ -151,7 +152,6 @@ fn inspect(out: &mut dyn Write, dir: &Path) -> Result<ExitCode> {
     for line in config.lines() {
         writeln!(out, "  {line}")?;
     }
-    // Lazily initialised parameters: counting them allocates nothing big.
     let policy = Policy::new(&meta.config, &Device::flex())
         .context("building the policy from the checkpoint's config")?;
     writeln!(out, "parameters:")?;
@@ -168,7 +168,19 @@ fn inspect(out: &mut dyn Write, dir: &Path) -> Result<ExitCode> {
     for (k, v) in &meta.run.metrics {
         writeln!(out, "  {k:<20} {v}")?;
     }
-    Ok(ExitCode::SUCCESS)
+    // The data files are hashed too: an inspection of a damaged checkpoint says so.
+    let v = Checkpoint::verify(dir).with_context(|| format!("verifying {}", dir.display()))?;
+    let bad: Vec<_> = (v.files.iter())
+        .filter(|(_, s)| !matches!(s, FileStatus::Ok))
+        .collect();
+    if bad.is_empty() {
+        writeln!(out, "data files:     ok")?;
+        return Ok(ExitCode::SUCCESS);
+    }
+    for (name, status) in bad {
+        writeln!(out, "data files:     BAD {name}: {status}")?;
+    }
+    Ok(ExitCode::FAILURE)
 }
 
 fn verify(out: &mut dyn Write, dir: &Path) -> Result<ExitCode> {
