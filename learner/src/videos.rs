@@ -17,9 +17,9 @@ use simcore::render::{CameraConfig, RenderTarget};
 use simcore::topdown::{MapFrame, MapMarker, MapPath, PATH_COLORS, draw_path, render_topdown};
 
 /// Frames a video holds at most (longer episodes are sampled evenly; the last step is kept).
-const MAX_FRAMES: usize = 150;
+const MAX_FRAMES: usize = 80;
 /// Height of a video in pixels: the view is scaled to it, the map drawn at about it.
-const HEIGHT: u32 = 240;
+const HEIGHT: u32 = 192;
 
 /// Writes the videos of the first `count` episodes of `trajectories` (by episode id) into
 /// `<run>/videos/`; returns the files written.
