@@ -12,6 +12,7 @@
 //! ```
 
 use std::collections::BTreeMap;
+use std::io::Write;
 use std::path::PathBuf;
 use std::sync::Arc;
 
@@ -117,7 +118,10 @@ fn run(args: Args) -> Result<()> {
         let i = ((latencies.len() as f64 - 1.0) * q).round() as usize;
         latencies.get(i).map_or(0.0, |s| s * 1e3)
     };
-    println!(
+    // A closed pipe (`drive … | head`) is not an error: output errors are ignored.
+    let mut out = std::io::stdout().lock();
+    let _ = writeln!(
+        out,
         "{} turns in {wall:.1} s ({:.1} turns/s, simulation included); per turn p50 {:.2} ms, p99 {:.2} ms",
         latencies.len(),
         latencies.len() as f64 / wall.max(1e-9),
@@ -128,7 +132,8 @@ fn run(args: Args) -> Result<()> {
     let metrics_path = args.out.with_extension("metrics.json");
     std::fs::write(&metrics_path, serde_json::to_string_pretty(&summary)?)
         .with_context(|| format!("writing {}", metrics_path.display()))?;
-    println!(
+    let _ = writeln!(
+        out,
         "{} episodes of {}: SR {:.3} OSR {:.3} SPL {:.3} nDTW {:.3} NE {:.2}; {} and {}",
         summary.episodes,
         args.split,
