@@ -61,7 +61,8 @@ use burn::optim::ModuleOptimizer;
 use burn::tensor::Device;
 
 use crate::error::{Error, Result};
-use files::{check_file, digest, io_err, split_dir, sync_dir, unique_suffix, write_synced};
+pub(crate) use files::digest;
+use files::{check_file, io_err, split_dir, sync_dir, unique_suffix, write_synced};
 use policy::{Policy, PolicyConfig};
 use safetensors_codec::{apply_safetensors, base_header, encode_safetensors};
 use shapes::{shape_differences, with_config_differences};

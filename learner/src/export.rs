@@ -12,7 +12,6 @@ use base64::Engine;
 use burn::tensor::Device;
 use policy::{Paradigm, Policy};
 use serde_json::json;
-use sha2::{Digest, Sha256};
 use simcore::dataset::Vocab;
 
 use crate::checkpoint::Checkpoint;
@@ -43,10 +42,8 @@ pub fn export_dir(ckpt: &Path, vocab: &Vocab, out: &Path) -> Result<serde_json::
     write(out, "check_episode.json", &serde_json::to_vec(&check)?)?;
     let mut files = serde_json::Map::new();
     for name in ["model.safetensors", "vocab.json", "check_episode.json"] {
-        let bytes = std::fs::read(out.join(name))?;
-        let sha = Sha256::digest(&bytes);
-        let hex: String = sha.iter().map(|b| format!("{b:02x}")).collect();
-        files.insert(name.into(), json!({ "bytes": bytes.len(), "sha256": hex }));
+        let d = crate::checkpoint::digest(&std::fs::read(out.join(name))?);
+        files.insert(name.into(), json!({ "bytes": d.bytes, "sha256": d.sha256 }));
     }
     let manifest = json!({
         "format": EXPORT_FORMAT,

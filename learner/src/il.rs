@@ -272,20 +272,13 @@ impl IlLog {
                 .zip(vals.last())
                 .map(|(a, b)| vec![(a.0, v), (b.0, v)])
         };
-        let panel = |title, y_label, points| Curve {
-            title,
-            y_label,
-            points,
-            band: Vec::new(),
-            second: None,
-        };
         let panels = [
-            panel(
+            Curve::line(
                 "IL loss",
                 "cross-entropy, nats per action token",
                 train("loss"),
             ),
-            panel(
+            Curve::line(
                 "action-token accuracy (training batch)",
                 "share of tokens",
                 train("accuracy"),
@@ -302,13 +295,13 @@ impl IlLog {
                     first_label: "policy (greedy)",
                     points,
                 }),
-                ..panel(
+                ..Curve::line(
                     "val SR (± standard error)",
                     "success rate",
                     vals.iter().map(|v| (v.0, v.1)).collect(),
                 )
             },
-            panel("val SPL", "SPL", vals.iter().map(|v| (v.0, v.2)).collect()),
+            Curve::line("val SPL", "SPL", vals.iter().map(|v| (v.0, v.2)).collect()),
         ];
         let path = run_dir.join("il_curves.png");
         if save_panels(&path, "IL step", &panels)? {

@@ -24,6 +24,19 @@ pub struct Curve<'a> {
     pub second: Option<Second<'a>>,
 }
 
+impl<'a> Curve<'a> {
+    /// A single series without a band.
+    pub fn line(title: &'a str, y_label: &'a str, points: Vec<(f64, f64)>) -> Self {
+        Self {
+            title,
+            y_label,
+            points,
+            band: Vec::new(),
+            second: None,
+        }
+    }
+}
+
 /// The second series of a [`Curve`].
 pub struct Second<'a> {
     /// Its legend label.

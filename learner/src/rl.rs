@@ -836,17 +836,10 @@ impl<'c, 'a> RlStage<'c, 'a> {
         let ema_points: Vec<(f64, f64)> = (self.vals.iter())
             .filter_map(|v| v.ema.as_ref().map(|e| (v.iteration as f64, e.sr)))
             .collect();
-        let panel = |title, y_label, points| Curve {
-            title,
-            y_label,
-            points,
-            band: Vec::new(),
-            second: None,
-        };
         let panels = [
             Curve {
                 band: reward_band,
-                ..panel(
+                ..Curve::line(
                     "training reward (mean ± std)",
                     "reward per episode",
                     field("reward_mean"),
@@ -867,7 +860,7 @@ impl<'c, 'a> RlStage<'c, 'a> {
                     first_label: "policy",
                     points: ema_points,
                 }),
-                ..panel(
+                ..Curve::line(
                     "val SR (greedy, ± standard error)",
                     "success rate",
                     (self.vals.iter())
@@ -875,14 +868,14 @@ impl<'c, 'a> RlStage<'c, 'a> {
                         .collect(),
                 )
             },
-            panel("episode length", "primitive steps", field("mean_steps")),
-            panel(
+            Curve::line("episode length", "primitive steps", field("mean_steps")),
+            Curve::line(
                 "early-stop rate",
                 "share of rollouts",
                 field("early_stop_rate"),
             ),
-            panel("policy entropy", "nats per action token", field("entropy")),
-            panel(
+            Curve::line("policy entropy", "nats per action token", field("entropy")),
+            Curve::line(
                 "approx KL to the behaviour policy",
                 "nats",
                 field("approx_kl"),
@@ -893,13 +886,13 @@ impl<'c, 'a> RlStage<'c, 'a> {
                     first_label: "ratio below 1 − ε",
                     points: field("clip_frac_high"),
                 }),
-                ..panel(
+                ..Curve::line(
                     "clipped share of tokens",
                     "share of tokens",
                     field("clip_frac_low"),
                 )
             },
-            panel(
+            Curve::line(
                 "gradient norm (before clipping)",
                 "global L2 norm",
                 field("grad_norm"),

@@ -284,6 +284,16 @@ pub(crate) mod tests {
         out
     }
 
+    /// The one event file a test's writer made under `run_dir`.
+    fn only_event_file(run_dir: &Path) -> PathBuf {
+        std::fs::read_dir(run_dir.join(DIR))
+            .unwrap()
+            .next()
+            .unwrap()
+            .unwrap()
+            .path()
+    }
+
     #[test]
     fn json_lines_become_tagged_scalars() {
         let mut out = Vec::new();
@@ -314,12 +324,7 @@ pub(crate) mod tests {
             .unwrap();
         w.scalars(300, [("il/loss", 0.5), ("val/sr", 0.125)])
             .unwrap();
-        let file = std::fs::read_dir(dir.path().join(DIR))
-            .unwrap()
-            .next()
-            .unwrap()
-            .unwrap()
-            .path();
+        let file = only_event_file(dir.path());
         assert!(
             file.file_name()
                 .unwrap()
@@ -346,12 +351,7 @@ pub(crate) mod tests {
         let mut w = EventWriter::create(dir.path()).unwrap();
         w.image_file(12, "figures/rl_curves", &png).unwrap();
         w.scalars(12, [("rl/reward", 2.0)]).unwrap();
-        let file = std::fs::read_dir(dir.path().join(DIR))
-            .unwrap()
-            .next()
-            .unwrap()
-            .unwrap()
-            .path();
+        let file = only_event_file(dir.path());
         assert_eq!(
             read_scalars(&file),
             vec![(12, "rl/reward".to_string(), 2.0)]

@@ -484,6 +484,12 @@ impl Policy {
     /// A randomly initialised policy on `device` (`Device::flex()` or
     /// `Device::flex().autodiff()`).
     pub fn new(config: &PolicyConfig, device: &Device) -> Result<Self> {
+        Ok(Self::lazy(config, device)?.materialized())
+    }
+
+    /// The modules with their parameters not drawn yet (what a record is loaded into: its
+    /// weights replace them before anything uses them).
+    fn lazy(config: &PolicyConfig, device: &Device) -> Result<Self> {
         config.validate()?;
         let d = config.d_model;
         Ok(Self {
@@ -497,8 +503,7 @@ impl Policy {
             ln_f: LayerNormConfig::new(d).init(device),
             head: LinearConfig::new(d, ACTION_VOCAB_SIZE).init(device),
             config: config.clone(),
-        }
-        .materialized())
+        })
     }
 
     /// Draws every parameter now, in module order. burn initialises a parameter lazily, when
@@ -544,7 +549,7 @@ impl Policy {
     /// (from [`Self::to_bytes`]); fails when shapes or names do not match.
     pub fn from_bytes(config: &PolicyConfig, bytes: &[u8], device: &Device) -> Result<Self> {
         let record = ModuleRecord::from_bytes(Bytes::from_bytes_vec(bytes.to_vec()))?;
-        Ok(Self::new(config, device)?.try_load_record(record)?)
+        Ok(Self::lazy(config, device)?.try_load_record(record)?)
     }
 
     /// Parameter counts per top-level module (`encoder`, `word_embed`, `action_embed`,

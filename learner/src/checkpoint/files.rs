@@ -81,7 +81,7 @@ pub(super) fn check_file(bytes: &[u8], want: &FileDigest) -> FileStatus {
 }
 
 /// Size and SHA-256 of `bytes`.
-pub(super) fn digest(bytes: &[u8]) -> FileDigest {
+pub(crate) fn digest(bytes: &[u8]) -> FileDigest {
     FileDigest {
         sha256: hex(&Sha256::digest(bytes)),
         bytes: bytes.len() as u64,
