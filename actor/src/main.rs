@@ -40,9 +40,17 @@ use transport::{ActorEndpoint, TransportError};
 struct Args {
     #[command(flatten)]
     process: ProcessArgs,
-    /// This actor's id (0-based).
+    /// This actor's id (0-based); required for local actors. A remote actor (`--connect`)
+    /// without one gets the learner's next free id.
+    #[arg(long, required_unless_present = "connect")]
+    actor_id: Option<u32>,
+    /// Join a running learner on another machine over Zenoh at this endpoint
+    /// (`tcp/<host>:<port>`, the learner's `[remote] listen`), whatever the config's
+    /// transport. Needs the run's config (`--config`), id (`--run-id`) and secret
+    /// (`--secret-file`); `--run-dir` is a local directory for this actor's files. A generated
+    /// dataset is generated here when missing.
     #[arg(long)]
-    actor_id: u32,
+    connect: Option<String>,
 }
 
 struct Actor {
@@ -108,18 +116,34 @@ fn main() -> ExitCode {
 
 fn run(args: Args) -> Result<ExitCode> {
     let p = &args.process;
+    let remote = args.connect.is_some();
     let (cfg, dataset) = match RunConfig::load(&p.config)
         .map_err(anyhow::Error::from)
-        .and_then(|c| Ok((c.dataset.open()?, c)))
-    {
+        .and_then(|c| {
+            if remote {
+                prepare_generated_dataset(&c)?;
+            }
+            Ok((c.dataset.open()?, c))
+        }) {
         Ok((d, c)) => (c, d),
         Err(e) => {
             eprintln!("error: {e:#}");
             return Ok(ExitCode::from(EXIT_BAD_SETUP as u8));
         }
     };
-    let tcfg = p.transport(&cfg);
-    let mut endpoint = connect(&tcfg, args.actor_id)?;
+    let mut tcfg = p.transport(&cfg);
+    let id = match &args.connect {
+        Some(endpoint) => {
+            tcfg.kind = transport::TransportKind::Zenoh;
+            tcfg.zenoh_connect = endpoint.clone();
+            args.actor_id.unwrap_or(transport::ANY_ACTOR)
+        }
+        None => args
+            .actor_id
+            .expect("clap requires --actor-id without --connect"),
+    };
+    let mut endpoint = connect(&tcfg, id)?;
+    let id = endpoint.actor_id();
     let loader = dataset.scenes.clone().loader(dataset.navmesh.clone());
     let cache = Arc::new(SceneCache::new(
         cfg.actor.scene_cache_mb << 20,
@@ -128,7 +152,7 @@ fn run(args: Args) -> Result<ExitCode> {
     let preloader =
         (cfg.actor.preload && cfg.actor.scene_cache).then(|| Preloader::spawn(cache.clone()));
     let mut actor = Actor {
-        id: args.actor_id,
+        id,
         cfg,
         dataset,
         cache,
@@ -140,15 +164,12 @@ fn run(args: Args) -> Result<ExitCode> {
             path: p
                 .run_dir
                 .join(run_contract::process::TRAJECTORIES_DIR)
-                .join(format!("actor-{}.jsonl", args.actor_id)),
+                .join(format!("actor-{id}.jsonl")),
             file: None,
         },
     };
     tracing::info!(actor = actor.id, pid = std::process::id(), "actor up");
-    actor.serve(
-        endpoint.as_mut(),
-        &tcfg.hello(shm_schema::Role::Actor, args.actor_id),
-    )?;
+    actor.serve(endpoint.as_mut(), &tcfg.hello(shm_schema::Role::Actor, id))?;
     let st = actor.cache.stats();
     tracing::info!(
         actor = actor.id,
@@ -161,13 +182,30 @@ fn run(args: Args) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// Connects, retrying while the learner is not up yet; a schema mismatch is final.
+/// A remote actor's generated dataset: generated here when missing (deterministic, so it is
+/// the learner's), reused when present.
+fn prepare_generated_dataset(cfg: &RunConfig) -> Result<()> {
+    if let Some(gen_cfg) = cfg.dataset.generator()? {
+        let report = simcore::datagen::generate(&gen_cfg, false, &|_, _| {})?;
+        tracing::info!(
+            dataset = %gen_cfg.out_dir.display(),
+            cached = report.cached,
+            "dataset ready"
+        );
+    }
+    Ok(())
+}
+
+/// Connects, retrying while the learner is not up yet; a schema mismatch or a refused join is
+/// final.
 fn connect(cfg: &transport::TransportConfig, id: u32) -> Result<Box<dyn ActorEndpoint>> {
     let deadline = Instant::now() + Duration::from_secs(60);
     loop {
         match transport::connect_actor(cfg, id) {
             Ok(e) => return Ok(e),
-            Err(e @ TransportError::Schema(_)) => return Err(e.into()),
+            Err(e @ (TransportError::Schema(_) | TransportError::Refused(_))) => {
+                return Err(e.into());
+            }
             Err(e) if Instant::now() > deadline => {
                 return Err(anyhow::Error::from(e).context("connecting to the learner"));
             }

@@ -17,6 +17,8 @@ pub enum TransportChoice {
     Iceoryx2,
     /// HTTP/JSON with base64 PNG frames (the paper's baseline).
     Http,
+    /// Zenoh over TCP, local actors included (remote ones join through `[remote]`).
+    Zenoh,
 }
 
 /// Which policy a collection stage runs.
@@ -307,6 +309,8 @@ pub struct RunConfig {
     pub dagger: Option<crate::dagger::DaggerSection>,
     /// Greedy evaluation of saved checkpoints, if any (a run of its own: no other stage).
     pub eval: Option<EvalSection>,
+    /// Actors on other machines joining over Zenoh, if any.
+    pub remote: Option<crate::remote::RemoteSection>,
 }
 
 /// Most gradient shards (threads) a learner step may use.
@@ -322,6 +326,25 @@ impl RunConfig {
         let text = std::fs::read_to_string(path)
             .map_err(|e| crate::Error::InvalidConfig(format!("{}: {e}", path.display())))?;
         Self::from_toml(&text, &path.display().to_string())
+    }
+
+    /// A digest of what an actor must share with the learner to run its tasks alike: the
+    /// `[actor]` and `[policy]` sections and the seed. A remote actor started with another
+    /// config is refused when it joins.
+    pub fn actor_digest(&self) -> u64 {
+        #[derive(Serialize)]
+        struct Shared<'a> {
+            seed: u64,
+            actor: &'a ActorSection,
+            policy: &'a policy::PolicyConfig,
+        }
+        let shared = Shared {
+            seed: self.run.seed,
+            actor: &self.actor,
+            policy: &self.policy,
+        };
+        let text = toml::to_string(&shared).expect("run configs serialise");
+        xxhash_rust::xxh3::xxh3_64(text.as_bytes())
     }
 
     /// Parses and validates TOML text from `origin`.
@@ -342,6 +365,9 @@ impl RunConfig {
         self.actor_problems(&mut p);
         self.stage_problems(&mut p);
         self.policy_problems(&mut p);
+        if let Some(r) = &self.remote {
+            r.problems(&mut p);
+        }
         if p.is_empty() { Ok(()) } else { Err(p) }
     }
 

@@ -10,6 +10,7 @@
 //!   reward designs (what counts as success, [`reward::SUCCESS_DISTANCE`]);
 //! - [`process`]: the command line launch gives each process, the transport configuration all
 //!   derive from it identically, exit codes, logging set-up;
+//! - [`remote`]: actors on other machines, joining over Zenoh;
 //! - [`splits`]: split names and their wire codes;
 //! - [`tasks`]: each stage's task-id range.
 //!
@@ -21,6 +22,7 @@ pub mod dataset;
 pub mod error;
 pub mod grpo;
 pub mod process;
+pub mod remote;
 pub mod reward;
 pub mod rl;
 pub mod splits;

@@ -38,6 +38,13 @@ pub struct ProcessArgs {
     /// HTTP transport: the learner's address.
     #[arg(long, default_value = "127.0.0.1:0")]
     pub http_addr: String,
+    /// Zenoh: the learner's endpoint (it listens there; actors connect to it). launch sets it
+    /// from `[remote] listen`, or a free loopback port for `run.transport = "zenoh"`.
+    #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+    pub zenoh_endpoint: String,
+    /// The run secret's file (default `<run-dir>/secret`); a remote actor names its copy.
+    #[arg(long)]
+    pub secret_file: Option<PathBuf>,
     /// Testing hook: announce this schema layout version instead of the real one.
     #[arg(long, hide = true)]
     pub layout_version: Option<u32>,
@@ -49,22 +56,47 @@ impl ProcessArgs {
         let kind = match cfg.run.transport {
             TransportChoice::Iceoryx2 => TransportKind::Iceoryx2,
             TransportChoice::Http => TransportKind::Http,
+            TransportChoice::Zenoh => TransportKind::Zenoh,
         };
         let mut t = TransportConfig::new(kind, &self.run_id);
         t.iox_prefix = self.iox_prefix.clone();
         t.iox_root = self.iox_root.clone();
         t.http_addr = self.http_addr.clone();
         t.max_actors = cfg.run.actors as usize;
+        t.zenoh_listen = self.zenoh_endpoint.clone();
+        t.zenoh_connect = self.zenoh_endpoint.clone();
+        t.zenoh_first_actor = cfg.run.actors;
+        t.run_digest = cfg.actor_digest();
+        if let Some(r) = &cfg.remote {
+            t.max_actors += r.max_actors as usize;
+            t.zenoh_config = r.zenoh_config.clone();
+        }
         let cam = &cfg.actor.camera;
         t.max_frame_bytes = (cam.width * cam.height * 3) as usize;
         t.send_timeout = Duration::from_secs(5);
         t.layout_version_override = self.layout_version;
         t.spin_wait = cfg.run.spin_wait();
-        t.secret = std::fs::read_to_string(self.run_dir.join(SECRET_FILE))
+        let secret_file =
+            (self.secret_file.clone()).unwrap_or_else(|| self.run_dir.join(SECRET_FILE));
+        t.secret = std::fs::read_to_string(secret_file)
             .ok()
             .map(|s| s.trim().to_owned())
             .filter(|s| !s.is_empty());
         t
+    }
+
+    /// The learner's endpoint of this run: `cfg`'s transport, plus a Zenoh plane for remote
+    /// actors when the config has `[remote]` (then local actors keep their own transport).
+    pub fn connect_learner(
+        &self,
+        cfg: &RunConfig,
+    ) -> Result<Box<dyn transport::LearnerEndpoint>, transport::TransportError> {
+        let t = self.transport(cfg);
+        if cfg.remote.is_some() && t.kind != TransportKind::Zenoh {
+            Ok(Box::new(transport::MixedLearner::new(&t)?))
+        } else {
+            transport::connect_learner(&t)
+        }
     }
 
     /// As command-line arguments, for spawning a child process.
@@ -82,7 +114,12 @@ impl ProcessArgs {
             self.iox_root.display().to_string(),
             "--http-addr".into(),
             self.http_addr.clone(),
+            "--zenoh-endpoint".into(),
+            self.zenoh_endpoint.clone(),
         ];
+        if let Some(f) = &self.secret_file {
+            v.extend(["--secret-file".into(), f.display().to_string()]);
+        }
         if let Some(l) = self.layout_version {
             v.extend(["--layout-version".into(), l.to_string()]);
         }
@@ -110,12 +147,18 @@ pub const TOOL_EXIT_CODES: &str = "Exit codes:
   1    failed (the error and its causes are printed, one line)
   2    the command line is invalid";
 
-/// Logs through `tracing` to stderr (colour on a terminal), `RUST_LOG` overriding the default
-/// `info`; every process of a run calls it once at start.
+/// The log filter when `RUST_LOG` is not set: `info`, Zenoh's own chatter at warnings only
+/// (its routing warns about gossip, which the rollout plane turns off on purpose), and the
+/// refusals of Zenoh links without the run secret, which Zenoh logs at debug level.
+pub const DEFAULT_LOG_FILTER: &str = "info,zenoh=warn,zenoh::net::routing=error,zenoh_transport::unicast::establishment::accept=debug";
+
+/// Logs through `tracing` to stderr (colour on a terminal), `RUST_LOG` overriding
+/// [`DEFAULT_LOG_FILTER`]; every process of a run calls it once at start.
 pub fn init_tracing() {
     tracing_subscriber::fmt()
         .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| DEFAULT_LOG_FILTER.into()),
         )
         .with_writer(std::io::stderr)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))

@@ -3,9 +3,15 @@
 //! CI-sized dataset written into the test's directory, and checks that nothing is left in
 //! shared memory.
 
+use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::sync::Once;
+
+use simcore::datagen::{DatasetConfig, split_files};
+use simcore::dataset::EpisodeDataset;
+use simcore::metrics::MetricsConfig;
+use simcore::source::SceneSource;
 
 /// The workspace root.
 pub fn workspace() -> PathBuf {
@@ -248,4 +254,60 @@ pub fn jsonl(path: &Path) -> Vec<serde_json::Value> {
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())
         .collect()
+}
+
+/// Fifty expert episodes of the CI train split on 2 actors.
+pub const COLLECT_50: &str = "[run]\nname = \"e2e\"\nactors = 2\n[collect]\npolicy = \"expert\"\nsplit = \"train\"\nepisodes = 50\n";
+
+/// Every one of the 50 episodes of [`COLLECT_50`] arrives exactly once and its metrics equal running the same
+/// episode in-process.
+pub fn check_fifty(sb: &Sandbox) {
+    let eps = sb.episodes();
+    let tasks: BTreeSet<u64> = eps.iter().map(|e| e["task_id"].as_u64().unwrap()).collect();
+    assert_eq!(eps.len(), 50, "one line per episode");
+    assert_eq!(tasks, (1..=50).collect(), "each task exactly once");
+    let dcfg = DatasetConfig::load(&sb.path("dataset.toml")).unwrap();
+    let (ep_path, gt_path) = split_files(&dcfg.out_dir, "train");
+    let ds = EpisodeDataset::read(&ep_path).unwrap();
+    let gt = simcore::dataset::read_gt(&gt_path).unwrap();
+    let first: Vec<_> = ds.episodes.iter().take(50).cloned().collect();
+    let worlds =
+        simcore::evaluate::load_worlds(&first, &SceneSource::default(), &dcfg.navmesh).unwrap();
+    let sub = EpisodeDataset {
+        episodes: first.clone(),
+        instruction_vocab: ds.instruction_vocab.clone(),
+    };
+    let preds = simcore::evaluate::expert_predictions(&sub, &worlds, &dcfg.motion, &dcfg.expert);
+    for e in &eps {
+        let id = e["episode_id"].as_str().unwrap();
+        let episode = first.iter().find(|x| x.episode_id == id).unwrap();
+        let m = simcore::evaluate::score_episode(
+            &worlds[&episode.scene_id],
+            episode,
+            &gt[id],
+            &preds[id],
+            MetricsConfig::default(),
+        );
+        let close = |field: &str, want: f64| {
+            let got = e[field].as_f64().unwrap();
+            assert!(
+                (got - want).abs() < 1e-4,
+                "episode {id} {field}: actor {got}, in-process {want}"
+            );
+        };
+        close("distance_to_goal", m.distance_to_goal);
+        close("spl", m.spl);
+        close("ndtw", m.ndtw);
+        close("path_length", m.path_length);
+        assert_eq!(
+            e["success"].as_bool().unwrap(),
+            m.success > 0.5,
+            "episode {id} success"
+        );
+        assert_eq!(
+            e["steps"].as_u64().unwrap(),
+            m.steps_taken as u64,
+            "episode {id} steps"
+        );
+    }
 }

@@ -1,69 +1,11 @@
 //! End-to-end tests of the rollout plane: `launch` with 2 real actor processes and the real
 //! learner, over iceoryx2 (and HTTP), on a CI-sized dataset.
 
-use std::collections::BTreeSet;
 use std::time::{Duration, Instant};
 
-use e2e_tests::{Sandbox, text};
+use e2e_tests::{COLLECT_50, Sandbox, check_fifty, text};
 use simcore::datagen::{DatasetConfig, split_files};
 use simcore::dataset::EpisodeDataset;
-use simcore::metrics::MetricsConfig;
-use simcore::source::SceneSource;
-
-const COLLECT_50: &str = "[run]\nname = \"e2e\"\nactors = 2\n[collect]\npolicy = \"expert\"\nsplit = \"train\"\nepisodes = 50\n";
-
-/// Every one of the 50 episodes arrives exactly once and its metrics equal running the same
-/// episode in-process.
-fn check_fifty(sb: &Sandbox) {
-    let eps = sb.episodes();
-    let tasks: BTreeSet<u64> = eps.iter().map(|e| e["task_id"].as_u64().unwrap()).collect();
-    assert_eq!(eps.len(), 50, "one line per episode");
-    assert_eq!(tasks, (1..=50).collect(), "each task exactly once");
-    let dcfg = DatasetConfig::load(&sb.path("dataset.toml")).unwrap();
-    let (ep_path, gt_path) = split_files(&dcfg.out_dir, "train");
-    let ds = EpisodeDataset::read(&ep_path).unwrap();
-    let gt = simcore::dataset::read_gt(&gt_path).unwrap();
-    let first: Vec<_> = ds.episodes.iter().take(50).cloned().collect();
-    let worlds =
-        simcore::evaluate::load_worlds(&first, &SceneSource::default(), &dcfg.navmesh).unwrap();
-    let sub = EpisodeDataset {
-        episodes: first.clone(),
-        instruction_vocab: ds.instruction_vocab.clone(),
-    };
-    let preds = simcore::evaluate::expert_predictions(&sub, &worlds, &dcfg.motion, &dcfg.expert);
-    for e in &eps {
-        let id = e["episode_id"].as_str().unwrap();
-        let episode = first.iter().find(|x| x.episode_id == id).unwrap();
-        let m = simcore::evaluate::score_episode(
-            &worlds[&episode.scene_id],
-            episode,
-            &gt[id],
-            &preds[id],
-            MetricsConfig::default(),
-        );
-        let close = |field: &str, want: f64| {
-            let got = e[field].as_f64().unwrap();
-            assert!(
-                (got - want).abs() < 1e-4,
-                "episode {id} {field}: actor {got}, in-process {want}"
-            );
-        };
-        close("distance_to_goal", m.distance_to_goal);
-        close("spl", m.spl);
-        close("ndtw", m.ndtw);
-        close("path_length", m.path_length);
-        assert_eq!(
-            e["success"].as_bool().unwrap(),
-            m.success > 0.5,
-            "episode {id} success"
-        );
-        assert_eq!(
-            e["steps"].as_u64().unwrap(),
-            m.steps_taken as u64,
-            "episode {id} steps"
-        );
-    }
-}
 
 #[test]
 fn two_actors_run_fifty_expert_episodes_exactly_once() {

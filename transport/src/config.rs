@@ -14,6 +14,8 @@ pub enum TransportKind {
     Iceoryx2,
     /// HTTP/JSON with base64 PNG frames (the paper's baseline).
     Http,
+    /// Zenoh (TCP or TLS links): actors on other machines.
+    Zenoh,
 }
 
 /// Everything both sides must agree on. Learner and actors of one run use the same values.
@@ -55,6 +57,21 @@ pub struct TransportConfig {
     /// creates one per run (`<run>/secret`, mode 0600). Default: none (an open server, for
     /// tests of the transport alone).
     pub secret: Option<String>,
+    /// Zenoh: the learner listens here, `tcp/<ip>:<port>` or `tls/<ip>:<port>` (port 0 picks
+    /// a free one; [`crate::LearnerEndpoint::actor_config`] has the real one). Default:
+    /// `tcp/127.0.0.1:0`, loopback only.
+    pub zenoh_listen: String,
+    /// Zenoh: the learner's endpoint actors connect to. Default: `tcp/127.0.0.1:7447`.
+    pub zenoh_connect: String,
+    /// Zenoh: a Zenoh config file (JSON5) to start from, e.g. for TLS certificates; the
+    /// transport sets mode, endpoints, scouting and authentication on top. Default: none.
+    pub zenoh_config: Option<PathBuf>,
+    /// Zenoh: actors that join without an id get the lowest free one from here up to
+    /// `max_actors` (the local actors' ids are below it). Default: 0.
+    pub zenoh_first_actor: u32,
+    /// Zenoh: a digest of the run config parts actors must share with the learner (what
+    /// `run-contract` hashes); a join with another digest is refused. Default: 0.
+    pub run_digest: u64,
 }
 
 impl TransportConfig {
@@ -74,6 +91,11 @@ impl TransportConfig {
             http_addr: "127.0.0.1:0".to_owned(),
             layout_version_override: None,
             secret: None,
+            zenoh_listen: "tcp/127.0.0.1:0".to_owned(),
+            zenoh_connect: "tcp/127.0.0.1:7447".to_owned(),
+            zenoh_config: None,
+            zenoh_first_actor: 0,
+            run_digest: 0,
         }
     }
 
@@ -124,6 +146,12 @@ impl TransportConfig {
         }
         if self.queue_depth == 0 {
             problems.push("queue_depth must be positive".to_owned());
+        }
+        if self.zenoh_first_actor as usize > self.max_actors {
+            problems.push(format!(
+                "zenoh_first_actor {} must not exceed max_actors {}",
+                self.zenoh_first_actor, self.max_actors
+            ));
         }
         if problems.is_empty() {
             Ok(())

@@ -27,6 +27,17 @@ pub enum TransportError {
         /// What went wrong.
         detail: String,
     },
+    /// A Zenoh call failed.
+    #[error("zenoh: {op} failed: {detail}")]
+    Zenoh {
+        /// The operation.
+        op: &'static str,
+        /// What went wrong.
+        detail: String,
+    },
+    /// The learner refused this actor's join (wrong secret, other run config, id in use).
+    #[error("the learner refused this actor: {0}")]
+    Refused(String),
     /// A task reached no actor: that actor is not connected or its queue is full.
     #[error("task for actor {actor_id} was not delivered (actor not connected or queue full)")]
     NotDelivered {

@@ -20,12 +20,19 @@ mod config;
 mod error;
 mod http;
 mod iox;
+mod mixed;
+mod zenoh;
 
 use std::time::Duration;
 
 pub use config::{TransportConfig, TransportKind};
 pub use error::TransportError;
 pub use iox::{CleanupReport, cleanup_stale, default_iox_root, secure_root};
+pub use mixed::MixedLearner;
+pub use zenoh::listen_endpoint as zenoh_listen_endpoint;
+
+/// The actor id to [`connect_actor`] with over Zenoh when the learner should assign one.
+pub const ANY_ACTOR: u32 = u32::MAX;
 
 use shm_schema::{
     Control, ControlCommand, EpisodeEnd, Heartbeat, Hello, PolicySnapshotHeader, SchemaError,
@@ -217,17 +224,21 @@ pub fn connect_learner(cfg: &TransportConfig) -> Result<Box<dyn LearnerEndpoint>
     Ok(match cfg.kind {
         TransportKind::Iceoryx2 => Box::new(iox::IoxLearner::new(cfg)?),
         TransportKind::Http => Box::new(http::HttpLearner::new(cfg)?),
+        TransportKind::Zenoh => Box::new(zenoh::ZenohLearner::new(cfg)?),
     })
 }
 
 /// Opens actor `actor_id`'s endpoint, checks the learner's hello if it is already known and
-/// sends this build's hello.
+/// sends this build's hello. Over Zenoh, [`ANY_ACTOR`] lets the learner assign the id
+/// ([`ActorEndpoint::actor_id`] tells which).
 pub fn connect_actor(
     cfg: &TransportConfig,
     actor_id: u32,
 ) -> Result<Box<dyn ActorEndpoint>, TransportError> {
     cfg.validate()?;
-    if actor_id as usize >= cfg.max_actors {
+    if actor_id as usize >= cfg.max_actors
+        && !(actor_id == ANY_ACTOR && cfg.kind == TransportKind::Zenoh)
+    {
         return Err(TransportError::Config(format!(
             "actor id {actor_id} is not below max_actors {}",
             cfg.max_actors
@@ -236,6 +247,7 @@ pub fn connect_actor(
     Ok(match cfg.kind {
         TransportKind::Iceoryx2 => Box::new(iox::IoxActor::new(cfg, actor_id)?),
         TransportKind::Http => Box::new(http::HttpActor::new(cfg, actor_id)?),
+        TransportKind::Zenoh => Box::new(zenoh::ZenohActor::new(cfg, actor_id)?),
     })
 }
 

@@ -1,5 +1,5 @@
-//! One conformance suite run against both transports: every test is written once, generic over
-//! [`TransportKind`], and instantiated for iceoryx2 and HTTP by `conformance!`.
+//! One conformance suite run against every transport: each test is written once, generic over
+//! [`TransportKind`], and instantiated for iceoryx2, HTTP and Zenoh by `conformance!`.
 //!
 //! Each test gets its own run id, iceoryx2 prefix and temporary root, so parallel tests and test
 //! binaries never meet.
@@ -487,6 +487,7 @@ fn episode_ends_never_overtake_their_turns(kind: TransportKind) {
     let (episodes, turns): (u64, u32) = match kind {
         TransportKind::Iceoryx2 => (1500, 3),
         TransportKind::Http => (100, 3),
+        TransportKind::Zenoh => (1000, 3),
     };
     let (done_tx, done_rx) = std::sync::mpsc::channel::<()>();
     let done_rx = std::sync::Arc::new(std::sync::Mutex::new(done_rx));
@@ -552,6 +553,9 @@ macro_rules! conformance {
         }
         mod http {
             $(#[test] fn $test() { super::$test(transport::TransportKind::Http) })*
+        }
+        mod zenoh {
+            $(#[test] fn $test() { super::$test(transport::TransportKind::Zenoh) })*
         }
     };
 }

@@ -172,7 +172,8 @@ fn load_config(args: &mut Args) -> Result<Option<RunConfig>> {
         cfg.run.transport = match t.as_str() {
             "iceoryx2" => TransportChoice::Iceoryx2,
             "http" => TransportChoice::Http,
-            other => bail!("--transport {other:?}: expected iceoryx2 or http"),
+            "zenoh" => TransportChoice::Zenoh,
+            other => bail!("--transport {other:?}: expected iceoryx2, http or zenoh"),
         };
     }
     if let Err(p) = cfg.validate() {
@@ -341,8 +342,14 @@ fn process_args(args: &Args, cfg: &RunConfig, run_dir: &Path) -> Result<ProcessA
             let l = std::net::TcpListener::bind("127.0.0.1:0").context("finding a free port")?;
             l.local_addr()?.to_string()
         }
-        TransportChoice::Iceoryx2 => "127.0.0.1:0".into(),
+        TransportChoice::Iceoryx2 | TransportChoice::Zenoh => "127.0.0.1:0".into(),
     };
+    // Zenoh: `[remote] listen`, or a free loopback port when only local actors use Zenoh.
+    let listen = cfg
+        .remote
+        .as_ref()
+        .map_or("tcp/127.0.0.1:0", |r| r.listen.as_str());
+    let zenoh_endpoint = transport::zenoh_listen_endpoint(listen)?;
     Ok(ProcessArgs {
         config: run_dir.join("config.toml"),
         run_dir: run_dir.to_path_buf(),
@@ -353,6 +360,8 @@ fn process_args(args: &Args, cfg: &RunConfig, run_dir: &Path) -> Result<ProcessA
         run_id,
         iox_root: args.iox_root.clone(),
         http_addr,
+        zenoh_endpoint,
+        secret_file: None,
         layout_version: None,
     })
 }

@@ -75,9 +75,19 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
             .context("installing the Ctrl-C handler")?;
     }
     let tcfg = p.transport(&cfg);
-    let mut endpoint =
-        transport::connect_learner(&tcfg).context("opening the learner's transport endpoint")?;
+    let mut endpoint = p
+        .connect_learner(&cfg)
+        .context("opening the learner's transport endpoint")?;
     tracing::info!(run = %p.run_id, transport = ?tcfg.kind, "learner up");
+    if cfg.remote.is_some() || tcfg.kind == transport::TransportKind::Zenoh {
+        tracing::info!(
+            endpoint = %tcfg.zenoh_listen,
+            "actors on other machines may join: actor --connect {} --run-id {} --config <this run's config> --secret-file <a copy of {}> --run-dir <a local directory>",
+            tcfg.zenoh_listen,
+            p.run_id,
+            p.run_dir.join(run_contract::process::SECRET_FILE).display()
+        );
+    }
     let stop = || interrupted.load(Ordering::SeqCst);
     let mut sched = learner::collect::run_scheduler(&cfg, &dataset);
     let opts = StageOptions {

@@ -1,11 +1,11 @@
-//! bench_transport: measures both transports with the same payloads, in one run, and prints the
+//! bench_transport: measures the transports (iceoryx2, HTTP, Zenoh over TCP loopback) with the same payloads, in one run, and prints the
 //! measured figures only.
 //!
 //! * turn-record throughput: one actor thread sends 64×64×3 RGB turn records as fast as it can,
 //!   the learner receives them and reads every frame byte;
 //! * round trip: the actor sends a turn record, the learner answers with a task, the actor waits
 //!   for it (blocking waits on both sides; iceoryx2 also with both sides spinning);
-//! * policy snapshot publish of 1, 10 and 50 MB to 1 and 2 actor threads: the learner's publish
+//! * policy snapshot publish of 1, 10 and 50 MB to 1, 2 and 4 actor threads: the learner's publish
 //!   call, and until every actor holds the verified copy.
 //!
 //! Usage: `bench_transport [--quick] [--rtt-only | --throughput-only]` (the last two measure
@@ -285,6 +285,7 @@ fn name(kind: TransportKind) -> &'static str {
     match kind {
         TransportKind::Iceoryx2 => "iceoryx2",
         TransportKind::Http => "http",
+        TransportKind::Zenoh => "zenoh",
     }
 }
 
@@ -322,6 +323,7 @@ fn main() -> Result<(), TransportError> {
     let quick = args.quick;
     let (n_iox, n_http) = if quick { (5_000, 500) } else { (50_000, 3_000) };
     let (rt_iox, rt_http) = if quick { (2_000, 300) } else { (20_000, 2_000) };
+    let (n_zenoh, rt_zenoh) = if quick { (3_000, 500) } else { (30_000, 5_000) };
     let cores = thread::available_parallelism().map_or(1, |n| n.get());
     println!(
         "bench_transport: turn record = {}-byte header + {W}x{H}x3 RGB ({FRAME} bytes); {cores} cores",
@@ -351,6 +353,7 @@ fn main() -> Result<(), TransportError> {
     for (kind, n) in [
         (TransportKind::Iceoryx2, n_iox),
         (TransportKind::Http, n_http),
+        (TransportKind::Zenoh, n_zenoh),
     ] {
         let (rps, mbs) = throughput(kind, n)?;
         println!(
@@ -360,6 +363,7 @@ fn main() -> Result<(), TransportError> {
         tput.push(rps);
     }
     println!("iceoryx2 / http throughput: {:.1}x", tput[0] / tput[1]);
+    println!("zenoh / http throughput: {:.1}x", tput[2] / tput[1]);
 
     println!("\n== round trip: actor sends turn record, learner answers with a task (µs)");
     let window = TransportConfig::new(TransportKind::Iceoryx2, "x").spin_wait;
@@ -392,6 +396,13 @@ fn main() -> Result<(), TransportError> {
             Duration::ZERO,
             "(blocking waits)".to_string(),
         ),
+        (
+            TransportKind::Zenoh,
+            rt_zenoh,
+            false,
+            Duration::ZERO,
+            "(tcp loopback)".to_string(),
+        ),
     ] {
         let lat = round_trip(kind, n, spin, spin_wait)?;
         println!(
@@ -405,9 +416,13 @@ fn main() -> Result<(), TransportError> {
     }
 
     println!("\n== policy snapshot, median of reps (ms): publish call / all actors verified");
-    for kind in [TransportKind::Iceoryx2, TransportKind::Http] {
+    for kind in [
+        TransportKind::Iceoryx2,
+        TransportKind::Http,
+        TransportKind::Zenoh,
+    ] {
         for mb in [1usize, 10, 50] {
-            for n in [1u32, 2] {
+            for n in [1u32, 2, 4] {
                 let reps = if mb == 50 { 5 } else { 10 };
                 let (p, d) = snapshot(kind, mb << 20, n, reps)?;
                 println!(

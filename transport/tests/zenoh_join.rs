@@ -1,0 +1,174 @@
+//! Joining a learner over Zenoh: the run secret is required (a wrong or missing one never gets
+//! an id, and the learner keeps serving), ids are assigned from `zenoh_first_actor` up and
+//! freed when an actor's session ends, an actor with another run config is refused, and a
+//! learner serving iceoryx2 and Zenoh at once routes each actor's tasks to its own plane.
+
+use std::time::{Duration, Instant};
+
+use shm_schema::{EpisodeRef, PolicyKind, SceneId, TaskAssignment};
+use transport::{
+    ANY_ACTOR, ActorEndpoint, LearnerEndpoint, MixedLearner, OwnedLearnerEvent, TransportConfig,
+    TransportError, TransportKind, connect_actor, connect_learner,
+};
+
+fn config(kind: TransportKind, tag: &str) -> (TransportConfig, tempfile::TempDir) {
+    let root = tempfile::tempdir().unwrap();
+    let mut c = TransportConfig::new(kind, &format!("zjoin-{tag}-{}", std::process::id()));
+    c.iox_prefix = format!("zj{}{tag}_", std::process::id());
+    c.iox_root = root.path().to_path_buf();
+    c.max_actors = 4;
+    c.zenoh_first_actor = 2;
+    c.max_snapshot_bytes = 1 << 20;
+    (c, root)
+}
+
+fn task(id: u64) -> TaskAssignment {
+    TaskAssignment {
+        task_id: id,
+        episode: EpisodeRef {
+            split: 0,
+            reserved: 0,
+            index: id,
+            episode_id: SceneId::new(&format!("ep_{id}")).unwrap(),
+        },
+        group_id: 0,
+        seed: id,
+        policy_version: 1,
+        rollout_index: 0,
+        step_budget: 10,
+        temperature: 1.0,
+        policy_kind: PolicyKind::Random as u32,
+        flags: 0,
+        expert_mix: 0.0,
+    }
+}
+
+/// Hellos the learner reports within 10 s, until `n` arrived.
+fn hellos(learner: &mut dyn LearnerEndpoint, n: usize) -> Vec<u32> {
+    let mut ids = Vec::new();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while ids.len() < n && Instant::now() < deadline {
+        learner
+            .poll_timeout(Duration::from_millis(10), &mut |e| {
+                if let OwnedLearnerEvent::Hello(h) = e.to_owned_event() {
+                    ids.push(h.actor_id);
+                }
+            })
+            .unwrap();
+    }
+    ids
+}
+
+fn recv(actor: &mut dyn ActorEndpoint) -> Option<u64> {
+    actor
+        .recv_task(Duration::from_secs(5))
+        .unwrap()
+        .map(|t| t.task_id)
+}
+
+#[test]
+fn joins_need_the_run_secret_and_ids_are_assigned() {
+    let (mut cfg, _root) = config(TransportKind::Zenoh, "secret");
+    cfg.secret = Some("s3cret".into());
+    let mut learner = connect_learner(&cfg).unwrap();
+    let acfg = learner.actor_config();
+    assert_ne!(
+        acfg.zenoh_connect, "tcp/127.0.0.1:0",
+        "the bound port is reported"
+    );
+
+    for secret in [Some("guess"), None] {
+        let mut wrong = acfg.clone();
+        wrong.secret = secret.map(str::to_owned);
+        let err = connect_actor(&wrong, ANY_ACTOR)
+            .err()
+            .unwrap_or_else(|| panic!("secret {secret:?} was let in"));
+        assert!(
+            matches!(
+                err,
+                TransportError::Zenoh { .. } | TransportError::Refused(_)
+            ),
+            "{err}"
+        );
+    }
+
+    let mut a = connect_actor(&acfg, ANY_ACTOR).unwrap();
+    let mut b = connect_actor(&acfg, ANY_ACTOR).unwrap();
+    assert_eq!(
+        (a.actor_id(), b.actor_id()),
+        (2, 3),
+        "ids from zenoh_first_actor up"
+    );
+    let err = connect_actor(&acfg, ANY_ACTOR)
+        .err()
+        .expect("no id is left");
+    assert!(err.to_string().contains("taken"), "{err}");
+    assert_eq!(hellos(learner.as_mut(), 2), [2, 3]);
+
+    learner.send_task(3, &task(7)).unwrap();
+    assert_eq!(recv(b.as_mut()), Some(7));
+    assert_eq!(
+        a.try_recv_task().unwrap(),
+        None,
+        "a task reaches its actor only"
+    );
+
+    // An actor whose session ends frees its id for the next one.
+    drop(b);
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let c = loop {
+        match connect_actor(&acfg, ANY_ACTOR) {
+            Ok(c) => break c,
+            Err(e) if Instant::now() < deadline => {
+                assert!(e.to_string().contains("taken"), "{e}");
+                std::thread::sleep(Duration::from_millis(100));
+            }
+            Err(e) => panic!("id 3 never freed: {e}"),
+        }
+    };
+    assert_eq!(c.actor_id(), 3);
+}
+
+#[test]
+fn an_actor_with_another_run_config_is_refused() {
+    let (mut cfg, _root) = config(TransportKind::Zenoh, "digest");
+    cfg.run_digest = 0x1234;
+    let learner = connect_learner(&cfg).unwrap();
+    let mut other = learner.actor_config();
+    other.run_digest = 0x9999;
+    let err = connect_actor(&other, ANY_ACTOR).err().expect("refused");
+    assert!(
+        matches!(&err, TransportError::Refused(m) if m.contains("run config differs")),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_mixed_learner_serves_iceoryx2_and_zenoh_actors_at_once() {
+    let (cfg, _root) = config(TransportKind::Iceoryx2, "mixed");
+    let mut learner = MixedLearner::new(&cfg).unwrap();
+    let acfg = learner.actor_config();
+    let mut local = connect_actor(&acfg, 0).unwrap();
+    let mut zcfg = acfg.clone();
+    zcfg.kind = TransportKind::Zenoh;
+    let mut remote = connect_actor(&zcfg, ANY_ACTOR).unwrap();
+    assert_eq!(remote.actor_id(), 2);
+    let mut ids = hellos(&mut learner, 2);
+    ids.sort();
+    assert_eq!(ids, [0, 2]);
+    learner.send_task(0, &task(1)).unwrap();
+    learner.send_task(2, &task(2)).unwrap();
+    assert_eq!(recv(local.as_mut()), Some(1));
+    assert_eq!(recv(remote.as_mut()), Some(2));
+    // One snapshot reaches both planes.
+    learner.publish_policy(5, 1, &[1, 2, 3]).unwrap();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let (mut got_local, mut got_remote) = (None, None);
+    while (got_local.is_none() || got_remote.is_none()) && Instant::now() < deadline {
+        learner.poll(&mut |_| {}).unwrap();
+        got_local = got_local.or(local.latest_policy().unwrap().map(|s| s.header.version));
+        got_remote = got_remote.or(remote.latest_policy().unwrap().map(|s| s.header.version));
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    assert_eq!((got_local, got_remote), (Some(5), Some(5)));
+}
