@@ -28,6 +28,7 @@
 //! The model itself is the `policy` crate's, the run's configuration the `run-contract`
 //! crate's: the actors depend on those two, never on this crate.
 
+pub mod actor_stats;
 pub mod checkpoint;
 pub mod collect;
 pub mod compare;

@@ -125,6 +125,10 @@ struct IterationLog {
     seconds_rollout: f64,
     seconds_update: f64,
     seconds_publish: f64,
+    /// Per actor id: its host and the batch's episodes it ran, with env steps per second of
+    /// the rollout. Like the `seconds_*` fields it depends on timing (which actor took which
+    /// task), not only on the seed.
+    actors: BTreeMap<String, crate::actor_stats::ActorThroughput>,
 }
 
 /// A line of `rl_trajectories.jsonl`.
@@ -677,7 +681,17 @@ impl<'c, 'a> RlStage<'c, 'a> {
             seconds_rollout: seconds.rollout,
             seconds_update: seconds.update,
             seconds_publish: seconds.publish,
+            actors: crate::actor_stats::per_actor(
+                recs.iter().copied(),
+                seconds.rollout,
+                &*self.ctx.endpoint,
+            ),
         };
+        tracing::info!(
+            iteration = it,
+            "actors: {}",
+            crate::actor_stats::summary(&line.actors)
+        );
         write_line(&mut self.logs.iterations, &line)?;
         (self.logs.tensorboard).json_line(it, "rl", &line, &["iteration", "policy_version"])?;
         println!(

@@ -102,6 +102,18 @@ fn remote_actors_join_over_zenoh_and_a_killed_one_is_replaced() {
         .filter(|e| e["actor_id"].as_u64() >= Some(2))
         .count();
     assert!(remote >= 2, "remote actors ended {remote} of 50 episodes");
+    let summary: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(sb.path("run/collect_summary.json")).unwrap(),
+    )
+    .unwrap();
+    let host = summary["actors"]["2"]["host"]
+        .as_str()
+        .unwrap_or_default()
+        .to_owned();
+    assert!(
+        !host.is_empty() && host != "local" && summary["actors"]["0"]["host"] == "local",
+        "collect_summary.json names the remote actors' host: {summary}"
+    );
     let learner_log = std::fs::read_to_string(sb.path("run/logs/learner.log")).unwrap();
     assert!(
         learner_log.contains("Invalid password") && learner_log.contains("actor left"),

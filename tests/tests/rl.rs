@@ -230,12 +230,15 @@ progress_weight = 0.5
     assert!(rounds >= 6);
 }
 
-/// A log line without its wall-clock fields and record-file names.
+/// A log line without its wall-clock fields, its per-actor split and record-file names.
 fn untimed(mut v: serde_json::Value) -> serde_json::Value {
     if let Some(m) = v.as_object_mut() {
-        // Timings, and the name of the file an evaluation's records went to (another file
-        // for each evaluation of the same policy).
-        m.retain(|k, _| !k.starts_with("seconds") && k != "env_steps_per_s" && k != "log");
+        // Timings, which actor ran which episode (the scheduler's choice, by timing too), and
+        // the name of the file an evaluation's records went to (another file for each
+        // evaluation of the same policy).
+        m.retain(|k, _| {
+            !k.starts_with("seconds") && k != "env_steps_per_s" && k != "log" && k != "actors"
+        });
         for inner in m.values_mut() {
             *inner = untimed(inner.take());
         }

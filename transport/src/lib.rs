@@ -167,6 +167,12 @@ pub trait LearnerEndpoint {
     /// Call [`LearnerEndpoint::poll`] afterwards.
     fn wait(&mut self, timeout: Duration) -> Result<bool, TransportError>;
 
+    /// The host a remote actor joined from; `None` for actors of this machine's plane (and
+    /// for ids nobody holds).
+    fn actor_host(&self, _actor_id: u32) -> Option<String> {
+        None
+    }
+
     /// [`poll`](LearnerEndpoint::poll), and if nothing was there, wait up to `timeout` once and
     /// poll again.
     fn poll_timeout(

@@ -65,6 +65,14 @@ impl LearnerEndpoint for MixedLearner {
         self.plane(actor_id).send_task(actor_id, task)
     }
 
+    fn actor_host(&self, actor_id: u32) -> Option<String> {
+        if actor_id < self.first_remote {
+            self.local.actor_host(actor_id)
+        } else {
+            self.remote.actor_host(actor_id)
+        }
+    }
+
     fn publish_policy_raw(
         &mut self,
         header: &PolicySnapshotHeader,

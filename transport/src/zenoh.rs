@@ -530,6 +530,10 @@ impl LearnerEndpoint for ZenohLearner {
         TransportKind::Zenoh
     }
 
+    fn actor_host(&self, actor_id: u32) -> Option<String> {
+        self.shared.members().get(&actor_id).map(|m| m.host.clone())
+    }
+
     fn actor_config(&self) -> TransportConfig {
         self.cfg.clone()
     }

@@ -220,7 +220,8 @@ fn collect_stage(ctx: &mut StageCtx, c: &CollectSection) -> Result<()> {
         flags: 0,
     })?;
     tracing::info!(episodes = tasks.len(), split = %c.split, policy = ?c.policy, "collecting");
-    let (_, summary) = ctx.run_tasks(tasks, &ids, "episodes.jsonl", &mut |_, _| {})?;
+    let (records, summary) = ctx.run_tasks(tasks, &ids, "episodes.jsonl", &mut |_, _| {})?;
+    let actors = learner::actor_stats::per_actor(&records, summary.seconds, &*ctx.endpoint);
     println!(
         "collect ({:?} on {}): {} episodes in {:.1} s, SR {:.3} OSR {:.3} SPL {:.3} nDTW {:.3} NE {:.2}, errors {}, restarts {}, re-issued {}, {:.0} env steps/s",
         c.policy,
@@ -237,7 +238,10 @@ fn collect_stage(ctx: &mut StageCtx, c: &CollectSection) -> Result<()> {
         summary.reissued,
         summary.env_steps_per_s
     );
-    write_json(ctx.run_dir, "collect_summary.json", &summary)
+    println!("actors: {}", learner::actor_stats::summary(&actors));
+    let mut json = serde_json::to_value(&summary)?;
+    json["actors"] = serde_json::to_value(&actors)?;
+    write_json(ctx.run_dir, "collect_summary.json", &json)
 }
 
 /// `[il]`: trains, prints the table, writes `il_summary.json`; returns the IL policy and its
