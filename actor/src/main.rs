@@ -503,11 +503,18 @@ impl Actor {
             return Err(format!("streaming turns failed: {e}"));
         }
         if task.flags & TaskAssignment::FLAG_EVAL != 0 {
-            self.trajectories.append(&serde_json::json!({
+            let line = serde_json::json!({
                 "task_id": task.task_id,
                 "episode_id": episode.episode_id,
                 "steps": run.steps,
-            }))?;
+            });
+            // A remote actor hands the line to the learner; a local one writes it.
+            let sent = ep
+                .send_trajectory(&line.to_string())
+                .map_err(|e| format!("sending the trajectory: {e}"))?;
+            if !sent {
+                self.trajectories.append(&line)?;
+            }
         }
         let m = &run.metrics;
         end.status = match run.end {

@@ -67,6 +67,7 @@ impl ProcessArgs {
         t.zenoh_connect = self.zenoh_endpoint.clone();
         t.zenoh_first_actor = cfg.run.actors;
         t.run_digest = cfg.actor_digest();
+        t.trajectories_dir = Some(self.run_dir.join(TRAJECTORIES_DIR));
         if let Some(r) = &cfg.remote {
             t.max_actors += r.max_actors as usize;
             t.zenoh_config = r.zenoh_config.clone();

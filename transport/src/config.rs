@@ -69,6 +69,10 @@ pub struct TransportConfig {
     /// Zenoh: actors that join without an id get the lowest free one from here up to
     /// `max_actors` (the local actors' ids are below it). Default: 0.
     pub zenoh_first_actor: u32,
+    /// Zenoh: where the learner appends the evaluation trajectories its Zenoh actors send
+    /// (`actor-<id>.jsonl`, as local actors write them). Default: none (they are dropped,
+    /// logged).
+    pub trajectories_dir: Option<PathBuf>,
     /// Zenoh: a digest of the run config parts actors must share with the learner (what
     /// `run-contract` hashes); a join with another digest is refused. Default: 0.
     pub run_digest: u64,
@@ -95,6 +99,7 @@ impl TransportConfig {
             zenoh_connect: "tcp/127.0.0.1:7447".to_owned(),
             zenoh_config: None,
             zenoh_first_actor: 0,
+            trajectories_dir: None,
             run_digest: 0,
         }
     }

@@ -219,6 +219,14 @@ pub trait ActorEndpoint {
 
     /// Sends a heartbeat.
     fn send_heartbeat(&mut self, heartbeat: &Heartbeat) -> Result<(), TransportError>;
+
+    /// Hands an evaluation episode's trajectory line (one JSON object) to the learner when
+    /// this transport carries them: `true` for Zenoh, whose actors need not share the run
+    /// directory (the learner appends the line to its trajectories directory before it sees
+    /// the episode's end); `false` where the actor writes the line there itself.
+    fn send_trajectory(&mut self, _line: &str) -> Result<bool, TransportError> {
+        Ok(false)
+    }
 }
 
 /// Opens the learner's endpoint of the run described by `cfg`.

@@ -9,7 +9,8 @@
 //!   secret, its host name and the run digest; the answer is the learner's hello and the actor
 //!   id (assigned by the learner when the actor asks for any), or a refusal saying why (logged
 //!   on the learner). A hello is a join, so re-announcing is answered too.
-//! * `up/<actor>` — everything an actor sends (turns, episode ends, heartbeats) on one
+//! * `up/<actor>` — everything an actor sends (turns, episode ends, heartbeats, evaluation
+//!   trajectories, which the learner appends to its run's trajectories directory) on one
 //!   publisher, so Zenoh's per-publisher order keeps an end behind its turns. The learner drops
 //!   messages of actors that have not joined.
 //! * `task/<actor>` — one actor's tasks; `control` — control commands to every actor.
@@ -90,7 +91,12 @@ enum Up {
     Turn(TurnRecordHeader),
     End(EpisodeEnd),
     Heartbeat(Heartbeat),
+    /// An evaluation episode's trajectory line (JSON), sent before the episode's end.
+    Trajectory(String),
 }
+
+/// Longest trajectory line accepted (a 500-step episode is ~60 KB).
+const MAX_TRAJECTORY_BYTES: usize = 4 << 20;
 
 #[derive(Serialize, Deserialize)]
 struct JoinRequest {
@@ -201,6 +207,7 @@ struct Shared {
     first_actor: u32,
     max_actors: u32,
     max_frame_bytes: usize,
+    trajectories_dir: Option<std::path::PathBuf>,
     members: Mutex<HashMap<u32, Member>>,
     newest_policy: Mutex<Option<Vec<u8>>>,
     events: Sender<OwnedLearnerEvent>,
@@ -354,8 +361,35 @@ impl Shared {
             }
             Up::End(e) => OwnedLearnerEvent::EpisodeEnd(e),
             Up::Heartbeat(h) => OwnedLearnerEvent::Heartbeat(h),
+            Up::Trajectory(line) => return self.write_trajectory(id, &line),
         };
         self.push(event);
+    }
+
+    /// Appends actor `id`'s trajectory line to `<trajectories_dir>/actor-<id>.jsonl`, in one
+    /// write (so a reader never sees half a line), before the episode's end is handed on.
+    fn write_trajectory(&self, id: u32, line: &str) {
+        let Some(dir) = &self.trajectories_dir else {
+            return self.drop_message(format_args!("trajectory of actor {id}: no directory"));
+        };
+        if line.len() > MAX_TRAJECTORY_BYTES
+            || line.contains('\n')
+            || serde_json::from_str::<serde::de::IgnoredAny>(line).is_err()
+        {
+            return self.drop_message(format_args!("malformed trajectory line of actor {id}"));
+        }
+        let path = dir.join(format!("actor-{id}.jsonl"));
+        let written = std::fs::create_dir_all(dir).and_then(|()| {
+            use std::io::Write;
+            let mut f = std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(&path)?;
+            f.write_all(format!("{line}\n").as_bytes())
+        });
+        if let Err(e) = written {
+            tracing::error!("zenoh: writing {}: {e}", path.display());
+        }
     }
 
     fn on_liveliness(&self, sample: &Sample) {
@@ -440,6 +474,7 @@ impl ZenohLearner {
             first_actor: cfg.zenoh_first_actor,
             max_actors: cfg.max_actors as u32,
             max_frame_bytes: cfg.max_frame_bytes,
+            trajectories_dir: cfg.trajectories_dir.clone(),
             members: Mutex::new(HashMap::new()),
             newest_policy: Mutex::new(None),
             events: tx,
@@ -961,6 +996,18 @@ impl ActorEndpoint for ZenohActor {
 
     fn send_heartbeat(&mut self, heartbeat: &Heartbeat) -> Result<(), TransportError> {
         self.send_up(&Up::Heartbeat(*heartbeat), &[])
+    }
+
+    fn send_trajectory(&mut self, line: &str) -> Result<bool, TransportError> {
+        if line.len() > MAX_TRAJECTORY_BYTES {
+            return Err(TransportError::TooLarge {
+                what: "trajectory line",
+                len: line.len(),
+                max: MAX_TRAJECTORY_BYTES,
+            });
+        }
+        self.send_up(&Up::Trajectory(line.to_owned()), &[])?;
+        Ok(true)
     }
 }
 

@@ -172,3 +172,41 @@ fn a_mixed_learner_serves_iceoryx2_and_zenoh_actors_at_once() {
     }
     assert_eq!((got_local, got_remote), (Some(5), Some(5)));
 }
+
+#[test]
+fn trajectories_reach_the_learners_directory_before_their_episode_end() {
+    let (mut cfg, root) = config(TransportKind::Zenoh, "traj");
+    let dir = root.path().join("trajectories");
+    cfg.trajectories_dir = Some(dir.clone());
+    let mut learner = connect_learner(&cfg).unwrap();
+    let mut actor = connect_actor(&learner.actor_config(), ANY_ACTOR).unwrap();
+    let id = actor.actor_id();
+    assert!(
+        actor
+            .send_trajectory("{\"task_id\":5,\"steps\":[]}")
+            .unwrap()
+    );
+    assert!(
+        actor.send_trajectory("not json").unwrap(),
+        "sent, then dropped by the learner"
+    );
+    let end = shm_schema::EpisodeEnd {
+        task_id: 5,
+        actor_id: id,
+        ..Default::default()
+    };
+    actor.send_episode_end(&end).unwrap();
+    let file = dir.join(format!("actor-{id}.jsonl"));
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let mut seen = None;
+    while seen.is_none() && Instant::now() < deadline {
+        learner
+            .poll_timeout(Duration::from_millis(10), &mut |e| {
+                if let OwnedLearnerEvent::EpisodeEnd(_) = e.to_owned_event() {
+                    seen = Some(std::fs::read_to_string(&file).unwrap_or_default());
+                }
+            })
+            .unwrap();
+    }
+    assert_eq!(seen.as_deref(), Some("{\"task_id\":5,\"steps\":[]}\n"));
+}
