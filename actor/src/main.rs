@@ -169,7 +169,36 @@ fn run(args: Args) -> Result<ExitCode> {
         },
     };
     tracing::info!(actor = actor.id, pid = std::process::id(), "actor up");
-    actor.serve(endpoint.as_mut(), &tcfg.hello(shm_schema::Role::Actor, id))?;
+    loop {
+        let served = actor.serve(
+            endpoint.as_mut(),
+            &tcfg.hello(shm_schema::Role::Actor, actor.id),
+        );
+        // A remote actor that lost the learner (link cut, learner restarted) joins again, with
+        // its scene cache; its queued tasks were re-issued by the learner meanwhile.
+        let lost = matches!(
+            served
+                .as_ref()
+                .err()
+                .and_then(|e| e.downcast_ref::<TransportError>()),
+            Some(TransportError::Disconnected(_))
+        );
+        if !(lost && args.connect.is_some()) {
+            served?;
+            break;
+        }
+        tracing::warn!(actor = actor.id, "{:#}; joining again", served.unwrap_err());
+        drop(endpoint);
+        endpoint = match connect(&tcfg, id) {
+            Ok(e) => e,
+            Err(e) => {
+                tracing::info!("no learner to join ({e:#}): the run is over or out of reach");
+                break;
+            }
+        };
+        actor.id = endpoint.actor_id();
+        tracing::info!(actor = actor.id, "actor joined again");
+    }
     let st = actor.cache.stats();
     tracing::info!(
         actor = actor.id,

@@ -137,3 +137,79 @@ fn remote_actors_join_over_zenoh_and_a_killed_one_is_replaced() {
         sb.stale_shm()
     );
 }
+
+/// A remote actor stopped for longer than Zenoh's lease (1 s here, from `[remote]
+/// zenoh_config`) loses its link: the learner sees it leave and re-issues its tasks; once
+/// continued it notices, joins again and takes new work; every episode counts once.
+#[test]
+fn a_remote_actor_whose_link_was_cut_joins_again() {
+    let sb = Sandbox::new("relink");
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let zenoh = sb.path("zenoh.json5");
+    std::fs::write(&zenoh, "{ transport: { link: { tx: { lease: 1000 } } } }").unwrap();
+    let body = COLLECT_50
+        .replace("[run]\n", "[run]\nheartbeat_timeout_s = 1.0\n")
+        .replace("episodes = 50", "episodes = 144");
+    let cfg = sb.run_config(&format!(
+        "{body}[actor]\nturn_delay_ms = 30\n[remote]\nlisten = \"{endpoint}\"\nmax_actors = 2\nzenoh_config = {:?}\n",
+        zenoh.display().to_string()
+    ));
+    let launch = sb
+        .launch(&cfg)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(120);
+    let run = loop {
+        if let Some(id) = run_id(&sb) {
+            break id;
+        }
+        assert!(Instant::now() < deadline, "the learner never came up");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let secret = sb.path("run/secret").display().to_string();
+    let mut remote = remote_actor(&sb, &endpoint, &run, &secret, 0);
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while !sb
+        .episodes()
+        .iter()
+        .any(|e| e["actor_id"].as_u64() == Some(2))
+    {
+        assert!(
+            Instant::now() < deadline,
+            "the remote actor ended no episode:\n{}",
+            remote_log(&sb, 0)
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let pid = remote.id().to_string();
+    let signal = |sig: &str| {
+        Command::new("kill").args([sig, &pid]).status().unwrap();
+    };
+    signal("-STOP");
+    std::thread::sleep(Duration::from_millis(3000));
+    let before = sb.episodes().len();
+    signal("-CONT");
+    let out = launch.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    let st = remote.wait().unwrap();
+    let log = remote_log(&sb, 0);
+    assert!(st.success(), "remote actor:\n{log}");
+    let learner_log = std::fs::read_to_string(sb.path("run/logs/learner.log")).unwrap();
+    assert!(
+        log.contains("joining again") && log.contains("actor joined again"),
+        "{log}\nlearner:\n{learner_log}"
+    );
+    let eps = sb.episodes();
+    let tasks: std::collections::BTreeSet<u64> =
+        eps.iter().map(|e| e["task_id"].as_u64().unwrap()).collect();
+    assert_eq!(eps.len(), 144, "one line per episode");
+    assert_eq!(tasks, (1..=144).collect(), "each task exactly once");
+    let after = eps[before..]
+        .iter()
+        .filter(|e| e["actor_id"].as_u64() >= Some(2))
+        .count();
+    assert!(after > 0, "the rejoined actor ended no episode:\n{log}");
+    assert!(learner_log.contains("actor left"), "{learner_log}");
+}

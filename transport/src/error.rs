@@ -35,6 +35,10 @@ pub enum TransportError {
         /// What went wrong.
         detail: String,
     },
+    /// The learner's session ended: the run is over, the learner was killed, or the link was
+    /// cut past Zenoh's lease. An actor may join again.
+    #[error("lost the learner: {0}")]
+    Disconnected(String),
     /// The learner refused this actor's join (wrong secret, other run config, id in use).
     #[error("the learner refused this actor: {0}")]
     Refused(String),

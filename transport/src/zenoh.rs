@@ -16,10 +16,12 @@
 //! * `task/<actor>` — one actor's tasks; `control` — control commands to every actor.
 //! * `policy` — each snapshot published once per version; `policy-latest` — a queryable that
 //!   answers a late joiner with the newest one.
+//! * `rejoin/<actor>` — the learner tells an actor it hears from without a join (its link
+//!   dropped past the lease, the learner forgot it, Zenoh reconnected) to join again.
 //! * `alive/<actor>` — the actor's liveliness token: Zenoh withdraws it when the actor's
 //!   session ends (process killed, link cut past the lease), which frees its id.
-//!   `alive/learner` is the learner's: a remote actor, which has no launch above it, shuts
-//!   down when it goes.
+//!   `alive/learner` is the learner's: when it goes, a remote actor (which has no launch
+//!   above it) hears [`TransportError::Disconnected`] and may join again.
 //!
 //! Security: with a run secret the learner's Zenoh session requires user/password
 //! authentication (Zenoh's `usrpwd`, dictionary in a private temporary file), so a process
@@ -209,6 +211,9 @@ struct Shared {
     max_frame_bytes: usize,
     trajectories_dir: Option<std::path::PathBuf>,
     members: Mutex<HashMap<u32, Member>>,
+    /// Actors heard from without a join (their link was dropped and came back, say): told to
+    /// join again by the endpoint's `poll`, at most once a second each.
+    strangers: Mutex<HashMap<u32, Option<Instant>>>,
     newest_policy: Mutex<Option<Vec<u8>>>,
     events: Sender<OwnedLearnerEvent>,
     send_timeout: Duration,
@@ -339,6 +344,9 @@ impl Shared {
             return;
         };
         if !self.members().contains_key(&id) {
+            (self.strangers.lock().unwrap_or_else(|p| p.into_inner()))
+                .entry(id)
+                .or_insert(None);
             return self.drop_message(format_args!("from actor {id}, which has not joined"));
         }
         let bytes = sample.payload().to_bytes();
@@ -476,6 +484,7 @@ impl ZenohLearner {
             max_frame_bytes: cfg.max_frame_bytes,
             trajectories_dir: cfg.trajectories_dir.clone(),
             members: Mutex::new(HashMap::new()),
+            strangers: Mutex::new(HashMap::new()),
             newest_policy: Mutex::new(None),
             events: tx,
             send_timeout: cfg.send_timeout,
@@ -551,6 +560,42 @@ impl ZenohLearner {
             session,
             _dictionary: dictionary,
         })
+    }
+}
+
+impl ZenohLearner {
+    /// Tells each actor heard from without a join (its link dropped past the lease and came
+    /// back: Zenoh reconnects by itself, but the learner forgot the actor) to join again.
+    fn ask_strangers_to_join(&mut self) -> Result<(), TransportError> {
+        let now = Instant::now();
+        let due: Vec<u32> = {
+            let mut strangers = self
+                .shared
+                .strangers
+                .lock()
+                .unwrap_or_else(|p| p.into_inner());
+            let members = self.shared.members();
+            strangers.retain(|id, _| !members.contains_key(id));
+            strangers
+                .iter_mut()
+                .filter(|(_, last)| last.is_none_or(|t| now - t > Duration::from_secs(1)))
+                .map(|(id, last)| {
+                    *last = Some(now);
+                    *id
+                })
+                .collect()
+        };
+        for id in due {
+            tracing::info!(
+                actor = id,
+                "zenoh: asking an actor that has not joined to join"
+            );
+            self.session
+                .put(self.keys.key(&format!("rejoin/{id}")), Vec::<u8>::new())
+                .wait()
+                .map_err(zerr("ask an actor to join"))?;
+        }
+        Ok(())
     }
 }
 
@@ -636,6 +681,7 @@ impl LearnerEndpoint for ZenohLearner {
         &mut self,
         on_event: &mut dyn FnMut(LearnerEvent<'_>),
     ) -> Result<usize, TransportError> {
+        self.ask_strangers_to_join()?;
         let mut n = 0;
         while let Some(e) = self
             .stash
@@ -708,7 +754,8 @@ pub(crate) struct ZenohActor {
     tasks: Receiver<TaskAssignment>,
     controls: Receiver<Control>,
     policy: Arc<Mutex<PolicySlot>>,
-    /// The learner's liveliness token went away (its process ended or the link was cut).
+    /// The learner's liveliness token went away (its process ended or the link was cut), or
+    /// the learner asked us to join again (it forgot us while the link was down).
     learner_gone: Arc<AtomicBool>,
     up: Publisher<'static>,
     _subscribers: Vec<Subscriber<()>>,
@@ -777,7 +824,13 @@ impl ZenohActor {
         let slot = policy.clone();
         let learner_gone = Arc::new(AtomicBool::new(false));
         let gone = learner_gone.clone();
+        let forgotten = learner_gone.clone();
         let subscribers = vec![
+            session
+                .declare_subscriber(keys.key(&format!("rejoin/{assigned}")))
+                .callback(move |_| forgotten.store(true, Ordering::Relaxed))
+                .wait()
+                .map_err(zerr("subscribe to join requests"))?,
             session
                 .liveliness()
                 .declare_subscriber(keys.key("alive/learner"))
@@ -969,11 +1022,13 @@ impl ActorEndpoint for ZenohActor {
                 return Ok(Some(c));
             }
         }
-        // The learner's own shutdown may not have come through before it went; nothing will.
-        if self.learner_gone.load(Ordering::Relaxed) && self.last_control != u64::MAX {
-            tracing::warn!("zenoh: the learner has gone; shutting down");
-            self.last_control = u64::MAX;
-            return Ok(Some(Control::new(u64::MAX, ControlCommand::Shutdown)));
+        // Nothing more will come from a learner whose session ended.
+        if self.learner_gone.load(Ordering::Relaxed) {
+            return Err(TransportError::Disconnected(
+                "its Zenoh session ended (the run is over, the learner was killed, or the link \
+                 was cut past the lease)"
+                    .into(),
+            ));
         }
         Ok(None)
     }
