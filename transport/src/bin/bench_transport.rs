@@ -8,6 +8,9 @@
 //! * policy snapshot publish of 1, 10 and 50 MB to 1, 2 and 4 actor threads: the learner's publish
 //!   call, and until every actor holds the verified copy.
 //!
+//! A run removes its shared-memory files when it ends or is interrupted (Ctrl-C, SIGTERM), and
+//! those of earlier runs that were killed outright.
+//!
 //! Usage: `bench_transport [--quick] [--rtt-only | --throughput-only]` (the last two measure
 //! iceoryx2 alone, for profiling). Endpoints are not `Send`, so each thread
 //! opens its own.
@@ -289,18 +292,52 @@ fn name(kind: TransportKind) -> &'static str {
     }
 }
 
-fn cleanup_files() {
-    // iceoryx2 keeps one 16-byte global_mgmt file per prefix; remove this run's.
-    let prefix = format!("bench{}", std::process::id());
+/// Removes the shared-memory files and iceoryx2 root of benchmark process `pid` (iceoryx2
+/// keeps one 16-byte global_mgmt file per prefix on purpose, and a killed run leaves all).
+fn cleanup_files_of(pid: u32) {
+    let prefix = format!("bench{pid}");
     if let Ok(dir) = std::fs::read_dir("/dev/shm") {
         for e in dir.flatten() {
-            if e.file_name().to_string_lossy().starts_with(&prefix) {
+            let name = e.file_name().to_string_lossy().into_owned();
+            // `bench<pid>` then the tag, never a digit: bench12 must not take bench123's files.
+            if name
+                .strip_prefix(&prefix)
+                .is_some_and(|rest| !rest.starts_with(|c: char| c.is_ascii_digit()))
+            {
                 let _ = std::fs::remove_file(e.path());
             }
         }
     }
-    let root = std::env::temp_dir().join(format!("avln-bench-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(root);
+    let _ = std::fs::remove_dir_all(std::env::temp_dir().join(format!("avln-bench-{pid}")));
+}
+
+fn cleanup_files() {
+    cleanup_files_of(std::process::id());
+}
+
+/// What earlier benchmark runs killed by a signal (SIGKILL cannot be caught) left behind:
+/// the files of `bench<pid>` prefixes whose process is gone.
+fn cleanup_dead_runs() {
+    let Ok(dir) = std::fs::read_dir("/dev/shm") else {
+        return;
+    };
+    let mut dead = std::collections::BTreeSet::new();
+    for e in dir.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let Some(rest) = name.strip_prefix("bench") else {
+            continue;
+        };
+        let digits: String = rest.chars().take_while(char::is_ascii_digit).collect();
+        if let Ok(pid) = digits.parse::<u32>()
+            && !std::path::Path::new(&format!("/proc/{pid}")).exists()
+        {
+            dead.insert(pid);
+        }
+    }
+    for pid in dead {
+        cleanup_files_of(pid);
+        println!("removed the shared memory a killed bench_transport (pid {pid}) left");
+    }
 }
 
 /// Measures the iceoryx2 and HTTP transports with the same payloads, in one run.
@@ -320,6 +357,12 @@ struct Args {
 
 fn main() -> Result<(), TransportError> {
     let args = <Args as clap::Parser>::parse();
+    cleanup_dead_runs();
+    // Ctrl-C or SIGTERM mid-run: remove this run's files, then exit as interrupted.
+    let _ = ctrlc::set_handler(|| {
+        cleanup_files();
+        std::process::exit(130);
+    });
     let quick = args.quick;
     let (n_iox, n_http) = if quick { (5_000, 500) } else { (50_000, 3_000) };
     let (rt_iox, rt_http) = if quick { (2_000, 300) } else { (20_000, 2_000) };
