@@ -104,7 +104,13 @@ impl StageCtx<'_> {
         let eval_split = (tasks.iter())
             .find(|t| t.flags & TaskAssignment::FLAG_EVAL != 0)
             .and_then(|t| run_contract::splits::split_name(t.episode.split));
-        let mut collector = Collector::new(self.cfg, self.run_dir, log_name)?;
+        // An evaluation's records are written as `<log>.partial` and renamed when the last
+        // episode is in, so a run killed mid-evaluation leaves no file that looks complete.
+        let writing = match eval_split {
+            Some(_) => format!("{log_name}.partial"),
+            None => log_name.to_string(),
+        };
+        let mut collector = Collector::new(self.cfg, self.run_dir, &writing)?;
         collector.submit(self.sched, tasks, episode_ids);
         let pb = crate::console::bar(
             total as u64,
@@ -120,6 +126,11 @@ impl StageCtx<'_> {
         }
         pb.finish_and_clear();
         collector.flush()?;
+        if writing != log_name {
+            let (from, to) = (self.run_dir.join(&writing), self.run_dir.join(log_name));
+            std::fs::rename(&from, &to)
+                .with_context(|| format!("renaming {} to {}", from.display(), to.display()))?;
+        }
         let mut summary = CollectSummary::from_records(&records);
         let st = self.sched.stats();
         summary.reissued = st.reissued - before.reissued;

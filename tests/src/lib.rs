@@ -311,3 +311,19 @@ pub fn check_fifty(sb: &Sandbox) {
         );
     }
 }
+
+/// The learner of the run `launch` (process `launch_pid`) started: its child whose command
+/// line is `learner run …`.
+pub fn learner_pid(launch_pid: u32) -> Option<u32> {
+    std::fs::read_dir("/proc")
+        .ok()?
+        .flatten()
+        .filter_map(|e| e.file_name().to_str()?.parse::<u32>().ok())
+        .find(|pid| {
+            let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+            let ppid = stat.rsplit(") ").next().and_then(|r| r.split(' ').nth(1));
+            let cmd = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
+            let cmd = String::from_utf8_lossy(&cmd);
+            ppid == Some(&launch_pid.to_string()) && cmd.contains("learner") && cmd.contains("run")
+        })
+}

@@ -248,3 +248,76 @@ fn jsonl(path: &std::path::Path) -> Vec<serde_json::Value> {
         .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{}: {e}", path.display())))
         .collect()
 }
+
+/// A learner killed while a validation is under way leaves that validation's records as
+/// `val_<version>.jsonl.partial`, never a torn `val_<version>.jsonl`; the resumed run validates
+/// again and every validation log it leaves is whole.
+#[test]
+fn a_learner_killed_mid_validation_leaves_no_torn_validation_log() {
+    let body = format!(
+        "{}{}{}",
+        "\n[run]\nname = \"il-val-kill\"\nactors = 2\n[actor]\nturn_delay_ms = 20\n",
+        e2e_tests::TINY_POLICY,
+        "\n[il]\nsteps = 40\nbatch_episodes = 4\ntrain_episodes = 60\nwarmup_steps = 5\n\
+         val_every = 20\nval_split = \"val_unseen\"\nval_episodes = 12\nrandom_baseline = false\n"
+    );
+    let sb = Sandbox::new("valkill");
+    let child = sb
+        .launch(&sb.run_config(&body))
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let logs = |suffix: &str| -> Vec<std::path::PathBuf> {
+        std::fs::read_dir(sb.path("run"))
+            .map(|d| {
+                d.flatten()
+                    .map(|e| e.path())
+                    .filter(|p| {
+                        let n = p.file_name().unwrap().to_string_lossy().into_owned();
+                        n.starts_with("val_") && n.ends_with(suffix)
+                    })
+                    .collect()
+            })
+            .unwrap_or_default()
+    };
+    let lines = |p: &std::path::Path| {
+        std::fs::read_to_string(p)
+            .unwrap_or_default()
+            .lines()
+            .count()
+    };
+    // The second validation (step 40) under way: the first one's log is whole, a partial one
+    // has records.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(300);
+    while !(logs(".jsonl").len() == 1 && logs(".partial").iter().any(|p| lines(p) > 0)) {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the second validation never started"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    let learner = e2e_tests::learner_pid(child.id()).expect("the learner process");
+    std::process::Command::new("kill")
+        .args(["-9", &learner.to_string()])
+        .status()
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert!(!out.status.success(), "{}", text(&out));
+    let partial = logs(".partial");
+    assert_eq!(partial.len(), 1, "{partial:?}");
+    let whole = logs(".jsonl");
+    assert_eq!(
+        whole.len(),
+        1,
+        "only the finished validation has a log: {whole:?}"
+    );
+    assert_eq!(lines(&whole[0]), 12);
+
+    sb.resume_ok("IL resumed from");
+    let whole = logs(".jsonl");
+    assert!(whole.len() >= 2, "{whole:?}");
+    for p in &whole {
+        assert_eq!(lines(p), 12, "{} is whole", p.display());
+    }
+}

@@ -280,19 +280,7 @@ fn a_malformed_config_is_refused_with_every_problem() {
 fn a_learner_killed_by_a_signal_is_named_by_launch() {
     let sb = Sandbox::new("abrt");
     let child = slow_run_under_way(&sb, 4, "");
-    // The learner is launch's child whose command line is `learner run …`.
-    let learner = std::fs::read_dir("/proc")
-        .unwrap()
-        .flatten()
-        .filter_map(|e| e.file_name().to_str()?.parse::<u32>().ok())
-        .find(|pid| {
-            let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
-            let ppid = stat.rsplit(") ").next().and_then(|r| r.split(' ').nth(1));
-            let cmd = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
-            let cmd = String::from_utf8_lossy(&cmd);
-            ppid == Some(&child.id().to_string()) && cmd.contains("learner") && cmd.contains("run")
-        })
-        .expect("the learner process");
+    let learner = e2e_tests::learner_pid(child.id()).expect("the learner process");
     std::process::Command::new("kill")
         .args(["-ABRT", &learner.to_string()])
         .status()
