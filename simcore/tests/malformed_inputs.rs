@@ -1,7 +1,8 @@
 //! Input decoders under corrupted input: scene files (GLB, glTF with its buffer, OBJ), episode
 //! files, ground truth and predictions, each taken from a valid file and then truncated or
 //! with bytes flipped, must come back as `Ok` or as an error naming the file — never a
-//! panic. (A fuzzer in the proptest manner: the toolchain here has no cargo-fuzz.)
+//! panic. (A fuzzer in the proptest manner, on stable Rust.) 256 cases per decoder by default;
+//! `FUZZ_CASES=1000000` for the long run whose figures are in BENCHMARKS.md.
 
 use std::path::Path;
 
@@ -40,6 +41,14 @@ fn survives<T, E: std::fmt::Display>(
     Ok(())
 }
 
+/// Cases per test: `FUZZ_CASES`, else 256 (CI's short run).
+fn cases() -> u32 {
+    std::env::var("FUZZ_CASES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(256)
+}
+
 fn edits() -> impl Strategy<Value = (f64, Vec<(f64, u8)>)> {
     (
         prop_oneof![Just(1.0), 0.0f64..1.0],
@@ -76,7 +85,7 @@ fn the_valid_fixtures_read() {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: cases(), ..ProptestConfig::default() })]
 
     #[test]
     fn corrupted_scene_files_never_panic((cut, flips) in edits()) {

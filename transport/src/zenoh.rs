@@ -1089,6 +1089,64 @@ mod tests {
         }
     }
 
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig {
+            cases: std::env::var("FUZZ_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(256),
+            ..Default::default()
+        })]
+
+        /// Whatever bytes a peer sends, the decoders answer with a value or an error.
+        #[test]
+        fn the_wire_decoders_never_panic(bytes in proptest::collection::vec(proptest::prelude::any::<u8>(), 0..600)) {
+            let _ = decode::<Up>(&bytes);
+            let _ = decode::<JoinRequest>(&bytes);
+            let _ = decode::<JoinAnswer>(&bytes);
+            let _ = decode::<TaskAssignment>(&bytes);
+            let _ = decode::<Control>(&bytes);
+            let _ = decode::<PolicySnapshotHeader>(&bytes);
+        }
+
+        /// Valid messages truncated and with bytes flipped, the likelier attack.
+        #[test]
+        fn mutated_messages_never_panic(
+            cut in 0.0f64..=1.0,
+            flips in proptest::collection::vec((0.0f64..1.0, 1u8..=255), 0..6),
+        ) {
+            let header = TurnRecordHeader {
+                n_tokens: 2,
+                frame_width: 4,
+                frame_height: 4,
+                frame_channels: 3,
+                ..Default::default()
+            };
+            let join = JoinRequest {
+                hello: Hello::new(Role::Actor, 3, 9),
+                reserve: false,
+                secret: Some("s".repeat(64)),
+                host: "h".into(),
+                run_digest: 7,
+            };
+            let valid = [
+                encode(&Up::Turn(header), &[7; 48]).unwrap(),
+                encode(&Up::Trajectory("{\"task_id\": 1}".into()), &[]).unwrap(),
+                encode(&join, &[]).unwrap(),
+                encode(&JoinAnswer::Refused { hello: Hello::new(Role::Learner, 0, 1), reason: "r".into() }, &[]).unwrap(),
+            ];
+            for v in valid {
+                let mut b = v[..((v.len() as f64 * cut) as usize).min(v.len())].to_vec();
+                for &(at, x) in &flips {
+                    if !b.is_empty() {
+                        let i = ((b.len() - 1) as f64 * at) as usize;
+                        b[i] ^= x;
+                    }
+                }
+                let _ = decode::<Up>(&b);
+                let _ = decode::<JoinRequest>(&b);
+                let _ = decode::<JoinAnswer>(&b);
+            }
+        }
+    }
+
     #[test]
     fn messages_round_trip_with_their_tail() {
         let h = Heartbeat {
