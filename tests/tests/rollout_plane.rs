@@ -311,3 +311,82 @@ fn a_fresh_run_refuses_a_directory_that_holds_a_run() {
         "nothing of the old run is touched"
     );
 }
+
+/// The HTTP learner under a flood: twelve clients without the run secret hammer it (plain
+/// requests, forged episode ends, oversized bodies) for the whole run; each gets 401 or 413
+/// at once, the run's actors keep being served, and every episode counts once.
+#[test]
+fn a_flood_of_unauthenticated_http_requests_does_not_fail_the_run() {
+    use std::io::{Read, Write};
+    let sb = Sandbox::new("flood");
+    let cfg = sb.run_config(&format!("{COLLECT_50}[actor]\nturn_delay_ms = 10\n"));
+    let child = sb
+        .launch(&cfg)
+        .args(["--transport", "http"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The learner's address, from its command line.
+    let deadline = Instant::now() + Duration::from_secs(120);
+    let addr = loop {
+        let found = e2e_tests::learner_pid(child.id()).and_then(|pid| {
+            let cmd = std::fs::read(format!("/proc/{pid}/cmdline")).ok()?;
+            let args: Vec<String> = cmd
+                .split(|&b| b == 0)
+                .map(|a| String::from_utf8_lossy(a).into_owned())
+                .collect();
+            let i = args.iter().position(|a| a == "--http-addr")?;
+            args.get(i + 1).cloned()
+        });
+        if let Some(a) = found {
+            break a;
+        }
+        assert!(Instant::now() < deadline, "no learner");
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let statuses = std::sync::Arc::new(std::sync::Mutex::new(std::collections::BTreeMap::new()));
+    let flood: Vec<_> = (0..12)
+        .map(|i| {
+            let (addr, stop, statuses) = (addr.clone(), stop.clone(), statuses.clone());
+            std::thread::spawn(move || {
+                let forged = r#"{"task_id":1,"policy_version":0,"actor_id":0,"status":1}"#;
+                let requests = [
+                    "GET /tasks/0?wait_ms=5000 HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n"
+                        .to_string(),
+                    format!("POST /episode-ends HTTP/1.1\r\nHost: x\r\nConnection: close\r\nContent-Length: {}\r\n\r\n{forged}", forged.len()),
+                    "POST /turns HTTP/1.1\r\nHost: x\r\nConnection: close\r\nContent-Length: 300000000\r\n\r\n".to_string(),
+                ];
+                while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    let Ok(mut s) = std::net::TcpStream::connect(&addr) else {
+                        continue;
+                    };
+                    let _ = s.set_read_timeout(Some(Duration::from_secs(5)));
+                    let _ = s.write_all(requests[i % 3].as_bytes());
+                    let mut reply = String::new();
+                    let _ = s.read_to_string(&mut reply);
+                    let code = reply.split_whitespace().nth(1).unwrap_or("none").to_string();
+                    *statuses.lock().unwrap().entry(code).or_insert(0u64) += 1;
+                }
+            })
+        })
+        .collect();
+    let out = child.wait_with_output().unwrap();
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    for t in flood {
+        t.join().unwrap();
+    }
+    assert!(out.status.success(), "{}", text(&out));
+    check_fifty(&sb);
+    let statuses = statuses.lock().unwrap().clone();
+    let refused: u64 = ["401", "413"].iter().filter_map(|c| statuses.get(*c)).sum();
+    assert!(refused > 100, "the flood was answered: {statuses:?}");
+    assert!(
+        statuses
+            .keys()
+            .all(|c| c == "401" || c == "413" || c == "none"),
+        "only refusals (or closed connections once the run ended): {statuses:?}"
+    );
+    eprintln!("flood answers: {statuses:?}");
+}
