@@ -327,3 +327,46 @@ pub fn learner_pid(launch_pid: u32) -> Option<u32> {
             ppid == Some(&launch_pid.to_string()) && cmd.contains("learner") && cmd.contains("run")
         })
 }
+
+/// Every record of a run once: in each JSON-lines file under `run_dir` (subfolders included),
+/// no line repeats and no `task_id` appears twice (each task's episode is recorded once, a
+/// resume included). Returns how many files and lines it checked.
+pub fn assert_records_once(run_dir: &Path) -> (usize, usize) {
+    fn files(dir: &Path, out: &mut Vec<PathBuf>) {
+        for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                files(&p, out);
+            } else if p.extension().is_some_and(|x| x == "jsonl") {
+                out.push(p);
+            }
+        }
+    }
+    let mut all = Vec::new();
+    files(run_dir, &mut all);
+    let mut lines_checked = 0;
+    for path in &all {
+        let text = std::fs::read_to_string(path).unwrap();
+        let mut seen_lines = BTreeSet::new();
+        let mut seen_tasks = BTreeSet::new();
+        for line in text.lines().filter(|l| !l.trim().is_empty()) {
+            lines_checked += 1;
+            assert!(
+                seen_lines.insert(line.to_string()),
+                "{} holds a line twice: {line}",
+                path.display()
+            );
+            let v: serde_json::Value = serde_json::from_str(line).unwrap_or_else(|e| {
+                panic!("{}: a torn or invalid line ({e}): {line}", path.display())
+            });
+            if let Some(t) = v.get("task_id").and_then(|t| t.as_u64()) {
+                assert!(
+                    seen_tasks.insert(t),
+                    "{} records task {t} twice",
+                    path.display()
+                );
+            }
+        }
+    }
+    (all.len(), lines_checked)
+}

@@ -239,6 +239,7 @@ random_baseline = false
         assert_eq!(a, b, "{log}: the same episodes, each once");
     }
     assert!(cut.stale_shm().is_empty(), "{:?}", cut.stale_shm());
+    e2e_tests::assert_records_once(&cut.path("run"));
 }
 
 /// The lines of a JSONL file.
@@ -320,4 +321,6 @@ fn a_learner_killed_mid_validation_leaves_no_torn_validation_log() {
     for p in &whole {
         assert_eq!(lines(p), 12, "{} is whole", p.display());
     }
+    let (files, lines) = e2e_tests::assert_records_once(&sb.path("run"));
+    assert!(files >= 4 && lines > 100, "{files} files, {lines} lines");
 }

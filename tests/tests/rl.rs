@@ -420,4 +420,5 @@ episodes = 6
         untimed(rows[2]["summary"].clone()),
         untimed(last["summary"].clone())
     );
+    e2e_tests::assert_records_once(&cut.path("run"));
 }

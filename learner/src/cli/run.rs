@@ -48,6 +48,32 @@ fn parse_checkpoint_hook(text: &str) -> std::result::Result<(Stage, u64), String
     Ok((stage, n))
 }
 
+/// A resumed run starts with an empty `<run>/trajectories/`: the interrupted run's lines
+/// served submission files already written, or an evaluation the resume runs again (the
+/// same task ids: kept, they would be recorded twice). Actors open their files on their first
+/// evaluation episode, after this.
+fn clear_trajectories(run_dir: &std::path::Path) -> Result<()> {
+    let dir = run_dir.join(run_contract::process::TRAJECTORIES_DIR);
+    let Ok(entries) = std::fs::read_dir(&dir) else {
+        return Ok(());
+    };
+    let mut removed = 0;
+    for e in entries.flatten() {
+        let path = e.path();
+        if path.extension().is_some_and(|x| x == "jsonl") {
+            std::fs::remove_file(&path).with_context(|| format!("removing {}", path.display()))?;
+            removed += 1;
+        }
+    }
+    if removed > 0 {
+        tracing::info!(
+            files = removed,
+            "resume: cleared the interrupted run's trajectory files"
+        );
+    }
+    Ok(())
+}
+
 /// Runs the learner process.
 pub fn run(args: RunArgs) -> Result<ExitCode> {
     // Die with the launcher rather than linger.
@@ -73,6 +99,9 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
         let flag = interrupted.clone();
         ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst))
             .context("installing the Ctrl-C handler")?;
+    }
+    if args.resume {
+        clear_trajectories(&p.run_dir)?;
     }
     let tcfg = p.transport(&cfg);
     let mut endpoint = p
