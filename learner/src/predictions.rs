@@ -11,7 +11,7 @@ use std::io::{Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use simcore::benchmark::{Benchmark, Layout};
+use simcore::benchmark::Benchmark;
 use simcore::dataset::PredictionStep;
 
 use crate::collect::EpisodeRecord;
@@ -106,26 +106,7 @@ pub fn write_submission(
         );
     }
     let stem = log_name.trim_end_matches(".jsonl");
-    match dataset.layout {
-        Layout::R2r => {
-            let path = run_dir.join(format!("{stem}_predictions.json"));
-            simcore::dataset::write_predictions(&path, &trajectories)?;
-        }
-        Layout::Rxr { .. } => {
-            let data = dataset.split(split)?;
-            let mut paths = BTreeMap::new();
-            for (id, steps) in &trajectories {
-                let e = &data.dataset.episodes[data.by_id[id]];
-                let key = e
-                    .instruction
-                    .instruction_id
-                    .clone()
-                    .unwrap_or_else(|| id.clone());
-                paths.insert(key, steps.iter().map(|s| s.position).collect());
-            }
-            let path = run_dir.join(format!("{stem}_predictions.jsonl"));
-            simcore::dataset::write_rxr_predictions(&path, &paths)?;
-        }
-    }
+    let path = run_dir.join(dataset.submission_name(stem));
+    dataset.write_submission(split, &path, &trajectories)?;
     Ok(())
 }

@@ -292,6 +292,42 @@ impl Benchmark {
             .collect()
     }
 
+    /// The file name a submission of `stem` takes in this benchmark's format:
+    /// `<stem>_predictions.json` (R2R-CE) or `<stem>_predictions.jsonl` (RxR-CE).
+    pub fn submission_name(&self, stem: &str) -> String {
+        match self.layout {
+            Layout::R2r => format!("{stem}_predictions.json"),
+            Layout::Rxr { .. } => format!("{stem}_predictions.jsonl"),
+        }
+    }
+
+    /// Writes `trajectories` (episode id → steps) of `split` to `path` in this benchmark's
+    /// submission format: R2R-CE's JSON (episode id → `[{position, heading, stop}, …]`) or
+    /// RxR-CE's JSON lines (`{instruction_id, path}`, keyed by the episode's instruction id).
+    pub fn write_submission(
+        &self,
+        split: &str,
+        path: &Path,
+        trajectories: &BTreeMap<String, Vec<crate::dataset::PredictionStep>>,
+    ) -> Result<()> {
+        match self.layout {
+            Layout::R2r => crate::dataset::write_predictions(path, trajectories),
+            Layout::Rxr { .. } => {
+                let data = self.split(split)?;
+                let mut paths = BTreeMap::new();
+                for (id, steps) in trajectories {
+                    let key = data
+                        .by_id
+                        .get(id)
+                        .and_then(|&i| data.dataset.episodes[i].instruction.instruction_id.clone())
+                        .unwrap_or_else(|| id.clone());
+                    paths.insert(key, steps.iter().map(|s| s.position).collect());
+                }
+                crate::dataset::write_rxr_predictions(path, &paths)
+            }
+        }
+    }
+
     /// Reads `split` once (later calls share the result): episodes (filtered by language for
     /// RxR, tokenised where the file has no tokens) and the ground truth when its file exists.
     pub fn split(&self, split: &str) -> Result<Arc<SplitData>> {

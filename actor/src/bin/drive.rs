@@ -1,7 +1,7 @@
 //! `drive`: a robot for a policy server. It runs a dataset split's episodes in simcore by the
 //! actors' rules (the run config's camera, motion, step budgets and metrics), asks a policy
-//! server (`learner serve`) for every turn's actions, and writes the trajectories as an R2R-CE
-//! predictions file with the metrics beside them. Against a greedy server it reproduces the
+//! server (`learner serve`) for every turn's actions, and writes the trajectories as the
+//! dataset's submission file (R2R-CE JSON or RxR-CE JSON lines) with the metrics beside them. Against a greedy server it reproduces the
 //! run's in-process evaluation of the same checkpoint, trajectory for trajectory.
 //!
 //! ```text
@@ -45,7 +45,8 @@ struct Args {
     /// The first this many episodes of the split (0: all)
     #[arg(long, default_value_t = 0)]
     episodes: usize,
-    /// The predictions file to write (R2R-CE JSON); metrics go beside it as `.metrics.json`
+    /// The predictions file to write, in the dataset's submission format (R2R-CE JSON, or
+    /// RxR-CE JSON lines keyed by instruction id); metrics go beside it as `.metrics.json`
     #[arg(long)]
     out: PathBuf,
 }
@@ -112,7 +113,7 @@ fn run(args: Args) -> Result<()> {
         metrics.push(run.metrics);
     }
     let wall = t0.elapsed().as_secs_f64();
-    simcore::dataset::write_predictions(&args.out, &predictions)?;
+    dataset.write_submission(&args.split, &args.out, &predictions)?;
     latencies.sort_by(f64::total_cmp);
     let pct = |q: f64| {
         let i = ((latencies.len() as f64 - 1.0) * q).round() as usize;

@@ -162,6 +162,22 @@ fn rxr_role_files_load_tokenised_by_a_vocabulary_built_from_train() {
     );
     assert_eq!(v.gt_source, GtSource::Dataset);
 
+    // A submission in RxR's format: JSON lines keyed by instruction id.
+    assert_eq!(b.submission_name("val_0003"), "val_0003_predictions.jsonl");
+    let step = |z: f32, stop: bool| crate::dataset::PredictionStep {
+        position: glam::Vec3::new(1.0, 0.0, z),
+        heading: 0.0,
+        stop,
+    };
+    let id = v.dataset.episodes[0].episode_id.clone();
+    let trajectories = BTreeMap::from([(id, vec![step(2.0, false), step(1.75, true)])]);
+    let out = dir.path().join("preds.jsonl");
+    b.write_submission("val_unseen", &out, &trajectories)
+        .unwrap();
+    let back = crate::dataset::read_rxr_predictions(&out).unwrap();
+    assert_eq!(back.keys().collect::<Vec<_>>(), ["71"]);
+    assert_eq!(back["71"].len(), 2);
+
     // The same directory read as R2R is refused, naming what was looked for.
     let e = Benchmark::released(&ReleasedDataset {
         format: DatasetFormat::R2r,
