@@ -210,3 +210,107 @@ fn trajectories_reach_the_learners_directory_before_their_episode_end() {
     }
     assert_eq!(seen.as_deref(), Some("{\"task_id\":5,\"steps\":[]}\n"));
 }
+
+/// Certificates for a TLS test in `dir` (a CA and a server certificate for 127.0.0.1), made by
+/// the `openssl` command; `None` (the test says why it skips) where it is missing.
+fn test_certificates(dir: &std::path::Path) -> Option<std::path::PathBuf> {
+    let run = |args: &[&str]| {
+        std::process::Command::new("openssl")
+            .args(args)
+            .current_dir(dir)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success())
+    };
+    std::fs::write(dir.join("ext.cnf"), "subjectAltName=IP:127.0.0.1\n").unwrap();
+    let ok = run(&[
+        "req",
+        "-x509",
+        "-newkey",
+        "rsa:2048",
+        "-nodes",
+        "-keyout",
+        "ca.key",
+        "-out",
+        "ca.pem",
+        "-days",
+        "2",
+        "-subj",
+        "/CN=test-ca",
+    ]) && run(&[
+        "req",
+        "-newkey",
+        "rsa:2048",
+        "-nodes",
+        "-keyout",
+        "server.key",
+        "-out",
+        "server.csr",
+        "-subj",
+        "/CN=learner",
+    ]) && run(&[
+        "x509",
+        "-req",
+        "-in",
+        "server.csr",
+        "-CA",
+        "ca.pem",
+        "-CAkey",
+        "ca.key",
+        "-CAcreateserial",
+        "-out",
+        "server.pem",
+        "-days",
+        "2",
+        "-extfile",
+        "ext.cnf",
+    ]);
+    if !ok {
+        eprintln!("skipped: the openssl command is missing or failed, so no test certificates");
+        return None;
+    }
+    let p = |f: &str| dir.join(f).display().to_string();
+    let config = dir.join("zenoh.json5");
+    std::fs::write(
+        &config,
+        format!(
+            "{{ transport: {{ link: {{ tls: {{ root_ca_certificate: {:?}, listen_private_key: {:?}, listen_certificate: {:?} }} }} }} }}",
+            p("ca.pem"),
+            p("server.key"),
+            p("server.pem")
+        ),
+    )
+    .unwrap();
+    Some(config)
+}
+
+#[test]
+fn actors_join_over_tls_with_a_zenoh_config_file() {
+    let (mut cfg, root) = config(TransportKind::Zenoh, "tls");
+    let Some(zenoh_config) = test_certificates(root.path()) else {
+        return;
+    };
+    cfg.zenoh_listen = "tls/127.0.0.1:0".into();
+    cfg.zenoh_config = Some(zenoh_config);
+    cfg.secret = Some("s3cret".into());
+    let mut learner = connect_learner(&cfg).unwrap();
+    let acfg = learner.actor_config();
+    assert!(
+        acfg.zenoh_connect.starts_with("tls/127.0.0.1:"),
+        "{}",
+        acfg.zenoh_connect
+    );
+    let mut actor = connect_actor(&acfg, ANY_ACTOR).unwrap();
+    assert_eq!(hellos(learner.as_mut(), 1), [2]);
+    learner.send_task(2, &task(9)).unwrap();
+    assert_eq!(recv(actor.as_mut()), Some(9));
+    // Plain TCP to the TLS endpoint gets nowhere.
+    let mut plain = acfg.clone();
+    plain.zenoh_connect = acfg.zenoh_connect.replacen("tls/", "tcp/", 1);
+    plain.zenoh_config = None;
+    assert!(
+        connect_actor(&plain, ANY_ACTOR).is_err(),
+        "a plain TCP client joined a TLS learner"
+    );
+}
