@@ -156,12 +156,38 @@ pub fn cleanup_stale(cfg: &TransportConfig) -> Result<CleanupReport, TransportEr
 }
 
 fn node(c: &Config, name: &str) -> Result<Node<Ipc>, TransportError> {
-    NodeBuilder::new()
+    let node = NodeBuilder::new()
         .config(c)
         .name(&NodeName::new(name).map_err(iox_err("node name"))?)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<Ipc>()
-        .map_err(iox_err("node create"))
+        .map_err(iox_err("node create"))?;
+    private_global_mgmt(c.global.prefix.as_bytes());
+    Ok(node)
+}
+
+/// iceoryx2 creates its per-prefix `global_mgmt` file in `/dev/shm` world-writable (0666), so
+/// another local user could overwrite it and keep the run's processes from connecting again.
+/// Ours are made this user's only (0600); one owned by someone else is left alone (and named).
+fn private_global_mgmt(prefix: &[u8]) {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    let prefix = String::from_utf8_lossy(prefix).into_owned();
+    let me = nix::unistd::getuid().as_raw();
+    let Ok(dir) = std::fs::read_dir("/dev/shm") else {
+        return;
+    };
+    for e in dir.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if !(name.starts_with(&prefix) && name.ends_with("global_mgmt")) {
+            continue;
+        }
+        let Ok(meta) = e.metadata() else { continue };
+        if meta.uid() != me {
+            tracing::warn!(file = %name, owner = meta.uid(), "iceoryx2 management file of another user");
+        } else if meta.mode() & 0o077 != 0 {
+            let _ = std::fs::set_permissions(e.path(), std::fs::Permissions::from_mode(0o600));
+        }
+    }
 }
 
 fn sname(s: &str) -> Result<ServiceName, TransportError> {

@@ -463,6 +463,18 @@ fn no_stale_shared_memory_after_drop(kind: TransportKind) {
             );
         }
     }
+    // Every file of the run is this user's only, iceoryx2's world-writable management file
+    // included (the transport narrows it).
+    if kind == TransportKind::Iceoryx2 {
+        use std::os::unix::fs::PermissionsExt;
+        for name in shm_files(&fx.cfg.iox_prefix) {
+            let mode = std::fs::metadata(format!("/dev/shm/{name}"))
+                .unwrap()
+                .permissions()
+                .mode();
+            assert_eq!(mode & 0o077, 0, "{name} has mode {:o}", mode & 0o777);
+        }
+    }
     // iceoryx2 keeps one 16-byte `global_mgmt` file per prefix on purpose.
     let left: Vec<String> = shm_files(&fx.cfg.iox_prefix)
         .into_iter()

@@ -11,14 +11,45 @@ use transport::{
     TransportError, TransportKind, connect_actor, connect_learner,
 };
 
-fn config(kind: TransportKind, tag: &str) -> (TransportConfig, tempfile::TempDir) {
-    let root = tempfile::tempdir().unwrap();
+/// A test's temporary root; on drop it also removes the `global_mgmt` file iceoryx2 keeps for
+/// the test's prefix (never used again).
+struct Root {
+    dir: tempfile::TempDir,
+    prefix: String,
+}
+
+impl Root {
+    fn path(&self) -> &std::path::Path {
+        self.dir.path()
+    }
+}
+
+impl Drop for Root {
+    fn drop(&mut self) {
+        for e in std::fs::read_dir("/dev/shm")
+            .into_iter()
+            .flatten()
+            .flatten()
+        {
+            if e.file_name().to_string_lossy().starts_with(&self.prefix) {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
+    }
+}
+
+fn config(kind: TransportKind, tag: &str) -> (TransportConfig, Root) {
+    let dir = tempfile::tempdir().unwrap();
     let mut c = TransportConfig::new(kind, &format!("zjoin-{tag}-{}", std::process::id()));
     c.iox_prefix = format!("zj{}{tag}_", std::process::id());
-    c.iox_root = root.path().to_path_buf();
+    c.iox_root = dir.path().to_path_buf();
     c.max_actors = 4;
     c.zenoh_first_actor = 2;
     c.max_snapshot_bytes = 1 << 20;
+    let root = Root {
+        dir,
+        prefix: c.iox_prefix.clone(),
+    };
     (c, root)
 }
 
