@@ -9,8 +9,10 @@
 //! With a run secret ([`TransportConfig::secret`]) every request must carry it as a bearer
 //! token; others get 401 before their body is read. Bodies are capped per route (a turn: its
 //! largest frame as base64 PNG; the rest 64 KiB), refused with 413 before reading when the
-//! declared length is over, and long polls are held at most 5 s, so a flood from outside the
-//! run costs a worker a few microseconds per request, not the run.
+//! declared length is over, and long polls are held at most 5 s and one per actor id (ids
+//! below `max_actors`), so long polls never hold more than `max_actors` of the
+//! `max_actors + 4` workers, and a flood from outside the run costs a worker a few
+//! microseconds per request, not the run.
 
 use std::collections::{HashMap, VecDeque};
 use std::io::{Cursor, Read};
@@ -96,6 +98,9 @@ struct State {
     policy: Option<(PolicySnapshotHeader, Arc<Vec<u8>>)>,
     controls: Vec<Control>,
     events: VecDeque<OwnedLearnerEvent>,
+    /// Actors with a task long poll held now: one each, so long polls hold at most
+    /// `max_actors` of the `max_actors + 4` workers whoever sends them.
+    polling: std::collections::HashSet<u32>,
 }
 
 struct Shared {
@@ -104,6 +109,7 @@ struct Shared {
     events_cv: Condvar,
     hello: Hello,
     max_frame_bytes: usize,
+    max_actors: usize,
     stop: AtomicBool,
     /// `Bearer <secret>` every request must carry, when the run has a secret.
     expected_auth: Option<String>,
@@ -266,12 +272,18 @@ fn handle(sh: &Shared, mut req: tiny_http::Request) {
             Err(r) => r,
         },
         (Get, p) if p.starts_with("/tasks/") => match p["/tasks/".len()..].parse::<u32>() {
+            Ok(actor) if actor as usize >= sh.max_actors => text(400, "actor id out of range"),
             Ok(actor) => {
-                let wait = Duration::from_millis(query_u64(&url, "wait_ms").unwrap_or(0))
+                let mut wait = Duration::from_millis(query_u64(&url, "wait_ms").unwrap_or(0))
                     .min(MAX_LONG_POLL);
-                let deadline = Instant::now() + wait;
                 let mut st = sh.lock();
-                loop {
+                // A second long poll for the same actor is answered at once.
+                let holds = !wait.is_zero() && st.polling.insert(actor);
+                if !holds {
+                    wait = Duration::ZERO;
+                }
+                let deadline = Instant::now() + wait;
+                let reply = loop {
                     if let Some(t) = st.tasks.get_mut(&actor).and_then(|q| q.pop_front()) {
                         break json(&t);
                     }
@@ -284,7 +296,11 @@ fn handle(sh: &Shared, mut req: tiny_http::Request) {
                         .wait_timeout(st, left)
                         .unwrap_or_else(|p| p.into_inner())
                         .0;
+                };
+                if holds {
+                    st.polling.remove(&actor);
                 }
+                reply
             }
             Err(_) => text(400, "bad actor id"),
         },
@@ -347,6 +363,7 @@ impl HttpLearner {
             events_cv: Condvar::new(),
             hello: cfg.hello(Role::Learner, 0),
             max_frame_bytes: cfg.max_frame_bytes,
+            max_actors: cfg.max_actors,
             stop: AtomicBool::new(false),
             expected_auth: cfg.secret.as_ref().map(|s| format!("Bearer {s}")),
             refused: 0.into(),

@@ -75,3 +75,61 @@ fn peers_without_the_run_secret_are_refused() {
     assert_eq!(status(&addr, "POST /heartbeat", auth, b"{nope"), 400);
     drop(learner);
 }
+
+/// A holder of the secret opening long polls by the dozen: each actor id holds at most one
+/// (a second is answered at once), ids past `max_actors` are refused, so the workers left
+/// still serve a real actor's task at once.
+#[test]
+fn long_polls_by_the_dozen_do_not_starve_the_workers() {
+    let mut cfg = config(Some("s3cret"));
+    cfg.max_actors = 2;
+    let mut learner = connect_learner(&cfg).unwrap();
+    let acfg = learner.actor_config();
+    let addr = acfg.http_addr.clone();
+    let auth = "Authorization: Bearer s3cret\r\n";
+    assert_eq!(status(&addr, "GET /tasks/7?wait_ms=10", auth, b""), 400);
+    let started = std::time::Instant::now();
+    let pollers: Vec<_> = (0..24)
+        .map(|i| {
+            let addr = addr.clone();
+            std::thread::spawn(move || {
+                status(
+                    &addr,
+                    &format!("GET /tasks/{}?wait_ms=5000", i % 2),
+                    auth,
+                    b"",
+                )
+            })
+        })
+        .collect();
+    std::thread::sleep(Duration::from_millis(200));
+    // The real actor 1 connects, and its task reaches it while the pollers are out.
+    let mut actor = connect_actor(&acfg, 1).unwrap();
+    let deadline = std::time::Instant::now() + Duration::from_secs(5);
+    let mut hello = false;
+    while !hello && std::time::Instant::now() < deadline {
+        learner
+            .poll_timeout(Duration::from_millis(10), &mut |e| {
+                hello |= matches!(e, transport::LearnerEvent::Hello(_))
+            })
+            .unwrap();
+    }
+    assert!(hello, "the actor's hello was not served");
+    let task = shm_schema::TaskAssignment {
+        task_id: 42,
+        ..Default::default()
+    };
+    learner.send_task(1, &task).unwrap();
+    let got = actor.recv_task(Duration::from_secs(3)).unwrap();
+    // A poller may take the task first (they pose as actor 1); either way it was served now.
+    let answered: Vec<u16> = pollers.into_iter().map(|p| p.join().unwrap()).collect();
+    assert!(
+        got.map(|t| t.task_id) == Some(42) || answered.contains(&200),
+        "the task was not served"
+    );
+    assert!(
+        answered.iter().filter(|&&c| c == 204).count() >= 22,
+        "all but one long poll per actor answered at once: {answered:?}"
+    );
+    assert!(started.elapsed() < Duration::from_secs(8));
+}
