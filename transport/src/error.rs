@@ -69,6 +69,16 @@ pub enum TransportError {
     Protocol(String),
 }
 
+impl TransportError {
+    /// [`TransportError::TooLarge`] when `len` exceeds `max`.
+    pub(crate) fn check_size(what: &'static str, len: usize, max: usize) -> Result<(), Self> {
+        if len > max {
+            return Err(Self::TooLarge { what, len, max });
+        }
+        Ok(())
+    }
+}
+
 /// Maps an iceoryx2 error (which are `Debug` enums) into [`TransportError::Iceoryx`].
 pub(crate) fn iox_err<E: std::fmt::Debug>(op: &'static str) -> impl FnOnce(E) -> TransportError {
     move |e| TransportError::Iceoryx {

@@ -33,7 +33,7 @@ use shm_schema::{
 
 use crate::{
     ActorEndpoint, LearnerEndpoint, LearnerEvent, OwnedLearnerEvent, PolicySnapshot,
-    TransportConfig, TransportError, TransportKind, TurnRef,
+    TransportConfig, TransportError, TransportKind,
 };
 
 /// Longest a task long-poll is held on the server.
@@ -430,13 +430,7 @@ impl LearnerEndpoint for HttpLearner {
         header: &PolicySnapshotHeader,
         bytes: &[u8],
     ) -> Result<(), TransportError> {
-        if bytes.len() > self.cfg.max_snapshot_bytes {
-            return Err(TransportError::TooLarge {
-                what: "policy snapshot",
-                len: bytes.len(),
-                max: self.cfg.max_snapshot_bytes,
-            });
-        }
+        TransportError::check_size("policy snapshot", bytes.len(), self.cfg.max_snapshot_bytes)?;
         let bytes = Arc::new(bytes.to_vec());
         self.shared.lock().policy = Some((*header, bytes));
         Ok(())
@@ -455,21 +449,8 @@ impl LearnerEndpoint for HttpLearner {
     ) -> Result<usize, TransportError> {
         let events = std::mem::take(&mut self.shared.lock().events);
         let n = events.len();
-        for e in events {
-            match e {
-                OwnedLearnerEvent::Hello(h) => on_event(LearnerEvent::Hello(h)),
-                OwnedLearnerEvent::HelloRefused { hello, error } => {
-                    on_event(LearnerEvent::HelloRefused { hello, error })
-                }
-                OwnedLearnerEvent::Turn { header, frame } => {
-                    on_event(LearnerEvent::Turn(TurnRef {
-                        header: &header,
-                        frame: &frame,
-                    }))
-                }
-                OwnedLearnerEvent::EpisodeEnd(e) => on_event(LearnerEvent::EpisodeEnd(e)),
-                OwnedLearnerEvent::Heartbeat(h) => on_event(LearnerEvent::Heartbeat(h)),
-            }
+        for e in &events {
+            on_event(e.as_event());
         }
         Ok(n)
     }
@@ -673,13 +654,7 @@ impl ActorEndpoint for HttpActor {
 
     fn send_turn(&mut self, header: &TurnRecordHeader, frame: &[u8]) -> Result<(), TransportError> {
         header.check_frame(frame)?;
-        if frame.len() > self.max_frame_bytes {
-            return Err(TransportError::TooLarge {
-                what: "frame",
-                len: frame.len(),
-                max: self.max_frame_bytes,
-            });
-        }
+        TransportError::check_size("frame", frame.len(), self.max_frame_bytes)?;
         let png_b64 = encode_frame(header, frame)?;
         self.post(
             "/turns",

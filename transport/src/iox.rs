@@ -519,13 +519,7 @@ impl LearnerEndpoint for IoxLearner {
         header: &PolicySnapshotHeader,
         bytes: &[u8],
     ) -> Result<(), TransportError> {
-        if bytes.len() > self.cfg.max_snapshot_bytes {
-            return Err(TransportError::TooLarge {
-                what: "policy snapshot",
-                len: bytes.len(),
-                max: self.cfg.max_snapshot_bytes,
-            });
-        }
+        TransportError::check_size("policy snapshot", bytes.len(), self.cfg.max_snapshot_bytes)?;
         let mut s = self
             .policy
             .loan_slice_uninit(bytes.len())
@@ -848,13 +842,7 @@ impl ActorEndpoint for IoxActor {
 
     fn send_turn(&mut self, header: &TurnRecordHeader, frame: &[u8]) -> Result<(), TransportError> {
         header.check_frame(frame)?;
-        if frame.len() > self.max_frame_bytes {
-            return Err(TransportError::TooLarge {
-                what: "frame",
-                len: frame.len(),
-                max: self.max_frame_bytes,
-            });
-        }
+        TransportError::check_size("frame", frame.len(), self.max_frame_bytes)?;
         let turns = &self.turns;
         send_until_delivered(
             "turn record",

@@ -113,6 +113,23 @@ impl LearnerEvent<'_> {
     }
 }
 
+impl OwnedLearnerEvent {
+    /// The event as [`LearnerEvent`], borrowing the frame (what a transport that queues owned
+    /// events hands to `poll`'s callback).
+    pub fn as_event(&self) -> LearnerEvent<'_> {
+        match self {
+            Self::Hello(h) => LearnerEvent::Hello(*h),
+            Self::HelloRefused { hello, error } => LearnerEvent::HelloRefused {
+                hello: *hello,
+                error: error.clone(),
+            },
+            Self::Turn { header, frame } => LearnerEvent::Turn(TurnRef { header, frame }),
+            Self::EpisodeEnd(e) => LearnerEvent::EpisodeEnd(*e),
+            Self::Heartbeat(h) => LearnerEvent::Heartbeat(*h),
+        }
+    }
+}
+
 /// A verified policy snapshot.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PolicySnapshot {

@@ -51,7 +51,7 @@ use shm_schema::{
 
 use crate::{
     ANY_ACTOR, ActorEndpoint, LearnerEndpoint, LearnerEvent, OwnedLearnerEvent, PolicySnapshot,
-    TransportConfig, TransportError, TransportKind, TurnRef,
+    TransportConfig, TransportError, TransportKind,
 };
 
 /// The Zenoh user name of actors under a run secret (the password is the secret).
@@ -100,7 +100,7 @@ enum Up {
 /// Longest trajectory line accepted (a 500-step episode is ~60 KB).
 const MAX_TRAJECTORY_BYTES: usize = 4 << 20;
 
-#[derive(Serialize, Deserialize)]
+#[derive(Clone, Serialize, Deserialize)]
 struct JoinRequest {
     hello: Hello,
     /// Only reserve an id (an actor that asked for any id learns it, subscribes, then joins);
@@ -134,16 +134,18 @@ fn same_secret(a: &str, b: &str) -> bool {
     a.len() == b.len() && a.bytes().zip(b.bytes()).fold(0u8, |d, (x, y)| d | (x ^ y)) == 0
 }
 
+/// Sets one key of a Zenoh config (a JSON5 value), naming the key when Zenoh refuses it.
+fn set(c: &mut Config, key: &str, value: &str) -> Result<(), TransportError> {
+    c.insert_json5(key, value)
+        .map_err(|e| TransportError::Config(format!("zenoh config key {key}: {e}")))
+}
+
 /// The Zenoh config of either side: the user's file (if any), then our keys on top.
 fn base_config(cfg: &TransportConfig) -> Result<Config, TransportError> {
     let mut c = match &cfg.zenoh_config {
         Some(path) => Config::from_file(path)
             .map_err(|e| TransportError::Config(format!("zenoh config {}: {e}", path.display())))?,
         None => Config::default(),
-    };
-    let set = |c: &mut Config, key: &str, value: &str| {
-        c.insert_json5(key, value)
-            .map_err(|e| TransportError::Config(format!("zenoh config key {key}: {e}")))
     };
     set(&mut c, "scouting/multicast/enabled", "false")?;
     set(&mut c, "scouting/gossip/enabled", "false")?;
@@ -439,10 +441,6 @@ impl ZenohLearner {
         let keys = Keys::new(&cfg.run_id)?;
         let listen = listen_endpoint(&cfg.zenoh_listen)?;
         let mut zc = base_config(cfg)?;
-        let set = |c: &mut Config, key: &str, value: &str| {
-            c.insert_json5(key, value)
-                .map_err(|e| TransportError::Config(format!("zenoh config key {key}: {e}")))
-        };
         set(&mut zc, "mode", "\"peer\"")?;
         set(
             &mut zc,
@@ -574,6 +572,10 @@ impl ZenohLearner {
                 .strangers
                 .lock()
                 .unwrap_or_else(|p| p.into_inner());
+            // Every poll comes here: leave the members' lock to the callbacks when no one waits.
+            if strangers.is_empty() {
+                return Ok(());
+            }
             let members = self.shared.members();
             strangers.retain(|id, _| !members.contains_key(id));
             strangers
@@ -648,13 +650,7 @@ impl LearnerEndpoint for ZenohLearner {
         header: &PolicySnapshotHeader,
         bytes: &[u8],
     ) -> Result<(), TransportError> {
-        if bytes.len() > self.cfg.max_snapshot_bytes {
-            return Err(TransportError::TooLarge {
-                what: "policy snapshot",
-                len: bytes.len(),
-                max: self.cfg.max_snapshot_bytes,
-            });
-        }
+        TransportError::check_size("policy snapshot", bytes.len(), self.cfg.max_snapshot_bytes)?;
         let message = encode(header, bytes)?;
         *self
             .shared
@@ -689,20 +685,7 @@ impl LearnerEndpoint for ZenohLearner {
             .or_else(|| self.events.try_recv().ok())
         {
             n += 1;
-            match e {
-                OwnedLearnerEvent::Hello(h) => on_event(LearnerEvent::Hello(h)),
-                OwnedLearnerEvent::HelloRefused { hello, error } => {
-                    on_event(LearnerEvent::HelloRefused { hello, error })
-                }
-                OwnedLearnerEvent::Turn { header, frame } => {
-                    on_event(LearnerEvent::Turn(TurnRef {
-                        header: &header,
-                        frame: &frame,
-                    }))
-                }
-                OwnedLearnerEvent::EpisodeEnd(e) => on_event(LearnerEvent::EpisodeEnd(e)),
-                OwnedLearnerEvent::Heartbeat(h) => on_event(LearnerEvent::Heartbeat(h)),
-            }
+            on_event(e.as_event());
         }
         Ok(n)
     }
@@ -763,6 +746,33 @@ pub(crate) struct ZenohActor {
     session: Session,
 }
 
+/// A subscription to `key` whose messages, decoded as `T`, arrive on the returned channel
+/// (undecodable ones are logged and skipped).
+fn channel_subscriber<T>(
+    session: &Session,
+    key: String,
+) -> Result<(Subscriber<()>, Receiver<T>), TransportError>
+where
+    T: for<'de> Deserialize<'de> + Send + 'static,
+{
+    let (tx, rx) = crossbeam_channel::unbounded();
+    let what = key.clone();
+    let subscriber = session
+        .declare_subscriber(key.clone())
+        .callback(move |s| match decode::<T>(&s.payload().to_bytes()) {
+            Ok((m, _)) => {
+                let _ = tx.send(m);
+            }
+            Err(e) => tracing::warn!("zenoh: undecodable message on {what} ignored: {e}"),
+        })
+        .wait()
+        .map_err(|e| TransportError::Zenoh {
+            op: "subscribe",
+            detail: format!("{key}: {e}"),
+        })?;
+    Ok((subscriber, rx))
+}
+
 fn this_host() -> String {
     nix::unistd::gethostname()
         .ok()
@@ -776,10 +786,6 @@ impl ZenohActor {
     pub(crate) fn new(cfg: &TransportConfig, actor_id: u32) -> Result<Self, TransportError> {
         let keys = Keys::new(&cfg.run_id)?;
         let mut zc = base_config(cfg)?;
-        let set = |c: &mut Config, key: &str, value: &str| {
-            c.insert_json5(key, value)
-                .map_err(|e| TransportError::Config(format!("zenoh config key {key}: {e}")))
-        };
         set(&mut zc, "mode", "\"client\"")?;
         set(
             &mut zc,
@@ -818,8 +824,10 @@ impl ZenohActor {
         } else {
             actor_id
         };
-        let (task_tx, tasks) = crossbeam_channel::unbounded();
-        let (control_tx, controls) = crossbeam_channel::unbounded();
+        let (task_subscriber, tasks) =
+            channel_subscriber::<TaskAssignment>(&session, keys.key(&format!("task/{assigned}")))?;
+        let (control_subscriber, controls) =
+            channel_subscriber::<Control>(&session, keys.key("control"))?;
         let policy = Arc::new(Mutex::new(PolicySlot::default()));
         let slot = policy.clone();
         let learner_gone = Arc::new(AtomicBool::new(false));
@@ -841,28 +849,8 @@ impl ZenohActor {
                 })
                 .wait()
                 .map_err(zerr("subscribe to the learner's liveliness"))?,
-            session
-                .declare_subscriber(keys.key(&format!("task/{assigned}")))
-                .callback(
-                    move |s| match decode::<TaskAssignment>(&s.payload().to_bytes()) {
-                        Ok((t, _)) => {
-                            let _ = task_tx.send(t);
-                        }
-                        Err(e) => tracing::warn!("zenoh: undecodable task ignored: {e}"),
-                    },
-                )
-                .wait()
-                .map_err(zerr("subscribe to tasks"))?,
-            session
-                .declare_subscriber(keys.key("control"))
-                .callback(move |s| match decode::<Control>(&s.payload().to_bytes()) {
-                    Ok((c, _)) => {
-                        let _ = control_tx.send(c);
-                    }
-                    Err(e) => tracing::warn!("zenoh: undecodable control ignored: {e}"),
-                })
-                .wait()
-                .map_err(zerr("subscribe to control"))?,
+            task_subscriber,
+            control_subscriber,
             session
                 .declare_subscriber(keys.key("policy"))
                 .callback(move |s| PolicySlot::offer(&slot, &s.payload().to_bytes()))
@@ -977,14 +965,13 @@ impl ActorEndpoint for ZenohActor {
     }
 
     fn send_hello(&mut self, hello: &Hello) -> Result<(), TransportError> {
-        let mut join = JoinRequest {
-            hello: *hello,
-            reserve: false,
-            secret: self.join.secret.clone(),
-            host: self.join.host.clone(),
-            run_digest: self.join.run_digest,
+        let join = JoinRequest {
+            hello: Hello {
+                actor_id: self.actor_id,
+                ..*hello
+            },
+            ..self.join.clone()
         };
-        join.hello.actor_id = self.actor_id;
         Self::ask_to_join(&self.session, &self.join_key, &join).map(|_| ())
     }
 
@@ -1035,13 +1022,7 @@ impl ActorEndpoint for ZenohActor {
 
     fn send_turn(&mut self, header: &TurnRecordHeader, frame: &[u8]) -> Result<(), TransportError> {
         header.check_frame(frame)?;
-        if frame.len() > self.max_frame_bytes {
-            return Err(TransportError::TooLarge {
-                what: "frame",
-                len: frame.len(),
-                max: self.max_frame_bytes,
-            });
-        }
+        TransportError::check_size("frame", frame.len(), self.max_frame_bytes)?;
         self.send_up(&Up::Turn(*header), frame)
     }
 
@@ -1054,13 +1035,7 @@ impl ActorEndpoint for ZenohActor {
     }
 
     fn send_trajectory(&mut self, line: &str) -> Result<bool, TransportError> {
-        if line.len() > MAX_TRAJECTORY_BYTES {
-            return Err(TransportError::TooLarge {
-                what: "trajectory line",
-                len: line.len(),
-                max: MAX_TRAJECTORY_BYTES,
-            });
-        }
+        TransportError::check_size("trajectory line", line.len(), MAX_TRAJECTORY_BYTES)?;
         self.send_up(&Up::Trajectory(line.to_owned()), &[])?;
         Ok(true)
     }
