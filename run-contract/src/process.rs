@@ -86,20 +86,6 @@ impl ProcessArgs {
         t
     }
 
-    /// The learner's endpoint of this run: `cfg`'s transport, plus a Zenoh plane for remote
-    /// actors when the config has `[remote]` (then local actors keep their own transport).
-    pub fn connect_learner(
-        &self,
-        cfg: &RunConfig,
-    ) -> Result<Box<dyn transport::LearnerEndpoint>, transport::TransportError> {
-        let t = self.transport(cfg);
-        if cfg.remote.is_some() && t.kind != TransportKind::Zenoh {
-            Ok(Box::new(transport::MixedLearner::new(&t)?))
-        } else {
-            transport::connect_learner(&t)
-        }
-    }
-
     /// As command-line arguments, for spawning a child process.
     pub fn to_args(&self) -> Vec<String> {
         let mut v = vec![
@@ -125,6 +111,20 @@ impl ProcessArgs {
             v.extend(["--layout-version".into(), l.to_string()]);
         }
         v
+    }
+}
+
+/// The learner's endpoint of a run whose transport config is `t` (what
+/// [`ProcessArgs::transport`] gave): `cfg`'s transport, plus a Zenoh plane for remote actors
+/// when the config has `[remote]` (local actors keep their own transport then).
+pub fn learner_endpoint(
+    cfg: &RunConfig,
+    t: &TransportConfig,
+) -> Result<Box<dyn transport::LearnerEndpoint>, transport::TransportError> {
+    if cfg.remote.is_some() && t.kind != TransportKind::Zenoh {
+        Ok(Box::new(transport::MixedLearner::new(t)?))
+    } else {
+        transport::connect_learner(t)
     }
 }
 

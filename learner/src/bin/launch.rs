@@ -344,12 +344,13 @@ fn process_args(args: &Args, cfg: &RunConfig, run_dir: &Path) -> Result<ProcessA
         }
         TransportChoice::Iceoryx2 | TransportChoice::Zenoh => "127.0.0.1:0".into(),
     };
-    // Zenoh: `[remote] listen`, or a free loopback port when only local actors use Zenoh.
-    let listen = cfg
-        .remote
-        .as_ref()
-        .map_or("tcp/127.0.0.1:0", |r| r.listen.as_str());
-    let zenoh_endpoint = transport::zenoh_listen_endpoint(listen)?;
+    // Zenoh: `[remote] listen`, or a free loopback port when only local actors use Zenoh; a
+    // run without a Zenoh plane never reads it.
+    let zenoh_endpoint = match (&cfg.remote, cfg.run.transport) {
+        (Some(r), _) => transport::zenoh_listen_endpoint(&r.listen)?,
+        (None, TransportChoice::Zenoh) => transport::zenoh_listen_endpoint("tcp/127.0.0.1:0")?,
+        (None, _) => "tcp/127.0.0.1:0".into(),
+    };
     Ok(ProcessArgs {
         config: run_dir.join("config.toml"),
         run_dir: run_dir.to_path_buf(),

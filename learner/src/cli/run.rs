@@ -104,8 +104,7 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
         clear_trajectories(&p.run_dir)?;
     }
     let tcfg = p.transport(&cfg);
-    let mut endpoint = p
-        .connect_learner(&cfg)
+    let mut endpoint = run_contract::process::learner_endpoint(&cfg, &tcfg)
         .context("opening the learner's transport endpoint")?;
     tracing::info!(run = %p.run_id, transport = ?tcfg.kind, "learner up");
     if cfg.remote.is_some() || tcfg.kind == transport::TransportKind::Zenoh {
