@@ -143,6 +143,17 @@ impl Sandbox {
         c
     }
 
+    /// [`Sandbox::launch`] of `config` with `args` added, started in the background with its
+    /// output captured (for tests that act on the run while it goes).
+    pub fn spawn_launch(&self, config: &Path, args: &[&str]) -> std::process::Child {
+        self.launch(config)
+            .args(args)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("starting launch")
+    }
+
     /// `launch --resume` of the sandbox's run directory, with its iceoryx2 isolation.
     fn resume(&self) -> Command {
         let mut c = self.launch_command();
@@ -369,4 +380,13 @@ pub fn assert_records_once(run_dir: &Path) -> (usize, usize) {
         }
     }
     (all.len(), lines_checked)
+}
+
+/// Sends `signal` (`-9`, `-STOP`, …) to process `pid` with `kill`.
+pub fn signal(pid: u32, signal: &str) {
+    let status = Command::new("kill")
+        .args([signal, &pid.to_string()])
+        .status()
+        .expect("running kill");
+    assert!(status.success(), "kill {signal} {pid} failed");
 }

@@ -263,12 +263,7 @@ fn a_learner_killed_mid_validation_leaves_no_torn_validation_log() {
          val_every = 20\nval_split = \"val_unseen\"\nval_episodes = 12\nrandom_baseline = false\n"
     );
     let sb = Sandbox::new("valkill");
-    let child = sb
-        .launch(&sb.run_config(&body))
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
+    let child = sb.spawn_launch(&sb.run_config(&body), &[]);
     let logs = |suffix: &str| -> Vec<std::path::PathBuf> {
         std::fs::read_dir(sb.path("run"))
             .map(|d| {
@@ -299,10 +294,7 @@ fn a_learner_killed_mid_validation_leaves_no_torn_validation_log() {
         std::thread::sleep(std::time::Duration::from_millis(5));
     }
     let learner = e2e_tests::learner_pid(child.id()).expect("the learner process");
-    std::process::Command::new("kill")
-        .args(["-9", &learner.to_string()])
-        .status()
-        .unwrap();
+    e2e_tests::signal(learner, "-9");
     let out = child.wait_with_output().unwrap();
     assert!(!out.status.success(), "{}", text(&out));
     let partial = logs(".partial");

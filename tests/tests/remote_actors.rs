@@ -13,6 +13,20 @@ fn free_port() -> u16 {
     l.local_addr().unwrap().port()
 }
 
+/// `launch` of `cfg` in the background, once its learner is up, with the run id it logged.
+fn launch_until_learner_up(sb: &Sandbox, cfg: &std::path::Path) -> (Child, String) {
+    let launch = sb.spawn_launch(cfg, &[]);
+    let deadline = Instant::now() + Duration::from_secs(120);
+    let id = loop {
+        if let Some(id) = run_id(sb) {
+            break id;
+        }
+        assert!(Instant::now() < deadline, "the learner never came up");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    (launch, id)
+}
+
 /// The run id the learner logged once it was up.
 fn run_id(sb: &Sandbox) -> Option<String> {
     let log = std::fs::read_to_string(sb.path("run/logs/learner.log")).ok()?;
@@ -53,20 +67,7 @@ fn remote_actors_join_over_zenoh_and_a_killed_one_is_replaced() {
     let cfg = sb.run_config(&format!(
         "{body}[actor]\nturn_delay_ms = 15\n[remote]\nlisten = \"{endpoint}\"\nmax_actors = 2\n"
     ));
-    let launch = sb
-        .launch(&cfg)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let deadline = Instant::now() + Duration::from_secs(120);
-    let run = loop {
-        if let Some(id) = run_id(&sb) {
-            break id;
-        }
-        assert!(Instant::now() < deadline, "the learner never came up");
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let (launch, run) = launch_until_learner_up(&sb, &cfg);
     let secret = sb.path("run/secret").display().to_string();
     std::fs::write(sb.path("wrong-secret"), "0".repeat(64)).unwrap();
     let wrong = sb.path("wrong-secret").display().to_string();
@@ -154,20 +155,7 @@ fn a_remote_actor_whose_link_was_cut_joins_again() {
         "{body}[actor]\nturn_delay_ms = 30\n[remote]\nlisten = \"{endpoint}\"\nmax_actors = 2\nzenoh_config = {:?}\n",
         zenoh.display().to_string()
     ));
-    let launch = sb
-        .launch(&cfg)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let deadline = Instant::now() + Duration::from_secs(120);
-    let run = loop {
-        if let Some(id) = run_id(&sb) {
-            break id;
-        }
-        assert!(Instant::now() < deadline, "the learner never came up");
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let (launch, run) = launch_until_learner_up(&sb, &cfg);
     let secret = sb.path("run/secret").display().to_string();
     let mut remote = remote_actor(&sb, &endpoint, &run, &secret, 0);
     let deadline = Instant::now() + Duration::from_secs(60);
@@ -183,14 +171,10 @@ fn a_remote_actor_whose_link_was_cut_joins_again() {
         );
         std::thread::sleep(Duration::from_millis(20));
     }
-    let pid = remote.id().to_string();
-    let signal = |sig: &str| {
-        Command::new("kill").args([sig, &pid]).status().unwrap();
-    };
-    signal("-STOP");
+    e2e_tests::signal(remote.id(), "-STOP");
     std::thread::sleep(Duration::from_millis(3000));
     let before = sb.episodes().len();
-    signal("-CONT");
+    e2e_tests::signal(remote.id(), "-CONT");
     let out = launch.wait_with_output().unwrap();
     assert!(out.status.success(), "{}", text(&out));
     let st = remote.wait().unwrap();

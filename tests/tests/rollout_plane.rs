@@ -52,10 +52,7 @@ fn a_killed_actor_is_restarted_and_every_episode_still_counts_once() {
     let sb = Sandbox::new("kill");
     let child = slow_run_under_way(&sb, 8, "");
     let victim = actor_pid(&sb, 0).expect("actor 0's pid in its log");
-    std::process::Command::new("kill")
-        .args(["-9", &victim.to_string()])
-        .status()
-        .unwrap();
+    e2e_tests::signal(victim, "-9");
     let out = child.wait_with_output().unwrap();
     assert!(out.status.success(), "{}", text(&out));
     let err = String::from_utf8_lossy(&out.stderr);
@@ -93,19 +90,12 @@ fn a_run_whose_actors_all_stall_heals_when_they_resume() {
 fn stalled_run(name: &str, victims: &[u32], stall_ms: u64) {
     let sb = Sandbox::new(name);
     let child = slow_run_under_way(&sb, 6, "heartbeat_timeout_s = 1.0\n");
-    let pids: Vec<String> = (victims.iter())
-        .map(|&i| {
-            actor_pid(&sb, i)
-                .expect("the actor's pid in its log")
-                .to_string()
-        })
+    let pids: Vec<u32> = (victims.iter())
+        .map(|&i| actor_pid(&sb, i).expect("the actor's pid in its log"))
         .collect();
     let signal = |sig: &str| {
-        for pid in &pids {
-            std::process::Command::new("kill")
-                .args([sig, pid])
-                .status()
-                .unwrap();
+        for &pid in &pids {
+            e2e_tests::signal(pid, sig);
         }
     };
     signal("-STOP");
@@ -135,12 +125,7 @@ fn stalled_run(name: &str, victims: &[u32], stall_ms: u64) {
 fn slow_run_under_way(sb: &Sandbox, episodes: usize, run_keys: &str) -> std::process::Child {
     let body = COLLECT_50.replace("[run]\n", &format!("[run]\n{run_keys}"));
     let cfg = sb.run_config(&format!("{body}[actor]\nturn_delay_ms = 15\n"));
-    let child = sb
-        .launch(&cfg)
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
+    let child = sb.spawn_launch(&cfg, &[]);
     let deadline = Instant::now() + Duration::from_secs(120);
     while sb.episodes().len() < episodes {
         assert!(Instant::now() < deadline, "the run did not start");
@@ -281,10 +266,7 @@ fn a_learner_killed_by_a_signal_is_named_by_launch() {
     let sb = Sandbox::new("abrt");
     let child = slow_run_under_way(&sb, 4, "");
     let learner = e2e_tests::learner_pid(child.id()).expect("the learner process");
-    std::process::Command::new("kill")
-        .args(["-ABRT", &learner.to_string()])
-        .status()
-        .unwrap();
+    e2e_tests::signal(learner, "-ABRT");
     let out = child.wait_with_output().unwrap();
     assert!(!out.status.success(), "{}", text(&out));
     let err = String::from_utf8_lossy(&out.stderr);
@@ -320,13 +302,7 @@ fn a_flood_of_unauthenticated_http_requests_does_not_fail_the_run() {
     use std::io::{Read, Write};
     let sb = Sandbox::new("flood");
     let cfg = sb.run_config(&format!("{COLLECT_50}[actor]\nturn_delay_ms = 10\n"));
-    let child = sb
-        .launch(&cfg)
-        .args(["--transport", "http"])
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
+    let child = sb.spawn_launch(&cfg, &["--transport", "http"]);
     // The learner's address, from its command line.
     let deadline = Instant::now() + Duration::from_secs(120);
     let addr = loop {
