@@ -183,7 +183,7 @@ fn run(args: Args) -> Result<ExitCode> {
                 .and_then(|e| e.downcast_ref::<TransportError>()),
             Some(TransportError::Disconnected(_))
         );
-        if !(lost && args.connect.is_some()) {
+        if !(lost && remote) {
             served?;
             break;
         }
