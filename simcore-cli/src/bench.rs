@@ -20,7 +20,7 @@ use simcore::motion::{Action, MotionConfig, step};
 use simcore::navmesh::NavMeshSettings;
 use simcore::procgen::{ProcgenConfig, Split, generate_split_scene};
 use simcore::render::{CameraConfig, RenderTarget};
-use simcore::scene::{Mesh, Scene};
+use simcore::scene::Scene;
 use simcore::source::SceneSource;
 use simcore::{Pose, World};
 
@@ -208,7 +208,7 @@ fn bench_tessellated(
     let k = cfg.tessellate;
     let heavy: Vec<World> = worlds
         .iter()
-        .map(|w| World::build(tessellate(&w.scene, k), nav_settings))
+        .map(|w| World::build(w.scene.tessellated(k), nav_settings))
         .collect::<Result<_>>()?;
     let tris = heavy
         .iter()
@@ -358,50 +358,5 @@ fn bench_geodesics(worlds: &[World], cfg: &BenchConfig, out: &mut Vec<Figure>) {
             p95 * 100.0,
             "%",
         ));
-    }
-}
-
-/// The same scene with every triangle split into `k²` smaller ones (UVs interpolated), so it
-/// renders the same image with many more triangles.
-pub(crate) fn tessellate(scene: &Scene, k: u32) -> Scene {
-    let m = &scene.mesh;
-    let mut mesh = Mesh::default();
-    let mut segments = scene.segments.clone();
-    let per = k * k;
-    for s in &mut segments {
-        s.tris = s.tris.start * per..s.tris.end * per;
-    }
-    let kf = k as f32;
-    for t in 0..m.triangles.len() {
-        let [a, b, c] = m.corners(t);
-        let idx = m.triangles[t];
-        let uv = idx.map(|i| m.uvs[i as usize]);
-        let at = |i: u32, j: u32| {
-            let (u, v) = (i as f32 / kf, j as f32 / kf);
-            let p = a + (b - a) * u + (c - a) * v;
-            let q = [
-                uv[0][0] + (uv[1][0] - uv[0][0]) * u + (uv[2][0] - uv[0][0]) * v,
-                uv[0][1] + (uv[1][1] - uv[0][1]) * u + (uv[2][1] - uv[0][1]) * v,
-            ];
-            (p, q)
-        };
-        let mat = m.tri_material[t];
-        for j in 0..k {
-            for i in 0..k - j {
-                let (p0, q0) = at(i, j);
-                let (p1, q1) = at(i + 1, j);
-                let (p2, q2) = at(i, j + 1);
-                mesh.push_triangle([p0, p1, p2], [q0, q1, q2], mat);
-                if i + j + 1 < k {
-                    let (p3, q3) = at(i + 1, j + 1);
-                    mesh.push_triangle([p1, p3, p2], [q1, q3, q2], mat);
-                }
-            }
-        }
-    }
-    Scene {
-        mesh,
-        segments,
-        ..scene.clone()
     }
 }

@@ -87,7 +87,7 @@ pub fn scan_fixture(cfg: &ScanFixtureConfig) -> Scene {
         .find(|&k| n * (k * k) as usize >= cfg.triangles)
         .expect("some k reaches any usize");
     loop {
-        let mesh = welded_scan(&crate::bench::tessellate(&base, k), cfg.jitter);
+        let mesh = welded_scan(&base.tessellated(k), cfg.jitter);
         if mesh.triangles.len() >= cfg.triangles {
             return as_scan(mesh, format!("scan-fixture-{:06}-k{k}", cfg.index));
         }

@@ -13,14 +13,16 @@
 //! mesh in `simcore-cli`).
 //!
 //! Real meshes have far more triangles than a 64×64 image has pixels, so the per-triangle cost
-//! decides the speed: a BVH leaf's eight triangles are projected and tested together in SIMD
-//! lanes (`render/raster.rs`), and a triangle whose projected box holds no pixel centre is
-//! dropped before its hit functions are set up.
+//! decides the speed: the BVH is walked front to back and nodes hidden behind what is already
+//! drawn are skipped whole (`render/occlusion.rs`), a BVH leaf's eight triangles are projected
+//! and tested together in SIMD lanes (`render/raster.rs`), and a triangle whose projected box
+//! holds no pixel centre is dropped before its hit functions are set up.
 //!
 //! A frame is rendered by one thread, so output is bit-for-bit identical for any rayon thread
 //! count; batches of frames are spread over rayon.
 
 mod bvh;
+mod occlusion;
 mod raster;
 
 use glam::{Vec3, Vec3A};
@@ -30,6 +32,7 @@ use serde::{Deserialize, Serialize};
 use crate::pose::Pose;
 use crate::scene::Scene;
 use bvh::{Node, build_bvh};
+use occlusion::Tiles;
 use raster::{LeafLanes, Setup, View, scan};
 
 /// Camera intrinsics and placement; defaults are VLN-CE's RGB sensor at our quickstart size.
@@ -114,6 +117,9 @@ impl Frame {
 }
 
 const NO_TEX: u32 = u32::MAX;
+/// Only nodes over at least this many triangles are tested for occlusion: for smaller ones the
+/// test costs about what it saves (measured on a 60k-triangle scan; 16–128 were alike).
+const OCCLUSION_MIN_TRIANGLES: u32 = 64;
 const NO_HIT: u32 = u32::MAX;
 const NEAR: f32 = 0.01;
 const LIGHT_DIR: Vec3 = Vec3::new(0.32, 0.89, 0.32);
@@ -142,6 +148,9 @@ pub struct Renderer {
     colors: Vec<[[f32; 3]; 3]>,
     /// Scene triangle index of each render triangle (for tests and picking).
     order: Vec<u32>,
+    /// Skip BVH nodes hidden behind what is drawn (on; the tests turn it off to check that it
+    /// changes no pixel).
+    occlusion: bool,
 }
 
 /// Reusable per-frame buffers.
@@ -151,6 +160,19 @@ pub struct RenderTarget {
     ids: Vec<u32>,
     setups: Vec<Setup>,
     stack: Vec<u32>,
+    tiles: Tiles,
+}
+
+impl RenderTarget {
+    /// Scans the set-ups from `first` on; returns how many are scanned.
+    fn scan_from(&mut self, first: usize, w: usize) -> usize {
+        for id in first..self.setups.len() {
+            let s = &self.setups[id];
+            scan(s, w, id as u32, &mut self.inv_depth, &mut self.ids);
+            self.tiles.touch(s.rect());
+        }
+        self.setups.len()
+    }
 }
 
 /// sRGB byte → linear.
@@ -259,6 +281,7 @@ impl Renderer {
             textures,
             colors,
             order: idx,
+            occlusion: true,
         }
     }
 
@@ -334,6 +357,10 @@ impl Renderer {
         if !self.nodes.is_empty() {
             t.stack.push(0);
         }
+        t.tiles.reset(w, h);
+        let mut scanned = 0;
+        // Front to back, each leaf scanned as soon as it is set up, so that what is drawn hides
+        // what lies behind it (`render/occlusion.rs`).
         while let Some(ni) = t.stack.pop() {
             let node = self.nodes[ni as usize];
             if planes.iter().any(|&(n, d)| {
@@ -342,17 +369,29 @@ impl Renderer {
             }) {
                 continue;
             }
+            if self.occlusion
+                && node.span >= OCCLUSION_MIN_TRIANGLES
+                && let Some((rect, near_inv)) = view.box_screen(node.lo, node.hi, (w, h))
+                && t.tiles.hide(rect, near_inv, &t.inv_depth)
+            {
+                continue;
+            }
             if node.count == 0 {
-                // Visit the first child next (it follows the node), so order is fixed.
-                t.stack.push(node.start);
-                t.stack.push(ni + 1);
+                // The nearer child is visited first (pushed last); the first child wins ties,
+                // so the order is fixed by the pose.
+                let (a, b) = (ni + 1, node.start);
+                let dist = |i: u32| {
+                    let c = &self.nodes[i as usize];
+                    ((c.lo + c.hi) * 0.5 - view.eye).length_squared()
+                };
+                let (near, far) = if dist(b) < dist(a) { (b, a) } else { (a, b) };
+                t.stack.push(far);
+                t.stack.push(near);
                 continue;
             }
             let leaf = &self.leaves[node.leaf as usize];
             view.setup_leaf(leaf, node.start, node.count, (w, h), &mut t.setups);
-        }
-        for id in 0..t.setups.len() {
-            scan(&t.setups[id], w, id as u32, &mut t.inv_depth, &mut t.ids);
+            scanned = t.scan_from(scanned, w);
         }
     }
 
@@ -364,12 +403,10 @@ impl Renderer {
             enc[i.min(ENC_STEPS - 1)]
         };
         let colored = !self.colors.is_empty();
-        for i in 0..t.ids.len() {
-            let id = t.ids[i];
+        for (i, &id) in t.ids.iter().enumerate() {
             if id == NO_HIT {
                 continue;
             }
-            let (x, y) = (i % w, i / w);
             let s = &t.setups[id as usize];
             let tri = &self.tris[s.tri as usize];
             let side = s.back as usize;
@@ -381,7 +418,7 @@ impl Renderer {
                 out.copy_from_slice(&tri.flat[side]);
                 continue;
             }
-            let (x, y) = (x as f32 + 0.5, y as f32 + 0.5);
+            let (x, y) = ((i % w) as f32 + 0.5, (i / w) as f32 + 0.5);
             let l = [0, 1, 2].map(|k| s.a[k] * x + s.b[k] * y + s.c[k]);
             let inv = 1.0 / (l[0] + l[1] + l[2]);
             let (b1, b2) = (l[1] * inv, l[2] * inv);
@@ -558,6 +595,55 @@ mod tests {
             }
         }
         assert!(floor_pixels > 100, "{floor_pixels} floor pixels");
+    }
+
+    /// Occlusion culling only skips work: frames (RGB and depth) and the triangle seen per
+    /// pixel are the same without it, on the fixture, a generated apartment and the apartment
+    /// tessellated to scan-like triangle counts, where it must also have set up fewer triangles.
+    #[test]
+    fn occlusion_culling_changes_no_pixel() {
+        use crate::procgen::{ProcgenConfig, Split, generate_split_scene};
+        use rand::{Rng, SeedableRng};
+        let apartment = generate_split_scene(Split::Train, 0, &ProcgenConfig::default());
+        let fine = apartment.tessellated(6);
+        assert!(
+            fine.mesh.triangles.len() > 20_000,
+            "{}",
+            fine.mesh.triangles.len()
+        );
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(5);
+        let mut set_up = [0usize; 2];
+        for (k, scene) in [two_rooms(), apartment, fine].into_iter().enumerate() {
+            let world = crate::World::build(scene, &Default::default()).unwrap();
+            let on = Renderer::new(&world.scene);
+            let mut off = Renderer::new(&world.scene);
+            off.occlusion = false;
+            for (w, h) in [(64, 64), (96, 72)] {
+                let cam = CameraConfig {
+                    width: w,
+                    height: h,
+                    depth: true,
+                    ..Default::default()
+                };
+                for _ in 0..16 {
+                    let p = world.navmesh().random_navigable_point(&mut rng);
+                    let pose = Pose::new(p, rng.random_range(-3.1..3.1));
+                    let (mut a, mut b) = (RenderTarget::default(), RenderTarget::default());
+                    let fa = on.render_with(&pose, &cam, &mut a);
+                    let fb = off.render_with(&pose, &cam, &mut b);
+                    assert_eq!(fa, fb, "scene {k} at {pose:?}, {w}x{h}");
+                    assert_eq!(on.triangle_ids(&pose, &cam), off.triangle_ids(&pose, &cam));
+                    if k == 2 {
+                        set_up[0] += a.setups.len();
+                        set_up[1] += b.setups.len();
+                    }
+                }
+            }
+        }
+        assert!(
+            (set_up[0] as f64) < 0.9 * set_up[1] as f64,
+            "triangles set up with / without culling: {set_up:?}"
+        );
     }
 
     #[test]

@@ -1,5 +1,6 @@
 //! The renderer's bounding-volume hierarchy: a median split over triangle centroids, nodes
-//! in depth-first order so that traversal order, and with it draw order, is fixed.
+//! in depth-first order. The renderer walks it front to back from each pose (nearer child
+//! first, ties to the first child), so draw order is a function of the pose alone.
 
 use glam::Vec3A;
 
@@ -15,6 +16,8 @@ pub(super) struct Node {
     pub(super) count: u32,
     /// Leaf: index of its corners in `Renderer::leaves`.
     pub(super) leaf: u32,
+    /// Triangles under the node.
+    pub(super) span: u32,
 }
 
 /// Median-split BVH over triangle centroids, leaves of at most 8 triangles, nodes in
@@ -43,6 +46,7 @@ pub(super) fn build_bvh(
         start: offset,
         count: idx.len() as u32,
         leaf: 0,
+        span: idx.len() as u32,
     });
     if idx.len() <= LEAF {
         return;

@@ -12,6 +12,7 @@ use glam::{Vec3, Vec3A};
 use wide::{f32x4, f32x8, u32x4};
 
 use super::NEAR;
+use super::occlusion::PixelRect;
 use crate::pose::Pose;
 use crate::render::CameraConfig;
 use crate::scene::Scene;
@@ -66,9 +67,27 @@ pub(super) struct Setup {
     pub(super) c: [f32; 3],
     pub(super) tri: u32,
     pub(super) back: bool,
+    /// Inverse depth of the nearest corner (infinite when a corner is behind the camera): no
+    /// point of the triangle is nearer, so the scan clamps to it. Only ill-conditioned hit
+    /// functions (sub-pixel or edge-on triangles) exceed it, and the clamp keeps them from
+    /// winning a pixel in front of a nearer surface, which occlusion culling relies on.
+    pub(super) max_inv: f32,
     /// Pixels whose centres the triangle can cover (the whole image when a corner is behind
     /// the camera).
     bounds: PixelBox,
+}
+
+impl Setup {
+    /// The pixels the triangle can cover.
+    pub(super) fn rect(&self) -> PixelRect {
+        let b = self.bounds;
+        PixelRect {
+            x0: b.x0 as usize,
+            x1: b.x1 as usize,
+            y0: b.y0 as usize,
+            y1: b.y1 as usize,
+        }
+    }
 }
 
 /// Camera basis and projection of one frame.
@@ -117,6 +136,62 @@ impl View {
             mk(self.fwd * self.tan_v + self.up),
             (self.fwd, self.fwd.dot(self.eye) + NEAR),
         ]
+    }
+
+    /// The pixels an axis-aligned box can cover and the inverse depth of its nearest point,
+    /// when the whole box is in front of the near plane and its rectangle meets the image. The
+    /// rectangle is a superset (each camera coordinate's range over the box, divided by the
+    /// depth range's ends) padded by a pixel against rounding: cheap, and culling stays exact.
+    pub(super) fn box_screen(
+        &self,
+        lo: Vec3A,
+        hi: Vec3A,
+        (w, h): (usize, usize),
+    ) -> Option<(PixelRect, f32)> {
+        let (q, d) = (lo - self.eye, hi - lo);
+        // The range of `a · (p - eye)` over the box.
+        let range = |a: Vec3A| {
+            let (base, span) = (a.dot(q), a * d);
+            (
+                base + span.min(Vec3A::ZERO).element_sum(),
+                base + span.max(Vec3A::ZERO).element_sum(),
+            )
+        };
+        let (z0, z1) = range(self.fwd);
+        if z0.is_nan() || z0 < NEAR {
+            return None;
+        }
+        let (x0, x1) = range(self.right);
+        let (y0, y1) = range(self.up);
+        let (n0, n1) = (1.0 / z0, 1.0 / z1);
+        // t / z over the box lies between the extreme ratios of t's and z's ends.
+        let lowest = |t: f32| (t * n0).min(t * n1);
+        let highest = |t: f32| (t * n0).max(t * n1);
+        let (sx0, sx1) = (
+            self.cx + self.f * lowest(x0),
+            self.cx + self.f * highest(x1),
+        );
+        let (sy0, sy1) = (
+            self.cy - self.f * highest(y1),
+            self.cy - self.f * lowest(y0),
+        );
+        // Pixel i's centre is i + 0.5; a pixel of slack either way. Truncation of values
+        // clamped to [-1, n] is floor (or above it for negatives, which clamp to 0 anyway).
+        let first = |v: f32, n: usize| ((v - 1.5).clamp(-1.0, n as f32) as i64).max(0);
+        let last = |v: f32, n: usize| ((v + 1.5).clamp(-1.0, n as f32) as i64).min(n as i64 - 1);
+        let (i0, i1) = (first(sx0, w), last(sx1, w));
+        let (j0, j1) = (first(sy0, h), last(sy1, h));
+        if i0 > i1 || j0 > j1 {
+            // Off the image (frustum culling's business; its planes are not padded).
+            return None;
+        }
+        let rect = PixelRect {
+            x0: i0 as usize,
+            x1: i1 as usize,
+            y0: j0 as usize,
+            y1: j1 as usize,
+        };
+        Some((rect, n0))
     }
 
     /// Sets up the leaf's triangles (`count` lanes, scene order from `start`) that may cover a
@@ -191,6 +266,10 @@ impl View {
             cross(&v[0], &v[1]),
         ];
         let det = v[0][0] * ed[0][0] + v[0][1] * ed[0][1] + v[0][2] * ed[0][2];
+        let nearest = v[0][2].min(v[1][2]).min(v[2][2]);
+        let max_inv = all_front
+            .select(one / nearest, sp(f32::INFINITY))
+            .to_array();
         let inv = one / det;
         let ed = ed.map(|ek| ek.map(|c| (c * inv).to_array()));
         let (det, back) = (det.abs().to_array(), facing.to_array());
@@ -208,6 +287,7 @@ impl View {
                 c: [ed[0][2][i], ed[1][2][i], ed[2][2][i]],
                 tri: start + i as u32,
                 back: back[i] < 0.0,
+                max_inv: max_inv[i],
                 bounds: PixelBox {
                     x0: bx[0][i] as u16,
                     x1: bx[1][i] as u16,
@@ -340,6 +420,8 @@ impl RowScan<'_> {
         let px = x + sp(0.5);
         let l = [0, 1, 2].map(|k| sp(s.a[k]) * px + sp(s.b[k] * py) + sp(s.c[k]));
         let z = sp(sum[0]) * px + sp(sum[1] * py + sum[2]);
+        let in_front = z.simd_le(sp(MAX_INV));
+        let z = z.min(sp(s.max_inv));
         let depth: [f32; GROUP] = self.depth[start..start + GROUP].try_into().unwrap();
         let depth = f32x4::from(depth);
         let zero = f32x4::ZERO;
@@ -349,7 +431,7 @@ impl RowScan<'_> {
             & l[1].simd_ge(zero)
             & l[2].simd_ge(zero)
             & z.simd_gt(depth)
-            & z.simd_le(sp(MAX_INV));
+            & in_front;
         if wins.to_bitmask() == 0 {
             return;
         }
@@ -367,7 +449,8 @@ impl RowScan<'_> {
         let px = x as f32 + 0.5;
         let l = [0, 1, 2].map(|k| s.a[k] * px + s.b[k] * py + s.c[k]);
         let z = sum[0] * px + (sum[1] * py + sum[2]);
-        if l.iter().all(|&v| v >= 0.0) && z > self.depth[x] && z <= MAX_INV {
+        let (in_front, z) = (z <= MAX_INV, z.min(s.max_inv));
+        if l.iter().all(|&v| v >= 0.0) && z > self.depth[x] && in_front {
             self.depth[x] = z;
             self.ids[x] = self.id;
         }
