@@ -19,9 +19,19 @@ turn's answer as a JSON line:
 
     python3 examples/policy_client.py --server http://127.0.0.1:8100 \\
         --instruction "go to the kitchen" docs/observation_64.png docs/observation_256.png
+
+or, with `--env`, it runs whole episodes: the simulator served by `drive --env-server` sends
+each episode's instruction and frames, the policy server answers every frame, and the client
+relays the answer's tokens back (`EnvClient` below), printing each episode's metrics and their
+means. `drive` writes the trajectories as the dataset's submission file; against a greedy
+server they are the run's own evaluation, episode for episode:
+
+    drive --env-server 127.0.0.1:8200 --config runs/<run>/config.toml --out preds.json &
+    python3 examples/policy_client.py --server http://127.0.0.1:8100 --env http://127.0.0.1:8200
 """
 
 import argparse
+import base64
 import http.client
 import json
 import sys
@@ -37,8 +47,8 @@ class ServerError(Exception):
         self.message = message
 
 
-class PolicyClient:
-    """The policy server at `base` (http://host:port)."""
+class JsonHttp:
+    """A keep-alive HTTP connection to `base` (http://host:port) answering JSON."""
 
     def __init__(self, base, timeout=60.0):
         url = urllib.parse.urlsplit(base)
@@ -72,6 +82,14 @@ class PolicyClient:
             raise ServerError(response.status, message)
         return json.loads(data) if data else None
 
+    def post_json(self, path, body):
+        """POSTs `body` as JSON; returns the decoded answer."""
+        return self.request("POST", path, json.dumps(body), {"Content-Type": "application/json"})
+
+
+class PolicyClient(JsonHttp):
+    """The policy server (`learner serve`) at `base` (http://host:port)."""
+
     def info(self):
         """The model: policy version, paradigm, image size, action table, limits."""
         return self.request("GET", "/v1/info")
@@ -88,10 +106,7 @@ class PolicyClient:
             body["temperature"] = float(temperature)
         if seed is not None:
             body["seed"] = int(seed)
-        opened = self.request(
-            "POST", "/v1/episodes", json.dumps(body), {"Content-Type": "application/json"}
-        )
-        return Episode(self, opened)
+        return Episode(self, self.post_json("/v1/episodes", body))
 
 
 class Episode:
@@ -127,13 +142,68 @@ class Episode:
         self.client.request("DELETE", f"/v1/episodes/{self.id}")
 
 
+class EnvClient(JsonHttp):
+    """The simulator served by `drive --env-server` at `base`: a split's episodes in order.
+    Observations are dicts: `frame` (base64 of raw RGB, row-major) while `done` is false; on
+    the first, `episode_id`, `instruction` and `instruction_tokens`; on the last, `end`
+    ("stopped" or "early_stopped") and the episode's `metrics`."""
+
+    def info(self):
+        """The split, how many episodes it serves, the next one's index, the frame size."""
+        return self.request("GET", "/v1/env")
+
+    def open_episode(self):
+        """Starts the next episode; its first observation."""
+        return self.post_json("/v1/env/episodes", {})
+
+    def turn(self, tokens, context_full=False):
+        """Executes a policy's turn (its action tokens); the next observation."""
+        return self.post_json(
+            "/v1/env/turn", {"tokens": [int(t) for t in tokens], "context_full": context_full}
+        )
+
+
+def frame_bytes(observation):
+    """The raw RGB bytes of an observation's frame."""
+    return base64.b64decode(observation["frame"])
+
+
+def run_episodes(policy, env):
+    """Runs every episode `env` serves with `policy`'s greedy turns; yields each episode's
+    last observation (its end and metrics)."""
+    for _ in range(env.info()["episodes"]):
+        obs = env.open_episode()
+        tokens = obs.get("instruction_tokens") or None
+        episode = policy.open(instruction=None if tokens else obs["instruction"], tokens=tokens)
+        try:
+            while not obs["done"]:
+                reply = episode.step(frame_bytes(obs))
+                obs = env.turn(reply["tokens"], reply["context_full"])
+        finally:
+            episode.close()
+        yield obs
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--server", default="http://127.0.0.1:8100")
-    parser.add_argument("--instruction", required=True)
-    parser.add_argument("frames", nargs="+", help="PNG files, one per turn")
+    parser.add_argument("--env", help="run whole episodes of `drive --env-server` at this URL")
+    parser.add_argument("--instruction", help="the instruction (without --env)")
+    parser.add_argument("frames", nargs="*", help="PNG files, one per turn (without --env)")
     args = parser.parse_args(argv)
     client = PolicyClient(args.server)
+    if args.env:
+        done = []
+        for last in run_episodes(client, EnvClient(args.env)):
+            print(json.dumps({"episode": last["episode_id"], "end": last["end"],
+                              "metrics": last["metrics"]}))
+            done.append(last["metrics"])
+        keys = [k for k, v in (done[0] if done else {}).items() if isinstance(v, (int, float))]
+        means = {k: sum(float(m[k]) for m in done) / len(done) for k in keys}
+        print(json.dumps({"episodes": len(done), "mean": means}))
+        return 0
+    if not args.instruction or not args.frames:
+        parser.error("without --env, an --instruction and frame files are needed")
     info = client.info()
     print(json.dumps({"info": {k: info[k] for k in ("policy_version", "image_size", "paradigm")}}))
     episode = client.open(args.instruction)

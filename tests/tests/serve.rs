@@ -1,7 +1,7 @@
 //! A CI-trained checkpoint served over HTTP (`learner serve`): the `drive` robot runs the
 //! validation episodes with the server's actions and gets the run's own trajectories and
-//! metrics; the Python client runs turns; malformed requests get their 4xx and the server
-//! keeps serving. The same checkpoint exported (`learner checkpoint export --out DIR`) loads
+//! metrics; the Python client runs turns, and whole episodes against `drive --env-server`
+//! with the same result; malformed requests get their 4xx and the server keeps serving. The same checkpoint exported (`learner checkpoint export --out DIR`) loads
 //! into PyTorch and reproduces the export's check episode, where torch is installed.
 
 use std::io::{BufRead, BufReader, Read, Write};
@@ -167,6 +167,68 @@ fn a_served_checkpoint_drives_the_validation_episodes_as_the_run_did() {
                 .filter(|l| l.contains("\"turn\""))
                 .count();
             assert!(turns >= 1, "{}", text(&out));
+        }
+    }
+
+    // Whole episodes from Python: `drive` serves the simulator, the client relays each frame
+    // to the policy server and its tokens back; the trajectories are the run's own.
+    let mut env = Command::new(bin_dir().join("drive"))
+        .current_dir(sb.dir.path())
+        .args(["--env-server", "127.0.0.1:0", "--config"])
+        .arg(sb.path("run/config.toml"))
+        .args(["--split", "val_unseen", "--episodes", "54", "--out"])
+        .arg(sb.path("relayed.json"))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut env_out = BufReader::new(env.stdout.take().unwrap());
+    let mut line = String::new();
+    env_out.read_line(&mut line).unwrap();
+    let env_url = line
+        .split_whitespace()
+        .find(|w| w.starts_with("http://"))
+        .unwrap_or_else(|| panic!("no address in {line:?}"))
+        .to_owned();
+    let env_addr = env_url.trim_start_matches("http://");
+    let (status, reply) = raw(env_addr, "POST /v1/env/turn", br#"{"tokens": [1]}"#);
+    assert_eq!(status, 409, "a turn before any episode: {reply}");
+    assert!(reply.contains("to open the next episode"), "{reply}");
+    assert_eq!(raw(env_addr, "GET /v1/elsewhere", b"").0, 404);
+    let (status, reply) = raw(env_addr, "GET /v1/env", b"");
+    assert_eq!(status, 200, "{reply}");
+    assert!(reply.contains("\"next\":0"), "{reply}");
+    match Command::new("python3")
+        .arg(&script)
+        .args(["--server", &format!("http://{addr}"), "--env", &env_url])
+        .output()
+    {
+        Err(e) => {
+            println!("python3 not runnable ({e}): whole episodes from Python are not checked");
+            let _ = env.kill();
+            let _ = env.wait();
+        }
+        Ok(out) => {
+            assert!(out.status.success(), "{}", text(&out));
+            let status = env.wait().unwrap();
+            let mut rest = String::new();
+            env_out.read_to_string(&mut rest).unwrap();
+            assert!(status.success(), "drive --env-server: {line}{rest}");
+            assert_eq!(
+                read("relayed.json"),
+                run,
+                "trajectories relayed by the Python client differ from the run's"
+            );
+            let last = String::from_utf8_lossy(&out.stdout)
+                .lines()
+                .last()
+                .unwrap_or("")
+                .to_owned();
+            let summary: serde_json::Value = serde_json::from_str(&last).unwrap();
+            assert_eq!(summary["episodes"], 54, "{last}");
+            let sr = summary["mean"]["success"].as_f64().unwrap();
+            let run_sr = il["sr"].as_f64().unwrap();
+            assert!((sr - run_sr).abs() < 1e-6, "SR: Python {sr}, run {run_sr}");
         }
     }
 

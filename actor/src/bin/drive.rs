@@ -4,11 +4,18 @@
 //! dataset's submission file (R2R-CE JSON or RxR-CE JSON lines) with the metrics beside them. Against a greedy server it reproduces the
 //! run's in-process evaluation of the same checkpoint, trajectory for trajectory.
 //!
+//! With `--env-server ADDR` it serves the simulator instead and an outside client relays each
+//! frame to its policy and the policy's tokens back (`actor::env_server`;
+//! `examples/policy_client.py --env` does it with `learner serve`); the episodes, their rules
+//! and the files written are the same.
+//!
 //! ```text
 //! learner serve runs/<run> &
 //! drive --server http://127.0.0.1:8100 --config runs/<run>/config.toml --split val_unseen \
 //!       --episodes 100 --out preds.json
 //! simcore eval-predictions --dataset <dir> --split val_unseen --predictions preds.json
+//! drive --env-server 127.0.0.1:8200 --config runs/<run>/config.toml --out preds.json &
+//! python3 examples/policy_client.py --server http://127.0.0.1:8100 --env http://127.0.0.1:8200
 //! ```
 
 use std::collections::BTreeMap;
@@ -16,8 +23,9 @@ use std::io::Write;
 use std::path::PathBuf;
 use std::sync::Arc;
 
+use actor::env_server::{EnvInfo, EnvServer, Served};
 use actor::remote::RemoteDriver;
-use actor::runner::{EpisodeRules, run_episode};
+use actor::runner::{EpisodeRules, EpisodeRun, run_episode};
 use anyhow::{Context, Result, anyhow};
 use clap::Parser;
 use run_contract::RunConfig;
@@ -36,6 +44,10 @@ struct Args {
     /// The policy server (`learner serve`)
     #[arg(long, default_value = "http://127.0.0.1:8100")]
     server: String,
+    /// Serve the simulator on this address (port 0: any free one) to a client that answers
+    /// each frame with a policy's tokens, instead of calling `--server`
+    #[arg(long, value_name = "ADDR")]
+    env_server: Option<String>,
     /// A run config (the dataset, camera, motion and step budgets)
     #[arg(long)]
     config: PathBuf,
@@ -72,10 +84,30 @@ fn run(args: Args) -> Result<()> {
         0 => split.dataset.episodes.len(),
         n => n.min(split.dataset.episodes.len()),
     };
+    let mut env = match &args.env_server {
+        None => None,
+        Some(addr) => {
+            let info = EnvInfo {
+                split: args.split.clone(),
+                episodes: n,
+                width: cfg.actor.camera.width,
+                height: cfg.actor.camera.height,
+            };
+            let server = EnvServer::bind(addr, info).map_err(|e| anyhow!(e))?;
+            // The first line says where (tests and scripts read it).
+            println!(
+                "serving the simulator for {} ({n} episodes) on http://{} (GET /v1/env)",
+                args.split,
+                server.addr()
+            );
+            std::io::stdout().flush()?;
+            Some(server)
+        }
+    };
     let mut world: Option<(String, Arc<World>)> = None;
     let (mut predictions, mut metrics, mut latencies) = (BTreeMap::new(), Vec::new(), Vec::new());
     let t0 = std::time::Instant::now();
-    for episode in &split.dataset.episodes[..n] {
+    for (index, episode) in split.dataset.episodes[..n].iter().enumerate() {
         if world.as_ref().is_none_or(|(id, _)| *id != episode.scene_id) {
             let w =
                 loader(&episode.scene_id).with_context(|| format!("scene {}", episode.scene_id))?;
@@ -97,18 +129,36 @@ fn run(args: Args) -> Result<()> {
                 &expert_gt
             }
         };
-        let instruction = episode.instruction.unpadded_tokens();
-        let mut driver = RemoteDriver::open(&agent, base, &instruction).map_err(|e| anyhow!(e))?;
         let rules = EpisodeRules {
             budget: cfg.actor.step_budget(expert_len),
             camera: &cfg.actor.camera,
             motion: &dataset.motion,
             metrics: MetricsConfig::default(),
         };
-        let run = run_episode(w, episode, gt, &mut driver, &rules, |_| {})
-            .map_err(|e| anyhow!("episode {}: {e}", episode.episode_id))?;
-        latencies.extend_from_slice(&driver.latencies);
-        driver.close();
+        let run: EpisodeRun = match env.as_mut() {
+            Some(server) => {
+                let instruction = episode.instruction.instruction_text.clone();
+                let served = Served {
+                    index,
+                    episode,
+                    gt,
+                    world: w,
+                    rules,
+                    instruction,
+                };
+                server.serve(served)
+            }
+            None => {
+                let instruction = episode.instruction.unpadded_tokens();
+                let mut driver =
+                    RemoteDriver::open(&agent, base, &instruction).map_err(|e| anyhow!(e))?;
+                let run = run_episode(w, episode, gt, &mut driver, &rules, |_| {});
+                latencies.extend_from_slice(&driver.latencies);
+                driver.close();
+                run
+            }
+        }
+        .map_err(|e| anyhow!("episode {}: {e}", episode.episode_id))?;
         predictions.insert(episode.episode_id.clone(), run.steps);
         metrics.push(run.metrics);
     }
@@ -121,14 +171,16 @@ fn run(args: Args) -> Result<()> {
     };
     // A closed pipe (`drive … | head`) is not an error: output errors are ignored.
     let mut out = std::io::stdout().lock();
-    let _ = writeln!(
-        out,
-        "{} turns in {wall:.1} s ({:.1} turns/s, simulation included); per turn p50 {:.2} ms, p99 {:.2} ms",
-        latencies.len(),
-        latencies.len() as f64 / wall.max(1e-9),
-        pct(0.5),
-        pct(0.99)
-    );
+    if env.is_none() {
+        let _ = writeln!(
+            out,
+            "{} turns in {wall:.1} s ({:.1} turns/s, simulation included); per turn p50 {:.2} ms, p99 {:.2} ms",
+            latencies.len(),
+            latencies.len() as f64 / wall.max(1e-9),
+            pct(0.5),
+            pct(0.99)
+        );
+    }
     let summary = MetricsSummary::mean(&metrics);
     let metrics_path = args.out.with_extension("metrics.json");
     std::fs::write(&metrics_path, serde_json::to_string_pretty(&summary)?)
