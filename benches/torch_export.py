@@ -3,7 +3,7 @@
 checks it against the export's own check episode: every action token's log-prob, computed
 here by teacher forcing over the whole episode, must equal the one the Rust code decoded
 within 1e-4. Needs torch (the weights are read straight from the safetensors file; no other
-package). Multi-turn policies only.
+package). Multi-turn and single-turn policies.
 
     python3 benches/torch_export.py DIR            # exit 0 when it reproduces, 1 otherwise
 
@@ -47,8 +47,8 @@ class ExportedPolicy(torch.nn.Module):
     def __init__(self, manifest, weights):
         super().__init__()
         self.cfg = manifest["config"]
-        if self.cfg["paradigm"] != "multi_turn":
-            raise ValueError(f"paradigm {self.cfg['paradigm']}: only multi_turn is implemented")
+        if self.cfg["paradigm"] not in ("multi_turn", "single_turn"):
+            raise ValueError(f"paradigm {self.cfg['paradigm']}: not one this loader knows")
         self.w = weights
 
     @classmethod
@@ -99,36 +99,66 @@ class ExportedPolicy(torch.nn.Module):
     def forward_sequence(self, instruction, frames_u8, turns):
         """Teacher forcing over one episode: `instruction` token ids, `frames_u8` [T, H, W, 3],
         `turns[t]` the action tokens after frame t (a final STOP is not fed). Returns the
-        action-head log-probs predicting each action token, one list per turn."""
+        action-head log-probs predicting each action token, one list per turn.
+
+        Multi-turn: one sequence, the instruction then every turn's frame and tokens.
+        Single-turn: one sequence per turn, the instruction, the last `history_frames` frames
+        (oldest first) and that turn's tokens; no past actions."""
         w = self.w
         # Always max_instruction_len positions: truncated, or padded with pad ids (masked keys).
         n = self.cfg["max_instruction_len"]
         instruction = (list(instruction) + [0] * n)[:n]
-        parts = [w["word_embed.weight"][torch.tensor(instruction, dtype=torch.long)]]
-        masked = [t == 0 for t in instruction]
+        words = w["word_embed.weight"][torch.tensor(instruction, dtype=torch.long)]
+        word_masked = [t == 0 for t in instruction]
         visual = self.encode(frames_u8)
+        if self.cfg["paradigm"] == "single_turn":
+            keep = self.cfg["history_frames"]
+            out = []
+            for t, tokens in enumerate(turns):
+                seq = _Sequence(words, word_masked)
+                for f in range(max(0, t + 1 - keep), t + 1):
+                    seq.add(visual[f])
+                out.append(self._predict(seq, [(0, p, tok) for p, tok in seq.actions(w, tokens)], 1)[0])
+            return out
+        seq = _Sequence(words, word_masked)
         predict_at = []  # (turn, position whose output predicts the token, token)
-        pos = len(instruction)
         for t, tokens in enumerate(turns):
-            parts.append(visual[t])
-            masked += [False] * visual.shape[1]
-            pos += visual.shape[1]
-            for j, tok in enumerate(tokens):
-                predict_at.append((t, pos - 1, tok))
-                if tok == 9:  # STOP is never fed
-                    break
-                parts.append(w["action_embed.weight"][tok : tok + 1])
-                masked.append(False)
-                pos += 1
-        x = torch.cat(parts, 0)
-        x = x + w["pos_embed.weight"][: x.shape[0]]
-        key_masked = torch.tensor(masked)
+            seq.add(visual[t])
+            predict_at += [(t, p, tok) for p, tok in seq.actions(w, tokens)]
+        return self._predict(seq, predict_at, len(turns))
+
+    def _predict(self, seq, predict_at, turns):
+        """Runs the blocks over `seq`; the log-prob of each (turn, position, token)."""
+        x = torch.cat(seq.parts, 0)
+        x = x + self.w["pos_embed.weight"][: x.shape[0]]
+        key_masked = torch.tensor(seq.masked)
         for i in range(self.cfg["n_layers"]):
             x = self.block(i, x, key_masked)
         logp = self.linear("head", self.layer_norm("ln_f", x)).log_softmax(-1)
-        out = [[] for _ in turns]
+        out = [[] for _ in range(turns)]
         for t, p, tok in predict_at:
             out[t].append(float(logp[p, tok]))
+        return out
+
+
+class _Sequence:
+    """Input embeddings being laid out, with which positions are masked as keys."""
+
+    def __init__(self, words, word_masked):
+        self.parts, self.masked = [words], list(word_masked)
+
+    def add(self, tokens):
+        self.parts.append(tokens)
+        self.masked += [False] * tokens.shape[0]
+
+    def actions(self, w, tokens):
+        """Feeds a turn's action tokens (STOP never); (position predicting it, token) each."""
+        out = []
+        for tok in tokens:
+            out.append((len(self.masked) - 1, tok))
+            if tok == 9:  # STOP is never fed
+                break
+            self.add(w["action_embed.weight"][tok : tok + 1])
         return out
 
 

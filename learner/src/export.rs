@@ -95,9 +95,10 @@ pub fn export_dir(ckpt: &Path, vocab: &Vocab, out: &Path) -> Result<serde_json::
                     embeddings (padded), then per turn the frame's \
                     visual_tokens encoder tokens and the turn's action-token embeddings (STOP \
                     never fed), all plus pos_embed at their absolute position",
-                Paradigm::SingleTurn => "the instruction's max_instruction_len word \
-                    embeddings (padded), then the encoder tokens \
-                    of the last history_frames frames, plus pos_embed; no past actions",
+                Paradigm::SingleTurn => "one sequence per turn: the instruction's \
+                    max_instruction_len word embeddings (padded), then the encoder tokens \
+                    of the last history_frames frames (oldest first) and the turn's \
+                    action-token embeddings (STOP never fed), plus pos_embed; no past actions",
             },
             "encoder": "per encoder_channels entry a 3x3 conv, stride 2, padding 1, then exact \
                         (erf) GELU; flatten [C, H, W]; encoder.proj to visual_tokens x d_model",

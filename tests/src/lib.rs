@@ -184,6 +184,52 @@ impl Sandbox {
         assert!(stdout.contains(marker), "{}", text(&out));
     }
 
+    /// Exports `run_dir`'s latest checkpoint into `<run_dir>-export` (`learner checkpoint
+    /// export`), checks the manifest's file sizes, and, where PyTorch is installed, that
+    /// `benches/torch_export.py` rebuilds the policy and reproduces the export's log-probs.
+    pub fn export_and_check_in_torch(&self, run_dir: &str) {
+        let export = self.path(&format!("{run_dir}-export"));
+        let latest =
+            std::fs::read_to_string(self.path(&format!("{run_dir}/checkpoints/latest"))).unwrap();
+        let out = Command::new(bin_dir().join("learner"))
+            .args(["checkpoint", "export"])
+            .arg(self.path(&format!("{run_dir}/checkpoints/{}", latest.trim())))
+            .arg("--out")
+            .arg(&export)
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", text(&out));
+        let manifest: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(export.join("manifest.json")).unwrap())
+                .unwrap();
+        assert_eq!(manifest["format"], "activevln-policy-export");
+        for file in ["model.safetensors", "vocab.json", "check_episode.json"] {
+            let bytes = std::fs::metadata(export.join(file)).unwrap().len();
+            assert_eq!(manifest["files"][file]["bytes"], bytes, "{file}");
+        }
+        let has_torch = Command::new("python3")
+            .args(["-c", "import torch"])
+            .output()
+            .is_ok_and(|o| o.status.success());
+        if !has_torch {
+            println!(
+                "PyTorch is not installed (pip install torch): the PyTorch loader is not checked"
+            );
+            return;
+        }
+        let out = Command::new("python3")
+            .arg(workspace().join("benches/torch_export.py"))
+            .arg(&export)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "PyTorch does not reproduce the log-probs: {}",
+            text(&out)
+        );
+        println!("{}", String::from_utf8_lossy(&out.stdout));
+    }
+
     /// The run's `episodes.jsonl`, parsed.
     pub fn episodes(&self) -> Vec<serde_json::Value> {
         let text = std::fs::read_to_string(self.path("run/episodes.jsonl")).unwrap_or_default();

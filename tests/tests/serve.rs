@@ -233,40 +233,5 @@ fn a_served_checkpoint_drives_the_validation_episodes_as_the_run_did() {
     }
 
     // The export, and PyTorch's reproduction of its log-probs.
-    let ckpt = std::fs::read_to_string(sb.path("run/checkpoints/latest")).unwrap();
-    let out = Command::new(bin_dir().join("learner"))
-        .args(["checkpoint", "export"])
-        .arg(sb.path(&format!("run/checkpoints/{}", ckpt.trim())))
-        .arg("--out")
-        .arg(sb.path("export"))
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", text(&out));
-    let manifest = read("export/manifest.json");
-    assert_eq!(manifest["format"], "activevln-policy-export");
-    for file in ["model.safetensors", "vocab.json", "check_episode.json"] {
-        let bytes = std::fs::metadata(sb.path(&format!("export/{file}")))
-            .unwrap()
-            .len();
-        assert_eq!(manifest["files"][file]["bytes"], bytes, "{file}");
-    }
-    let has_torch = Command::new("python3")
-        .args(["-c", "import torch"])
-        .output()
-        .is_ok_and(|o| o.status.success());
-    if !has_torch {
-        println!("PyTorch is not installed (pip install torch): the PyTorch loader is not checked");
-        return;
-    }
-    let out = Command::new("python3")
-        .arg(e2e_tests::workspace().join("benches/torch_export.py"))
-        .arg(sb.path("export"))
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "PyTorch does not reproduce the log-probs: {}",
-        text(&out)
-    );
-    println!("{}", String::from_utf8_lossy(&out.stdout));
+    sb.export_and_check_in_torch("run");
 }

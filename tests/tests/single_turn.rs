@@ -1,6 +1,7 @@
 //! The single-turn paradigm end to end (`configs/ci_single_turn.toml`): IL from the expert and
 //! GRPO through the same actors, with a policy that sees only the last few frames. The IL loss
-//! must fall, every RL iteration must log, and the checkpoints must be single-turn ones.
+//! must fall, every RL iteration must log, and the checkpoints must be single-turn ones, whose
+//! export PyTorch loads (where it is installed).
 
 use e2e_tests::{Sandbox, text};
 
@@ -31,4 +32,6 @@ fn single_turn_il_then_grpo_through_the_actors() {
             .unwrap();
     assert!(meta.contains("single_turn"), "{meta}");
     assert!(sb.stale_shm().is_empty(), "{:?}", sb.stale_shm());
+    // The exported single-turn policy, rebuilt in PyTorch, reproduces its log-probs.
+    sb.export_and_check_in_torch("run");
 }
