@@ -25,6 +25,12 @@ fn model() -> ServedModel {
     }
 }
 
+/// The test model's vocabulary (built once).
+fn model_vocab() -> &'static Vocab {
+    static VOCAB: std::sync::OnceLock<Vocab> = std::sync::OnceLock::new();
+    VOCAB.get_or_init(|| model().vocab)
+}
+
 fn server(opts: ServeOptions) -> (Server, String) {
     serve(model(), opts)
 }
@@ -288,5 +294,81 @@ proptest::proptest! {
         }
         let (status, _) = call(ureq::get(&format!("{base}/v1/info")), None);
         proptest::prop_assert_eq!(status, 200);
+    }
+}
+
+/// Cases of the decoder fuzz test: `FUZZ_CASES`, else 256 (CI's short run;
+/// `FUZZ_CASES=1000000` for the figures in BENCHMARKS.md).
+fn fuzz_cases() -> u32 {
+    std::env::var("FUZZ_CASES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(256)
+}
+
+/// A valid 64×64 PNG frame and open-episode body, to mutate.
+fn seeds() -> &'static (Vec<u8>, Vec<u8>) {
+    static SEEDS: std::sync::OnceLock<(Vec<u8>, Vec<u8>)> = std::sync::OnceLock::new();
+    SEEDS.get_or_init(|| {
+        let img = image::RgbImage::from_fn(64, 64, |x, y| {
+            image::Rgb([(x * 4) as u8, (y * 4) as u8, ((x + y) * 2) as u8])
+        });
+        let mut png = Vec::new();
+        img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+            .unwrap();
+        let open = br#"{"instruction_tokens": [2, 3, 4, 0, 0], "temperature": 0.7, "seed": 3}"#;
+        (png, open.to_vec())
+    })
+}
+
+/// `bytes` cut to a share `keep` of its length, with bytes at the given positions replaced.
+fn mutate(bytes: &[u8], keep: f64, flips: &[(usize, u8)]) -> Vec<u8> {
+    let mut out = bytes[..(bytes.len() as f64 * keep) as usize].to_vec();
+    for &(at, b) in flips {
+        if !out.is_empty() {
+            let n = out.len();
+            out[at % n] = b;
+        }
+    }
+    out
+}
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig { cases: fuzz_cases(), ..Default::default() })]
+
+    /// The request decoders behind every route, without the HTTP around them: a valid PNG or
+    /// episode request cut short with up to five bytes replaced, arbitrary bytes, and
+    /// arbitrary `X-Frame-Size` headers give a frame, a request or a 4xx, never a panic; so
+    /// does tokenising whatever text they hold.
+    #[test]
+    fn the_request_decoders_never_panic(
+        keep in 0.0f64..=1.0,
+        flips in proptest::collection::vec((proptest::prelude::any::<usize>(), proptest::prelude::any::<u8>()), 0..5),
+        bytes in proptest::collection::vec(proptest::prelude::any::<u8>(), 0..400),
+        size in "[0-9xX ]{0,12}",
+    ) {
+        use super::frames::{FrameBody, decode};
+        let (png, open) = seeds();
+        let client_error = |e: &super::protocol::ApiError| (400..500).contains(&e.status);
+        for body in [mutate(png, keep, &flips), bytes.clone()] {
+            if let Err(e) = decode(FrameBody::Png, &body, 64) {
+                proptest::prop_assert!(client_error(&e), "{e:?}");
+            }
+        }
+        match FrameBody::from_headers(Some("application/octet-stream"), Some(&size)) {
+            Ok(kind) => {
+                if let Err(e) = decode(kind, &bytes, 64) {
+                    proptest::prop_assert!(client_error(&e), "{e:?}");
+                }
+            }
+            Err(e) => proptest::prop_assert!(client_error(&e), "{e:?}"),
+        }
+        for body in [mutate(open, keep, &flips), bytes] {
+            if let Ok(req) = serde_json::from_slice::<super::protocol::OpenEpisode>(&body) {
+                // What `open` does with a text instruction.
+                let _ = model_vocab().tokenize(req.instruction.as_deref().unwrap_or(""));
+            }
+            let _ = model_vocab().tokenize(&String::from_utf8_lossy(&body));
+        }
     }
 }
