@@ -164,14 +164,13 @@ pub struct RenderTarget {
 }
 
 impl RenderTarget {
-    /// Scans the set-ups from `first` on; returns how many are scanned.
-    fn scan_from(&mut self, first: usize, w: usize) -> usize {
+    /// Scans the set-ups from `first` on, marking the tiles they may have drawn into.
+    fn scan_from(&mut self, first: usize, w: usize) {
         for id in first..self.setups.len() {
             let s = &self.setups[id];
             scan(s, w, id as u32, &mut self.inv_depth, &mut self.ids);
             self.tiles.touch(s.rect());
         }
-        self.setups.len()
     }
 }
 
@@ -358,7 +357,6 @@ impl Renderer {
             t.stack.push(0);
         }
         t.tiles.reset(w, h);
-        let mut scanned = 0;
         // Front to back, each leaf scanned as soon as it is set up, so that what is drawn hides
         // what lies behind it (`render/occlusion.rs`).
         while let Some(ni) = t.stack.pop() {
@@ -389,9 +387,9 @@ impl Renderer {
                 t.stack.push(near);
                 continue;
             }
-            let leaf = &self.leaves[node.leaf as usize];
+            let (leaf, first) = (&self.leaves[node.leaf as usize], t.setups.len());
             view.setup_leaf(leaf, node.start, node.count, (w, h), &mut t.setups);
-            scanned = t.scan_from(scanned, w);
+            t.scan_from(first, w);
         }
     }
 
