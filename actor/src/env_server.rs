@@ -296,3 +296,110 @@ fn respond(request: tiny_http::Request, status: u16, body: &Value) {
     // A client that hung up is its own problem; the episode goes on.
     let _ = request.respond(response);
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use policy::actions::{END_OF_TURN, FORWARD_50, STOP};
+    use simcore::datagen::{DatasetConfig, SplitSpec, generate, split_files};
+    use simcore::dataset::EpisodeDataset;
+    use simcore::metrics::MetricsConfig;
+    use simcore::render::CameraConfig;
+    use simcore::source::SceneSource;
+
+    /// A client that answers out of turn, sends malformed turns and then walks and stops: each
+    /// bad request gets its 4xx and the episode goes on to the end the turns make.
+    #[test]
+    fn bad_requests_are_answered_and_the_episode_goes_on() {
+        let tmp = tempfile::tempdir().unwrap();
+        let cfg = DatasetConfig {
+            out_dir: tmp.path().to_path_buf(),
+            splits: vec![SplitSpec {
+                split: "val_unseen".into(),
+                scenes: 1,
+                paths_per_scene: 1,
+            }],
+            ..Default::default()
+        };
+        generate(&cfg, true, &|_, _| {}).unwrap();
+        let (ep, gtp) = split_files(tmp.path(), "val_unseen");
+        let ds = EpisodeDataset::read(&ep).unwrap();
+        let gt = simcore::dataset::read_gt(&gtp).unwrap();
+        let worlds =
+            simcore::evaluate::load_worlds(&ds.episodes, &SceneSource::default(), &cfg.navmesh)
+                .unwrap();
+        let episode = &ds.episodes[0];
+        let camera = CameraConfig::default();
+        let info = EnvInfo {
+            split: "val_unseen".into(),
+            episodes: 1,
+            width: camera.width,
+            height: camera.height,
+        };
+        let mut server = EnvServer::bind("127.0.0.1:0", info).unwrap();
+        let base = format!("http://{}", server.addr());
+        let client = std::thread::spawn(move || {
+            let post = |path: &str, body: &str| match ureq::post(&format!("{base}{path}"))
+                .set("Content-Type", "application/json")
+                .send_string(body)
+            {
+                Ok(r) => (r.status(), r.into_json::<Value>().unwrap()),
+                Err(ureq::Error::Status(code, r)) => (code, r.into_json::<Value>().unwrap()),
+                Err(e) => panic!("{e}"),
+            };
+            let (status, body) = post("/v1/env/turn", r#"{"tokens": [9]}"#);
+            assert_eq!(status, 409, "{body}");
+            let (status, first) = post("/v1/env/episodes", "{}");
+            assert_eq!(status, 200, "{first}");
+            let frame = base64::engine::general_purpose::STANDARD
+                .decode(first["frame"].as_str().unwrap())
+                .unwrap();
+            assert_eq!(frame.len(), 64 * 64 * 3);
+            assert!(first["instruction"].as_str().is_some_and(|t| !t.is_empty()));
+            for (bad, want) in [
+                ("{not json", 400),
+                (r#"{"tokens": [1], "extra": 1}"#, 400),
+                (r#"{"tokens": [999]}"#, 400),
+            ] {
+                let (status, body) = post("/v1/env/turn", bad);
+                assert_eq!(status, want, "{bad}: {body}");
+            }
+            let (status, body) = post("/v1/env/episodes", "{}");
+            assert_eq!(status, 409, "{body}");
+            let walk = format!(r#"{{"tokens": [{FORWARD_50}, {END_OF_TURN}]}}"#);
+            let (status, next) = post("/v1/env/turn", &walk);
+            assert_eq!(
+                (status, next["done"].as_bool()),
+                (200, Some(false)),
+                "{next}"
+            );
+            let (status, last) = post("/v1/env/turn", &format!(r#"{{"tokens": [{STOP}]}}"#));
+            assert_eq!(status, 200, "{last}");
+            last
+        });
+        let run = server
+            .serve(Served {
+                index: 0,
+                episode,
+                gt: &gt[&episode.episode_id],
+                world: &worlds[&episode.scene_id],
+                rules: EpisodeRules {
+                    budget: 100,
+                    camera: &camera,
+                    motion: &cfg.motion,
+                    metrics: MetricsConfig::default(),
+                },
+                instruction: episode.instruction.instruction_text.clone(),
+            })
+            .unwrap();
+        let last = client.join().unwrap();
+        assert_eq!(run.end, EndReason::Stopped);
+        assert_eq!((run.turns, last["end"].as_str()), (2, Some("stopped")));
+        // One merged 0.5 m forward (two primitives) and the STOP after the start.
+        assert_eq!(run.steps.len(), 4, "{:?}", run.steps);
+        assert_eq!(
+            last["metrics"]["success"].as_f64(),
+            Some(run.metrics.success)
+        );
+    }
+}
