@@ -403,10 +403,15 @@ impl Collector {
             LearnerEvent::Turn(t) if !sched.was_given(t.header.task_id, t.header.actor_id) => {
                 tracing::debug!(task = t.header.task_id, actor = t.header.actor_id, "turn record not taken");
             }
-            LearnerEvent::Turn(t) => {
-                *turns += 1;
-                on_turn(t.header, t.frame);
-            }
+            LearnerEvent::Turn(t) => match turn_record_problem(t.header) {
+                // An actor of this build never sends one; the episode then lacks the turn
+                // and is not trained on.
+                Some(why) => tracing::warn!(task = t.header.task_id, actor = t.header.actor_id, "turn record refused: {why}"),
+                None => {
+                    *turns += 1;
+                    on_turn(t.header, t.frame);
+                }
+            },
             LearnerEvent::EpisodeEnd(end) => {
                 if sched.on_heartbeat(end.actor_id, now) {
                     tracing::warn!(actor = end.actor_id, "actor heard from again after falling silent; giving it work");
@@ -492,5 +497,71 @@ pub fn off_navmesh_note(s: &CollectSummary) -> String {
             ", {} off the navmesh or unreachable (named in logs/learner.log)",
             s.off_navmesh
         )
+    }
+}
+
+/// Why a turn record cannot be trained on, if it cannot: its action tokens (and a DAgger
+/// label) must parse as a turn, its behaviour log-probs and pose be finite. Anything else would
+/// index past the action embedding or turn the loss non-finite, so such a record (from a
+/// buggy or forged actor) is dropped at the door, named in the log.
+pub fn turn_record_problem(h: &shm_schema::TurnRecordHeader) -> Option<String> {
+    use policy::actions::tokens_to_turn;
+    if let Err(e) = tokens_to_turn(&h.tokens()) {
+        return Some(format!("its action tokens {:?}: {e}", h.tokens()));
+    }
+    if let Some(label) = h.label()
+        && let Err(e) = tokens_to_turn(&label)
+    {
+        return Some(format!("its label {label:?}: {e}"));
+    }
+    if let Some(lp) = h.token_logprobs().iter().find(|lp| !lp.is_finite()) {
+        return Some(format!("a behaviour log-prob of {lp}"));
+    }
+    let p = h.pose;
+    if ![p.x, p.y, p.z, p.yaw].iter().all(|v| v.is_finite()) {
+        return Some(format!(
+            "its pose ({}, {}, {}, yaw {})",
+            p.x, p.y, p.z, p.yaw
+        ));
+    }
+    None
+}
+
+#[cfg(test)]
+mod record_tests {
+    use super::turn_record_problem;
+    use shm_schema::{TurnRecordHeader, TurnTokens};
+
+    fn header(tokens: &[u32], logprob: f32) -> TurnRecordHeader {
+        let mut h = TurnRecordHeader::default();
+        h.set_tokens(TurnTokens {
+            tokens,
+            logprobs: &vec![logprob; tokens.len()],
+            forced: &[],
+        });
+        h
+    }
+
+    #[test]
+    fn records_an_actor_could_not_have_sent_are_named() {
+        use policy::actions::{END_OF_TURN, FORWARD_50, STOP};
+        assert_eq!(
+            turn_record_problem(&header(&[FORWARD_50, END_OF_TURN], -0.3)),
+            None
+        );
+        assert_eq!(turn_record_problem(&header(&[STOP], 0.0)), None);
+        assert_eq!(turn_record_problem(&header(&[END_OF_TURN], -1.0)), None);
+        let why = turn_record_problem(&header(&[FORWARD_50, 200], -0.3)).unwrap();
+        assert!(why.contains("200"), "{why}");
+        let why = turn_record_problem(&header(&[END_OF_TURN, FORWARD_50], -0.3)).unwrap();
+        assert!(why.contains("action tokens"), "{why}");
+        let why = turn_record_problem(&header(&[FORWARD_50], f32::NAN)).unwrap();
+        assert!(why.contains("NaN"), "{why}");
+        let mut labelled = header(&[FORWARD_50], -0.1);
+        labelled.set_label(&[99]);
+        assert!(turn_record_problem(&labelled).unwrap().contains("label"));
+        let mut lost = header(&[FORWARD_50], -0.1);
+        lost.pose.x = f32::INFINITY;
+        assert!(turn_record_problem(&lost).unwrap().contains("pose"));
     }
 }
