@@ -10,7 +10,8 @@ use std::process::{Child, Command, Stdio};
 
 use e2e_tests::{Sandbox, bin_dir, text};
 
-/// `learner serve` on an ephemeral loopback port; killed when dropped.
+/// A server in the background (`learner serve`, `drive --env-server`) and the address it
+/// printed; killed when dropped, so a failing assertion leaves no process behind.
 struct Served {
     child: Child,
     addr: String,
@@ -172,17 +173,17 @@ fn a_served_checkpoint_drives_the_validation_episodes_as_the_run_did() {
 
     // Whole episodes from Python: `drive` serves the simulator, the client relays each frame
     // to the policy server and its tokens back; the trajectories are the run's own.
-    let mut env = Command::new(bin_dir().join("drive"))
+    let mut child = Command::new(bin_dir().join("drive"))
         .current_dir(sb.dir.path())
         .args(["--env-server", "127.0.0.1:0", "--config"])
         .arg(sb.path("run/config.toml"))
         .args(["--split", "val_unseen", "--episodes", "54", "--out"])
         .arg(sb.path("relayed.json"))
         .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
+        .stderr(std::fs::File::create(sb.path("drive_env.stderr")).unwrap())
         .spawn()
         .unwrap();
-    let mut env_out = BufReader::new(env.stdout.take().unwrap());
+    let mut env_out = BufReader::new(child.stdout.take().unwrap());
     let mut line = String::new();
     env_out.read_line(&mut line).unwrap();
     let env_url = line
@@ -190,12 +191,16 @@ fn a_served_checkpoint_drives_the_validation_episodes_as_the_run_did() {
         .find(|w| w.starts_with("http://"))
         .unwrap_or_else(|| panic!("no address in {line:?}"))
         .to_owned();
-    let env_addr = env_url.trim_start_matches("http://");
-    let (status, reply) = raw(env_addr, "POST /v1/env/turn", br#"{"tokens": [1]}"#);
+    let mut env = Served {
+        child,
+        addr: env_url.trim_start_matches("http://").to_owned(),
+    };
+    let env_addr = env.addr.clone();
+    let (status, reply) = raw(&env_addr, "POST /v1/env/turn", br#"{"tokens": [1]}"#);
     assert_eq!(status, 409, "a turn before any episode: {reply}");
     assert!(reply.contains("to open the next episode"), "{reply}");
-    assert_eq!(raw(env_addr, "GET /v1/elsewhere", b"").0, 404);
-    let (status, reply) = raw(env_addr, "GET /v1/env", b"");
+    assert_eq!(raw(&env_addr, "GET /v1/elsewhere", b"").0, 404);
+    let (status, reply) = raw(&env_addr, "GET /v1/env", b"");
     assert_eq!(status, 200, "{reply}");
     assert!(reply.contains("\"next\":0"), "{reply}");
     match Command::new("python3")
@@ -205,15 +210,14 @@ fn a_served_checkpoint_drives_the_validation_episodes_as_the_run_did() {
     {
         Err(e) => {
             println!("python3 not runnable ({e}): whole episodes from Python are not checked");
-            let _ = env.kill();
-            let _ = env.wait();
         }
         Ok(out) => {
             assert!(out.status.success(), "{}", text(&out));
-            let status = env.wait().unwrap();
+            let status = env.child.wait().unwrap();
             let mut rest = String::new();
             env_out.read_to_string(&mut rest).unwrap();
-            assert!(status.success(), "drive --env-server: {line}{rest}");
+            let stderr = std::fs::read_to_string(sb.path("drive_env.stderr")).unwrap_or_default();
+            assert!(status.success(), "drive --env-server: {line}{rest}{stderr}");
             assert_eq!(
                 read("relayed.json"),
                 run,
