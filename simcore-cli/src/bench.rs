@@ -1,8 +1,9 @@
 //! Throughput benchmarks of the simulator (`simcore bench`): navmesh build time, RGB frames per
 //! CPU-second at two resolutions (one thread and all threads), motion steps and geodesic queries
-//! per second, and the measured accuracy of the grid distance fields, on generated apartments
-//! or on scene files (any mesh `load_scene` reads, e.g. a scan or `simcore make-scan-fixture`'s
-//! output). Prints measured figures only; BENCHMARKS.md records them with the machine.
+//! per second and the measured accuracy of the grid distance fields, on generated apartments or
+//! on scene files (any mesh `load_scene` reads, e.g. a scan or `simcore make-scan-fixture`'s
+//! output), and a digest of the frames rendered. Prints measured figures only; BENCHMARKS.md
+//! records them with the machine.
 //!
 //! Each measurement is one step function below, run in a fixed order on the same worlds, each
 //! with its own seeded random stream, so the work measured is identical from run to run.
@@ -65,17 +66,37 @@ pub struct Figure {
     /// What was measured.
     pub name: String,
     /// The value.
-    pub value: f64,
+    pub value: Value,
     /// Its unit.
     pub unit: &'static str,
+}
+
+/// A figure's value.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Value {
+    /// A measurement.
+    Number(f64),
+    /// An identity, e.g. a digest of the frames rendered.
+    Text(String),
 }
 
 fn fig(name: impl Into<String>, value: f64, unit: &'static str) -> Figure {
     Figure {
         name: name.into(),
-        value,
+        value: Value::Number(value),
         unit,
     }
+}
+
+/// Frames per scene that go into the frames digest.
+const DIGEST_FRAMES: usize = 100;
+
+/// FNV-1a (64 bit) over `bytes`, continuing from `h`.
+fn fnv1a(mut h: u64, bytes: &[u8]) -> u64 {
+    for &b in bytes {
+        h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
+    }
+    h
 }
 
 fn random_pose(world: &World, rng: &mut Pcg64Mcg) -> Pose {
@@ -194,6 +215,19 @@ fn bench_render(worlds: &[World], cfg: &BenchConfig, res: u32, out: &mut Vec<Fig
         "frames/CPU-s",
     ));
     std::hint::black_box(checksum);
+    // What was rendered, untimed: a renderer change meant to keep every pixel is checked by
+    // comparing this line before and after.
+    let mut digest = 0xcbf2_9ce4_8422_2325;
+    for (w, ps) in worlds.iter().zip(&poses) {
+        for p in ps.iter().take(DIGEST_FRAMES) {
+            digest = fnv1a(digest, &w.renderer.render_with(p, &cam, &mut target).rgb);
+        }
+    }
+    out.push(Figure {
+        name: format!("RGB {res}x{res}, first {DIGEST_FRAMES} frames per scene"),
+        value: Value::Text(format!("{digest:016x}")),
+        unit: "FNV-1a",
+    });
 }
 
 /// One-thread 64x64 frames on the same apartments with every triangle split into
@@ -358,5 +392,42 @@ fn bench_geodesics(worlds: &[World], cfg: &BenchConfig, out: &mut Vec<Figure>) {
             p95 * 100.0,
             "%",
         ));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The frames digest is the same from run to run, differs between resolutions, and the
+    /// measured figures are numbers.
+    #[test]
+    fn the_frames_digest_names_what_was_rendered() {
+        let cfg = BenchConfig {
+            scenes: 1,
+            frames: 4,
+            steps: 10,
+            pairs: 2,
+            resolutions: vec![16, 24],
+            tessellate: 0,
+            ..Default::default()
+        };
+        let digests = || -> Vec<String> {
+            run(&cfg, |_| {})
+                .unwrap()
+                .into_iter()
+                .filter_map(|f| match f.value {
+                    Value::Text(t) => Some(t),
+                    Value::Number(v) => {
+                        assert!(v.is_finite(), "{}: {v}", f.name);
+                        None
+                    }
+                })
+                .collect()
+        };
+        let first = digests();
+        assert_eq!(first.len(), 2, "{first:?}");
+        assert_ne!(first[0], first[1]);
+        assert_eq!(first, digests());
     }
 }

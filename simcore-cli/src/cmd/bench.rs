@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use anyhow::Result;
 use indicatif::ProgressBar;
 
-use crate::bench::BenchConfig;
+use crate::bench::{BenchConfig, Value};
 
 /// Arguments of `simcore bench`.
 #[derive(clap::Args)]
@@ -56,7 +56,10 @@ pub fn run(args: Args) -> Result<()> {
     pb.finish_and_clear();
     println!("simcore bench: {what}, {frames} frames/resolution/scene, {steps} steps/scene");
     for f in figures {
-        println!("{:<52} {:>12.1} {}", f.name, f.value, f.unit);
+        match f.value {
+            Value::Number(v) => println!("{:<52} {v:>12.1} {}", f.name, f.unit),
+            Value::Text(t) => println!("{:<52} {t:>12} {}", f.name, f.unit),
+        }
     }
     Ok(())
 }
