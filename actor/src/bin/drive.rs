@@ -33,7 +33,8 @@ use simcore::benchmark::GtSource;
 use simcore::metrics::{MetricsConfig, MetricsSummary};
 use simcore::world::World;
 
-/// Runs a split's episodes with the actions of a policy server.
+/// Runs a split's episodes with the actions of a policy server, or serves them to a client
+/// that relays a policy's actions (`--env-server`).
 #[derive(Parser)]
 #[command(
     name = "drive",
