@@ -32,6 +32,20 @@ pub struct TurnDecision {
 }
 
 impl TurnDecision {
+    /// A turn decided elsewhere (a policy server, an outside client), as its action tokens
+    /// and their log-probs; fails when the tokens do not parse as a turn.
+    pub fn from_tokens(tokens: Vec<u32>, log_probs: Vec<f32>) -> Result<Self, String> {
+        let chunk = tokens_to_turn(&tokens).map_err(|e| e.to_string())?;
+        Ok(Self {
+            forced: vec![false; tokens.len()],
+            log_probs,
+            tokens,
+            chunk,
+            label: None,
+            disagreed: false,
+        })
+    }
+
     fn from_chunk(chunk: Vec<MergedAction>, log_probs: Option<Vec<f32>>) -> Self {
         let tokens = turn_tokens(&chunk);
         let log_probs = log_probs.unwrap_or_else(|| vec![0.0; tokens.len()]);

@@ -21,7 +21,6 @@ use std::sync::mpsc;
 use std::time::Duration;
 
 use base64::Engine;
-use policy::actions::tokens_to_turn;
 use serde::Deserialize;
 use serde_json::{Value, json};
 use simcore::Pose;
@@ -61,8 +60,6 @@ pub struct Served<'a> {
     pub world: &'a World,
     /// Step budget, camera, motion and metrics.
     pub rules: EpisodeRules<'a>,
-    /// The instruction as text, for clients that tokenise themselves.
-    pub instruction: String,
 }
 
 /// From the episode's thread to the HTTP side.
@@ -71,17 +68,23 @@ enum Event {
     Done(Result<EpisodeRun, String>),
 }
 
-/// The client's answer to a frame.
+/// The client's answer to a frame, as it sends it.
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
-struct Turn {
+struct TurnRequest {
     tokens: Vec<u32>,
     #[serde(default)]
     context_full: bool,
 }
 
+/// A checked answer: the turn and whether the client's policy has room for another.
+struct Turn {
+    decision: TurnDecision,
+    context_full: bool,
+}
+
 /// The turn policy of the episode's thread: hands each frame to the HTTP side and waits for
-/// the client's tokens.
+/// the client's turn.
 struct ClientTurns {
     events: mpsc::Sender<Event>,
     turns: mpsc::Receiver<Turn>,
@@ -100,15 +103,7 @@ impl TurnPolicy for ClientTurns {
             .map_err(|_| gone())?;
         let turn = self.turns.recv().map_err(|_| gone())?;
         self.context_full = turn.context_full;
-        let chunk = tokens_to_turn(&turn.tokens).map_err(|e| e.to_string())?;
-        Ok(TurnDecision {
-            forced: vec![false; turn.tokens.len()],
-            log_probs: vec![0.0; turn.tokens.len()],
-            tokens: turn.tokens,
-            chunk,
-            label: None,
-            disagreed: false,
-        })
+        Ok(turn.decision)
     }
 }
 
@@ -172,7 +167,7 @@ impl EnvServer {
                         if first {
                             body["index"] = json!(ep.index);
                             body["episode_id"] = json!(ep.episode.episode_id);
-                            body["instruction"] = json!(ep.instruction);
+                            body["instruction"] = json!(ep.episode.instruction.instruction_text);
                             body["instruction_tokens"] =
                                 json!(ep.episode.instruction.unpadded_tokens());
                         }
@@ -238,12 +233,20 @@ impl EnvServer {
                 );
                 continue;
             }
-            match serde_json::from_str::<Turn>(&body) {
-                Ok(turn) => match tokens_to_turn(&turn.tokens) {
-                    Ok(_) => return Ok((request, turn)),
-                    Err(e) => respond(request, 400, &json!({ "error": format!("tokens: {e}") })),
-                },
-                Err(e) => respond(request, 400, &json!({ "error": format!("a turn: {e}") })),
+            let turn = serde_json::from_str::<TurnRequest>(&body)
+                .map_err(|e| format!("a turn: {e}"))
+                .and_then(|t| {
+                    let zeros = vec![0.0; t.tokens.len()];
+                    let decision = TurnDecision::from_tokens(t.tokens, zeros)
+                        .map_err(|e| format!("tokens: {e}"))?;
+                    Ok(Turn {
+                        decision,
+                        context_full: t.context_full,
+                    })
+                });
+            match turn {
+                Ok(turn) => return Ok((request, turn)),
+                Err(error) => respond(request, 400, &json!({ "error": error })),
             }
         }
     }
@@ -389,7 +392,6 @@ mod tests {
                     motion: &cfg.motion,
                     metrics: MetricsConfig::default(),
                 },
-                instruction: episode.instruction.instruction_text.clone(),
             })
             .unwrap();
         let last = client.join().unwrap();

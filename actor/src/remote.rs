@@ -4,7 +4,6 @@
 //! by the same rules as an actor's ([`crate::runner::run_episode`]), so a greedy server
 //! reproduces the in-process evaluation.
 
-use policy::actions::{MergedAction, tokens_to_turn};
 use serde::Deserialize;
 use simcore::Pose;
 
@@ -91,14 +90,6 @@ impl TurnPolicy for RemoteDriver {
             .map_err(|e| format!("the answer to a frame: {e}"))?;
         self.latencies.push(t0.elapsed().as_secs_f64());
         self.context_full = reply.context_full;
-        let chunk: Vec<MergedAction> = tokens_to_turn(&reply.tokens).map_err(|e| e.to_string())?;
-        Ok(TurnDecision {
-            forced: vec![false; reply.tokens.len()],
-            log_probs: reply.log_probs,
-            tokens: reply.tokens,
-            chunk,
-            label: None,
-            disagreed: false,
-        })
+        TurnDecision::from_tokens(reply.tokens, reply.log_probs)
     }
 }

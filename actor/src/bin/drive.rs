@@ -25,7 +25,7 @@ use std::sync::Arc;
 
 use actor::env_server::{EnvInfo, EnvServer, Served};
 use actor::remote::RemoteDriver;
-use actor::runner::{EpisodeRules, EpisodeRun, run_episode};
+use actor::runner::{EpisodeRules, run_episode};
 use anyhow::{Context, Result, anyhow};
 use clap::Parser;
 use run_contract::RunConfig;
@@ -136,19 +136,14 @@ fn run(args: Args) -> Result<()> {
             motion: &dataset.motion,
             metrics: MetricsConfig::default(),
         };
-        let run: EpisodeRun = match env.as_mut() {
-            Some(server) => {
-                let instruction = episode.instruction.instruction_text.clone();
-                let served = Served {
-                    index,
-                    episode,
-                    gt,
-                    world: w,
-                    rules,
-                    instruction,
-                };
-                server.serve(served)
-            }
+        let run = match env.as_mut() {
+            Some(server) => server.serve(Served {
+                index,
+                episode,
+                gt,
+                world: w,
+                rules,
+            }),
             None => {
                 let instruction = episode.instruction.unpadded_tokens();
                 let mut driver =
