@@ -304,7 +304,7 @@ fn respond(request: tiny_http::Request, status: u16, body: &Value) {
 mod tests {
     use super::*;
     use policy::actions::{END_OF_TURN, FORWARD_50, STOP};
-    use simcore::datagen::{DatasetConfig, SplitSpec, generate, split_files};
+    use simcore::datagen::{DatasetConfig, generate, split_files};
     use simcore::dataset::EpisodeDataset;
     use simcore::metrics::MetricsConfig;
     use simcore::render::CameraConfig;
@@ -315,15 +315,7 @@ mod tests {
     #[test]
     fn bad_requests_are_answered_and_the_episode_goes_on() {
         let tmp = tempfile::tempdir().unwrap();
-        let cfg = DatasetConfig {
-            out_dir: tmp.path().to_path_buf(),
-            splits: vec![SplitSpec {
-                split: "val_unseen".into(),
-                scenes: 1,
-                paths_per_scene: 1,
-            }],
-            ..Default::default()
-        };
+        let cfg = DatasetConfig::one_split(tmp.path(), "val_unseen", 1, 1);
         generate(&cfg, true, &|_, _| {}).unwrap();
         let (ep, gtp) = split_files(tmp.path(), "val_unseen");
         let ds = EpisodeDataset::read(&ep).unwrap();

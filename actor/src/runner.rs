@@ -160,7 +160,7 @@ pub fn step_budget(expert_len: usize, alpha: f32, cap: u32) -> u32 {
 mod tests {
     use super::*;
     use crate::drivers::{ExpertDriver, RandomDriver};
-    use simcore::datagen::{DatasetConfig, SplitSpec, generate, split_files};
+    use simcore::datagen::{DatasetConfig, generate, split_files};
     use simcore::dataset::EpisodeDataset;
     use simcore::source::SceneSource;
 
@@ -168,15 +168,7 @@ mod tests {
     fn expert_in_turns_matches_the_in_process_expert_and_budget_stops_early() {
         let tmp = tempfile::tempdir().unwrap();
         let dir = tmp.path().to_path_buf();
-        let cfg = DatasetConfig {
-            out_dir: dir.clone(),
-            splits: vec![SplitSpec {
-                split: "val_unseen".into(),
-                scenes: 2,
-                paths_per_scene: 2,
-            }],
-            ..Default::default()
-        };
+        let cfg = DatasetConfig::one_split(&dir, "val_unseen", 2, 2);
         generate(&cfg, true, &|_, _| {}).unwrap();
         let (ep, gtp) = split_files(&dir, "val_unseen");
         let ds = EpisodeDataset::read(&ep).unwrap();

@@ -9,7 +9,7 @@ use std::path::Path;
 
 use common::{simcore, stdout as ok};
 use serde_json::Value;
-use simcore::datagen::{DatasetConfig, SplitSpec, generate, split_files};
+use simcore::datagen::{DatasetConfig, generate, split_files};
 
 /// The SR column of `eval-predictions`' table.
 fn sr(stdout: &str) -> f64 {
@@ -30,15 +30,7 @@ fn write_gz(path: &Path, v: &Value) {
 fn rxr_round_trip_and_r2r_without_gt() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let cfg = DatasetConfig {
-        out_dir: d.join("gen"),
-        splits: vec![SplitSpec {
-            split: "val_unseen".into(),
-            scenes: 2,
-            paths_per_scene: 2,
-        }],
-        ..Default::default()
-    };
+    let cfg = DatasetConfig::one_split(&d.join("gen"), "val_unseen", 2, 2);
     generate(&cfg, false, &|_, _| {}).unwrap();
     let (ep, gt) = split_files(&d.join("gen"), "val_unseen");
     let episodes = simcore::dataset::read_json(&ep).unwrap();

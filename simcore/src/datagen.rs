@@ -161,6 +161,20 @@ impl DatasetConfig {
     /// The file beside a generated dataset holding the config that made it.
     pub const STAMP_FILE: &'static str = "dataset_config.toml";
 
+    /// The default config generating only `split` (`scenes` scenes, `paths_per_scene` paths
+    /// each) into `out_dir`: the small datasets tests write for themselves.
+    pub fn one_split(out_dir: &Path, split: &str, scenes: u32, paths_per_scene: u32) -> Self {
+        Self {
+            out_dir: out_dir.to_path_buf(),
+            splits: vec![SplitSpec {
+                split: split.to_owned(),
+                scenes,
+                paths_per_scene,
+            }],
+            ..Default::default()
+        }
+    }
+
     /// Reads and validates a TOML config; every problem is listed, naming its field.
     pub fn load(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;

@@ -301,20 +301,12 @@ pub fn expert_predictions(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::datagen::{DatasetConfig, SplitSpec, generate, split_files};
+    use crate::datagen::{DatasetConfig, generate, split_files};
 
     #[test]
     fn expert_scores_near_perfect_and_bad_predictions_are_named() {
         let dir = tempfile::tempdir().unwrap();
-        let cfg = DatasetConfig {
-            out_dir: dir.path().to_path_buf(),
-            splits: vec![SplitSpec {
-                split: "val_unseen".into(),
-                scenes: 3,
-                paths_per_scene: 3,
-            }],
-            ..Default::default()
-        };
+        let cfg = DatasetConfig::one_split(dir.path(), "val_unseen", 3, 3);
         generate(&cfg, false, &|_, _| {}).unwrap();
         let (ep, gtp) = split_files(dir.path(), "val_unseen");
         let ds = EpisodeDataset::read(&ep).unwrap();
