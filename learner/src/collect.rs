@@ -506,8 +506,9 @@ pub fn off_navmesh_note(s: &CollectSummary) -> String {
 /// buggy or forged actor) is dropped at the door, named in the log.
 pub fn turn_record_problem(h: &shm_schema::TurnRecordHeader) -> Option<String> {
     use policy::actions::tokens_to_turn;
-    if let Err(e) = tokens_to_turn(&h.tokens()) {
-        return Some(format!("its action tokens {:?}: {e}", h.tokens()));
+    let tokens = h.tokens();
+    if let Err(e) = tokens_to_turn(&tokens) {
+        return Some(format!("its action tokens {tokens:?}: {e}"));
     }
     if let Some(label) = h.label()
         && let Err(e) = tokens_to_turn(&label)
@@ -528,7 +529,7 @@ pub fn turn_record_problem(h: &shm_schema::TurnRecordHeader) -> Option<String> {
 }
 
 #[cfg(test)]
-mod record_tests {
+mod tests {
     use super::turn_record_problem;
     use shm_schema::{TurnRecordHeader, TurnTokens};
 

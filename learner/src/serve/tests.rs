@@ -10,25 +10,24 @@ use simcore::dataset::Vocab;
 use super::protocol::{Info, Opened, StepReply};
 use super::{ServeOptions, ServedModel, Server};
 
-fn model() -> ServedModel {
-    let config = PolicyConfig::tiny_for_tests();
-    let words = (0..config.vocab_size).map(|i| match i {
+/// The test model's vocabulary: pad, unknown, then `w2`, `w3`, ….
+fn vocab() -> Vocab {
+    let words = (0..PolicyConfig::tiny_for_tests().vocab_size).map(|i| match i {
         0 => Vocab::PAD_TOKEN.to_owned(),
         1 => Vocab::UNK_TOKEN.to_owned(),
         i => format!("w{i}"),
     });
+    Vocab::new(words.collect())
+}
+
+fn model() -> ServedModel {
+    let config = PolicyConfig::tiny_for_tests();
     ServedModel {
         policy: Policy::new(&config, &Device::flex()).unwrap(),
-        vocab: Vocab::new(words.collect()),
+        vocab: vocab(),
         version: 7,
         checkpoint: "il_step_000010".to_owned(),
     }
-}
-
-/// The test model's vocabulary (built once).
-fn model_vocab() -> &'static Vocab {
-    static VOCAB: std::sync::OnceLock<Vocab> = std::sync::OnceLock::new();
-    VOCAB.get_or_init(|| model().vocab)
 }
 
 fn server(opts: ServeOptions) -> (Server, String) {
@@ -363,12 +362,13 @@ proptest::proptest! {
             }
             Err(e) => proptest::prop_assert!(client_error(&e), "{e:?}"),
         }
+        let vocab = vocab();
         for body in [mutate(open, keep, &flips), bytes] {
             if let Ok(req) = serde_json::from_slice::<super::protocol::OpenEpisode>(&body) {
                 // What `open` does with a text instruction.
-                let _ = model_vocab().tokenize(req.instruction.as_deref().unwrap_or(""));
+                let _ = vocab.tokenize(req.instruction.as_deref().unwrap_or(""));
             }
-            let _ = model_vocab().tokenize(&String::from_utf8_lossy(&body));
+            let _ = vocab.tokenize(&String::from_utf8_lossy(&body));
         }
     }
 }

@@ -106,6 +106,13 @@ mod tests {
         PixelRect { x0, x1, y0, y1 }
     }
 
+    /// Draws inverse depth `v` into the pixels of `r` of a `w`-wide buffer.
+    fn fill(inv: &mut [f32], w: usize, r: PixelRect, v: f32) {
+        for y in r.y0..=r.y1 {
+            inv[y * w + r.x0..=y * w + r.x1].fill(v);
+        }
+    }
+
     #[test]
     fn a_box_is_hidden_only_behind_tiles_drawn_whole_and_nearer() {
         let (w, h) = (20, 12);
@@ -115,11 +122,7 @@ mod tests {
         // Nothing drawn: nothing hidden.
         assert!(!tiles.hide(rect(0, 3, 0, 3), 0.1, &inv));
         // The first tile drawn whole at inverse depth 1 (depth 1 m), except one pixel.
-        for y in 0..TILE {
-            for x in 0..TILE {
-                inv[y * w + x] = 1.0;
-            }
-        }
+        fill(&mut inv, w, rect(0, TILE - 1, 0, TILE - 1), 1.0);
         inv[3 * w + 5] = 0.0;
         tiles.touch(rect(0, 7, 0, 7));
         assert!(!tiles.hide(rect(0, 3, 0, 3), 0.1, &inv), "a pixel is empty");
@@ -146,11 +149,7 @@ mod tests {
         let mut tiles = Tiles::default();
         tiles.reset(w, h);
         let mut inv = vec![0.0f32; w * h];
-        for y in 8..10 {
-            for x in 8..10 {
-                inv[y * w + x] = 2.0;
-            }
-        }
+        fill(&mut inv, w, rect(8, 9, 8, 9), 2.0);
         tiles.touch(rect(8, 9, 8, 9));
         assert!(tiles.hide(rect(8, 9, 8, 9), 1.0, &inv));
     }
