@@ -118,27 +118,26 @@ class ExportedPolicy(torch.nn.Module):
                 seq = _Sequence(words, word_masked)
                 for f in range(max(0, t + 1 - keep), t + 1):
                     seq.add(visual[f])
-                out.append(self._predict(seq, [(0, p, tok) for p, tok in seq.actions(w, tokens)], 1)[0])
+                at = seq.actions(w, tokens)
+                logp = self._log_probs(seq)
+                out.append([float(logp[p, tok]) for p, tok in at])
             return out
         seq = _Sequence(words, word_masked)
-        predict_at = []  # (turn, position whose output predicts the token, token)
+        at = []  # per turn: (position whose output predicts the token, token)
         for t, tokens in enumerate(turns):
             seq.add(visual[t])
-            predict_at += [(t, p, tok) for p, tok in seq.actions(w, tokens)]
-        return self._predict(seq, predict_at, len(turns))
+            at.append(seq.actions(w, tokens))
+        logp = self._log_probs(seq)
+        return [[float(logp[p, tok]) for p, tok in turn] for turn in at]
 
-    def _predict(self, seq, predict_at, turns):
-        """Runs the blocks over `seq`; the log-prob of each (turn, position, token)."""
+    def _log_probs(self, seq):
+        """The action head's log-probs at every position of `seq`."""
         x = torch.cat(seq.parts, 0)
         x = x + self.w["pos_embed.weight"][: x.shape[0]]
         key_masked = torch.tensor(seq.masked)
         for i in range(self.cfg["n_layers"]):
             x = self.block(i, x, key_masked)
-        logp = self.linear("head", self.layer_norm("ln_f", x)).log_softmax(-1)
-        out = [[] for _ in range(turns)]
-        for t, p, tok in predict_at:
-            out[t].append(float(logp[p, tok]))
-        return out
+        return self.linear("head", self.layer_norm("ln_f", x)).log_softmax(-1)
 
 
 class _Sequence:
