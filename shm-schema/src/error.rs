@@ -63,6 +63,17 @@ pub enum SchemaError {
         /// The raw value.
         value: u32,
     },
+    /// A hello on the shared-memory plane without a valid [`crate::HelloProof`] of the run
+    /// secret.
+    #[error("actor {actor_id} (pid {pid}) did not prove this run's secret: {why}")]
+    Unauthenticated {
+        /// The hello's actor id.
+        actor_id: u32,
+        /// The hello's process id.
+        pid: u32,
+        /// No proof arrived with the hello, or its digest is wrong.
+        why: &'static str,
+    },
     /// A run id is empty, too long or uses characters outside `[A-Za-z0-9_-]`.
     #[error("invalid run id {run_id:?}: {why}")]
     InvalidRunId {

@@ -10,8 +10,8 @@ use iceoryx2::prelude::ZeroCopySend;
 use static_assertions::assert_eq_size;
 
 use crate::messages::{
-    Control, EpisodeEnd, EpisodeMetrics, EpisodeRef, Heartbeat, PolicySnapshotHeader, Pose,
-    TaskAssignment, TurnRecordHeader,
+    Control, EpisodeEnd, EpisodeMetrics, EpisodeRef, Heartbeat, HelloProof, PolicySnapshotHeader,
+    Pose, TaskAssignment, TurnRecordHeader,
 };
 use crate::{SceneId, SchemaError};
 
@@ -19,7 +19,7 @@ use crate::{SceneId, SchemaError};
 use serde::{Deserialize, Serialize};
 
 /// Version of the message layouts in this crate. Bump it with every layout change.
-pub const LAYOUT_VERSION: u32 = 4;
+pub const LAYOUT_VERSION: u32 = 5;
 
 /// First word of every [`Hello`]: `b"AVLNHELO"` read as a little-endian `u64`.
 pub const HELLO_MAGIC: u64 = u64::from_le_bytes(*b"AVLNHELO");
@@ -70,7 +70,7 @@ macro_rules! layout_of {
     }};
 }
 
-const LAYOUTS: [TypeLayout; 10] = [
+const LAYOUTS: [TypeLayout; 11] = [
     layout_of!(TaskAssignment, "TaskAssignment" {
         task_id, episode, group_id, seed, policy_version, rollout_index, step_budget,
         temperature, policy_kind, flags, expert_mix
@@ -95,6 +95,7 @@ const LAYOUTS: [TypeLayout; 10] = [
     }),
     layout_of!(Heartbeat, "Heartbeat" { actor_id, pid, tasks_done, timestamp_us }),
     layout_of!(Control, "Control" { seq, command, reserved }),
+    layout_of!(HelloProof, "HelloProof" { actor_id, pid, mac }),
 ];
 
 const _: () = assert!(LAYOUTS.len() <= MAX_LAYOUT_TYPES);

@@ -32,7 +32,7 @@ pub use layout::{
 };
 pub use messages::{
     Control, ControlCommand, EpisodeEnd, EpisodeMetrics, EpisodeRef, EpisodeStatus, Heartbeat,
-    MAX_TURN_TOKENS, PolicyKind, PolicySnapshotHeader, Pose, TaskAssignment, TurnRecordHeader,
-    TurnTokens, snapshot_checksum,
+    HelloProof, MAX_TURN_TOKENS, PolicyKind, PolicySnapshotHeader, Pose, TaskAssignment,
+    TurnRecordHeader, TurnTokens, snapshot_checksum,
 };
 pub use names::{MAX_RUN_ID_LEN, ServiceNames, validate_run_id};

@@ -448,6 +448,25 @@ pub struct Heartbeat {
 }
 assert_eq_size!(Heartbeat, [u8; 24]);
 
+/// An actor's proof that it holds the run secret, sent on its own service just before each
+/// hello on the shared-memory plane (HTTP and Zenoh authenticate their connections instead).
+/// `mac` is HMAC-SHA256 keyed by the secret over the run id, actor id and pid (computed and
+/// checked by the transport crate), so the secret itself never enters shared memory and a
+/// process of another run, or of an earlier start of this one, is refused. All zero when the
+/// run has no secret.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[cfg_attr(feature = "serde", derive(Serialize, Deserialize))]
+#[repr(C)]
+pub struct HelloProof {
+    /// Actor id of the hello it proves.
+    pub actor_id: u32,
+    /// Process id of the hello it proves.
+    pub pid: u32,
+    /// The keyed digest.
+    pub mac: [u8; 32],
+}
+assert_eq_size!(HelloProof, [u8; 40]);
+
 /// A command from the learner to all actors.
 #[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
 #[cfg_attr(feature = "serde", derive(Serialize, Deserialize))]

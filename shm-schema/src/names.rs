@@ -53,6 +53,8 @@ pub struct ServiceNames {
     pub hello: String,
     /// The learner's hello, learner → actors (kept for late joiners).
     pub learner_hello: String,
+    /// Actors' [`crate::HelloProof`]s, actors → learner (shared-memory plane).
+    pub hello_proof: String,
 }
 
 impl ServiceNames {
@@ -70,6 +72,7 @@ impl ServiceNames {
             control: n("control"),
             hello: n("hello"),
             learner_hello: n("hello/learner"),
+            hello_proof: n("hello/proof"),
         })
     }
 

@@ -53,7 +53,9 @@ pub struct TransportConfig {
     /// for testing that a mismatched peer is refused; `None` in every real run.
     pub layout_version_override: Option<u32>,
     /// The run's secret. HTTP: when set, the learner answers every request that does not
-    /// carry `Authorization: Bearer <secret>` with 401 (logged), and actors send it. `launch`
+    /// carry `Authorization: Bearer <secret>` with 401 (logged), and actors send it. iceoryx2:
+    /// a hello counts only after a [`shm_schema::HelloProof`] of it under this secret. Zenoh:
+    /// the link's password and checked again at the join. `launch`
     /// creates one per run (`<run>/secret`, mode 0600). Default: none (an open server, for
     /// tests of the transport alone).
     pub secret: Option<String>,

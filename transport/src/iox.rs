@@ -7,6 +7,10 @@
 //! learner's `poll` calls `update_connections` so that history reaches them. Senders that could
 //! block use `RetryUntilDelivered` with a handler that gives up after `send_timeout`, so a
 //! crashed receiver can never block a sender forever.
+//!
+//! Authentication: an actor publishes a [`HelloProof`] (see `proof.rs`) before each hello; with a
+//! run secret the learner refuses a hello without a valid one. Other users are kept out by the
+//! root's permissions ([`secure_root`]).
 
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
@@ -20,7 +24,7 @@ use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 use shm_schema::{
-    Control, ControlCommand, EpisodeEnd, Heartbeat, Hello, PolicySnapshotHeader, Role,
+    Control, ControlCommand, EpisodeEnd, Heartbeat, Hello, HelloProof, PolicySnapshotHeader, Role,
     ServiceNames, TaskAssignment, TurnRecordHeader, check_hello,
 };
 
@@ -411,6 +415,9 @@ pub(crate) struct IoxLearner {
     ends: Subscriber<Ipc, EpisodeEnd, ()>,
     heartbeats: Subscriber<Ipc, Heartbeat, ()>,
     hellos: Subscriber<Ipc, Hello, ()>,
+    proofs: Subscriber<Ipc, HelloProof, ()>,
+    /// Proofs not yet matched by a hello, by (actor id, pid).
+    pending_proofs: HashMap<(u32, u32), HelloProof>,
     listeners: Vec<Listener<Ipc>>,
     waitset: WaitSet<Ipc>,
 }
@@ -449,6 +456,12 @@ impl IoxLearner {
         )?);
         let heartbeats = subscriber!(up_service::<Heartbeat>(&node, &names.heartbeat, &s, true)?);
         let hellos = subscriber!(up_service::<Hello>(&node, &names.hello, &s, false)?);
+        let proofs = subscriber!(up_service::<HelloProof>(
+            &node,
+            &names.hello_proof,
+            &s,
+            false
+        )?);
         let listeners = [
             &names.turns,
             &names.episode_ends,
@@ -478,6 +491,8 @@ impl IoxLearner {
             ends,
             heartbeats,
             hellos,
+            proofs,
+            pending_proofs: HashMap::new(),
             listeners,
             waitset,
         })
@@ -553,10 +568,32 @@ impl LearnerEndpoint for IoxLearner {
             .update_connections()
             .map_err(iox_err("control update_connections"))?;
         let mut n = 0;
+        // Hellos before proofs: an actor sends its proof first, so every proof of a hello
+        // taken here is in the proof queue by now.
+        let mut hellos = Vec::new();
         while let Some(s) = self.hellos.receive().map_err(iox_err("receive hello"))? {
+            hellos.push(*s.payload());
+        }
+        while let Some(s) = self
+            .proofs
+            .receive()
+            .map_err(iox_err("receive hello proof"))?
+        {
+            let p = *s.payload();
+            // Bounded: proofs without hellos (a forger's) cannot grow the map.
+            if self.pending_proofs.len() >= 4 * self.sizes.actors {
+                self.pending_proofs.clear();
+            }
+            self.pending_proofs.insert((p.actor_id, p.pid), p);
+        }
+        for hello in hellos {
             n += 1;
-            let hello = *s.payload();
-            match check_hello(&self.hello, &hello) {
+            let proof = self.pending_proofs.remove(&(hello.actor_id, hello.pid));
+            let checked = check_hello(&self.hello, &hello).and_then(|()| {
+                let secret = self.cfg.secret.as_deref();
+                crate::proof::check(secret, &self.cfg.run_id, &hello, proof.as_ref())
+            });
+            match checked {
                 Ok(()) => on_event(LearnerEvent::Hello(hello)),
                 Err(error) => on_event(LearnerEvent::HelloRefused { hello, error }),
             }
@@ -680,6 +717,9 @@ pub(crate) struct IoxActor {
     heartbeats_n: Notifier<Ipc>,
     hellos: Publisher<Ipc, Hello, ()>,
     hellos_n: Notifier<Ipc>,
+    proofs: Publisher<Ipc, HelloProof, ()>,
+    secret: Option<String>,
+    run_id: String,
     _node: Node<Ipc>,
 }
 
@@ -718,6 +758,12 @@ impl IoxActor {
             .set_backpressure_handler(bounded_retry(cfg.send_timeout))
             .create()
             .map_err(iox_err("hello publisher"))?;
+        let proofs = up_service::<HelloProof>(&node, &names.hello_proof, &s, false)?
+            .publisher_builder()
+            .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+            .set_backpressure_handler(bounded_retry(cfg.send_timeout))
+            .create()
+            .map_err(iox_err("hello proof publisher"))?;
         let mut me = Self {
             actor_id,
             max_frame_bytes: cfg.max_frame_bytes,
@@ -740,6 +786,9 @@ impl IoxActor {
             heartbeats_n: notifier(&node, &names.heartbeat, &s)?,
             hellos,
             hellos_n: notifier(&node, &names.hello, &s)?,
+            proofs,
+            secret: cfg.secret.clone(),
+            run_id: cfg.run_id.clone(),
             _node: node,
         };
         me.check_learner_hello()?;
@@ -771,6 +820,10 @@ impl ActorEndpoint for IoxActor {
     }
 
     fn send_hello(&mut self, hello: &Hello) -> Result<(), TransportError> {
+        let proof = crate::proof::prove(self.secret.as_deref(), &self.run_id, hello);
+        self.proofs
+            .send_copy(proof)
+            .map_err(send_err("hello proof"))?;
         self.hellos.send_copy(*hello).map_err(send_err("hello"))?;
         notify(&self.hellos_n)
     }

@@ -21,6 +21,7 @@ mod error;
 mod http;
 mod iox;
 mod mixed;
+mod proof;
 mod zenoh;
 
 use std::time::Duration;

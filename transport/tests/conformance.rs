@@ -377,6 +377,44 @@ fn schema_mismatch_in_hello_is_refused(kind: TransportKind) {
     assert_eq!(count_hellos(&ev), 1);
 }
 
+/// Every plane refuses a peer without the run's secret: HTTP and Zenoh at the connection,
+/// iceoryx2 at the hello (its proof's digest is wrong), while an actor with it joins.
+fn actor_without_the_secret_is_refused(kind: TransportKind) {
+    let mut fx = fixture(kind);
+    fx.cfg.secret = Some("the-run-secret".into());
+    let mut learner = connect_learner(&fx.cfg).unwrap();
+    let mut forged = learner.actor_config();
+    forged.secret = Some("a-guess".into());
+    let refused_at_connect = match connect_actor(&forged, 1) {
+        Err(e) => {
+            assert_ne!(kind, TransportKind::Iceoryx2, "{e}");
+            true
+        }
+        Ok(_forger) => {
+            let mut ev = Vec::new();
+            pump_until(learner.as_mut(), &mut ev, |e| {
+                e.iter()
+                    .any(|x| matches!(x, OwnedLearnerEvent::HelloRefused { .. }))
+            });
+            let why = ev.iter().find_map(|x| match x {
+                OwnedLearnerEvent::HelloRefused { error, .. } => Some(error.to_string()),
+                _ => None,
+            });
+            assert!(why.unwrap().contains("did not prove this run's secret"));
+            assert_eq!(count_hellos(&ev), 0);
+            false
+        }
+    };
+    assert_eq!(refused_at_connect, kind != TransportKind::Iceoryx2);
+    let _honest = connect_actor(&learner.actor_config(), 2).unwrap();
+    let mut ev = Vec::new();
+    pump_until(learner.as_mut(), &mut ev, |e| count_hellos(e) == 1);
+    assert!(
+        matches!(&ev[..], [OwnedLearnerEvent::Hello(h)] if h.actor_id == 2),
+        "{ev:?}"
+    );
+}
+
 fn isolated_runs_never_meet(kind: TransportKind) {
     let fa = fixture(kind);
     let fb = fixture(kind);
@@ -579,6 +617,7 @@ conformance!(
     late_joiner_gets_newest_snapshot_only,
     corrupted_snapshot_is_refused,
     schema_mismatch_in_hello_is_refused,
+    actor_without_the_secret_is_refused,
     isolated_runs_never_meet,
     control_reaches_every_actor_once,
     no_stale_shared_memory_after_drop,
