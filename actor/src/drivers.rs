@@ -103,6 +103,8 @@ impl TurnPolicy for ExpertDriver {
 pub struct RandomDriver {
     rng: Pcg64Mcg,
     max_chunk: usize,
+    /// Draws from the moves only (a perturbation that must not end the episode).
+    moves_only: bool,
 }
 
 impl RandomDriver {
@@ -112,6 +114,15 @@ impl RandomDriver {
         Self {
             rng: Pcg64Mcg::seed_from_u64(seed),
             max_chunk: max_chunk.max(1),
+            moves_only: false,
+        }
+    }
+
+    /// A random policy that never stops: the perturbation of recovery demonstrations.
+    pub fn moves_only(seed: u64, max_chunk: usize) -> Self {
+        Self {
+            moves_only: true,
+            ..Self::new(seed, max_chunk)
         }
     }
 }
@@ -120,14 +131,16 @@ impl TurnPolicy for RandomDriver {
     fn next_turn(&mut self, _frame: &[u8], _pose: &Pose) -> Result<TurnDecision, String> {
         let n = self.rng.random_range(1..=self.max_chunk);
         let mut chunk = Vec::with_capacity(n);
+        // STOP is the last of `ALL`.
+        let choices = MergedAction::ALL.len() - usize::from(self.moves_only);
         for _ in 0..n {
-            let a = MergedAction::ALL[self.rng.random_range(0..MergedAction::ALL.len())];
+            let a = MergedAction::ALL[self.rng.random_range(0..choices)];
             chunk.push(a);
             if a == MergedAction::Stop {
                 break;
             }
         }
-        let p = -(MergedAction::ALL.len() as f32).ln();
+        let p = -(choices as f32).ln();
         let tokens = turn_tokens(&chunk);
         Ok(TurnDecision {
             log_probs: vec![p; tokens.len()],
@@ -387,6 +400,43 @@ mod tests {
             wide.chunk(lost),
             vec![MergedAction::Stop],
             "far away it still guides"
+        );
+    }
+
+    #[test]
+    fn a_noisy_expert_episode_gets_back_on_course_and_stops_at_the_goal() {
+        let (pf, m, e) = (paths(), MotionConfig::default(), ExpertConfig::default());
+        let t = teacher(&pf, &m, &e);
+        let mut perturbed = 0;
+        for seed in 0..20u64 {
+            // As the actor drives `PolicyKind::NoisyExpert`: a third of the turns random moves.
+            let mut d = DaggerDriver::new(RandomDriver::moves_only(seed, 3), t, 0.67, seed);
+            let mut pose = Pose::new(Vec3::new(1.0, 0.0, 0.5), 0.0);
+            let mut stopped = false;
+            for _ in 0..200 {
+                let got = d.next_turn(&[], &pose).unwrap();
+                let label = t.chunk(pose);
+                assert_eq!(
+                    got.label,
+                    Some(turn_tokens(&label)),
+                    "labelled where it stands"
+                );
+                if got.chunk != label {
+                    perturbed += 1;
+                    assert!(!got.chunk.contains(&MergedAction::Stop), "{:?}", got.chunk);
+                }
+                pose = execute(&pf, pose, &got.chunk, &m);
+                if got.chunk.last() == Some(&MergedAction::Stop) {
+                    stopped = true;
+                    break;
+                }
+            }
+            assert!(stopped, "seed {seed} never stopped");
+            assert!(pf.geodesic_distance(pose.position, GOAL) <= e.goal_radius + 1e-3);
+        }
+        assert!(
+            perturbed >= 20,
+            "only {perturbed} perturbed turns in 20 episodes"
         );
     }
 

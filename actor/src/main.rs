@@ -445,6 +445,20 @@ impl Actor {
                     Box::new(ExpertDriver::new(&prims, max_chunk))
                 }
                 PolicyKind::Random => Box::new(RandomDriver::new(task.seed, max_chunk)),
+                // DAgger's mixing and labelling, with random moves in the policy's place.
+                PolicyKind::NoisyExpert => Box::new(DaggerDriver::new(
+                    RandomDriver::moves_only(task.seed, max_chunk),
+                    ExpertTeacher {
+                        paths: &world.paths,
+                        goal: simcore::evaluate::first_goal(episode).map_err(|e| e.to_string())?,
+                        motion: &self.dataset.motion,
+                        expert: &self.dataset.expert,
+                        max_chunk,
+                        stop_radius: None,
+                    },
+                    task.expert_mix,
+                    task.seed,
+                )),
                 kind @ (PolicyKind::LearnerSnapshot | PolicyKind::Dagger) => {
                     let vocab = split.dataset.instruction_vocab.len();
                     let (v, policy) = self.policy_at_least(ep, task.policy_version, vocab)?;

@@ -466,6 +466,7 @@ mod tests {
             turns: vec![vec![tag, 9]; turns],
             frames: vec![vec![tag as u8; 3]; turns],
             labels: None,
+            perturbed: Vec::new(),
         }
     }
 

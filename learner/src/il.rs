@@ -28,7 +28,8 @@ use run_contract::config::IlSection;
 use run_contract::tasks::TaskRange;
 
 /// One labelled episode as the learner received it: an expert demonstration (the executed
-/// tokens are the targets) or a DAgger rollout (each turn also carries the expert's label).
+/// tokens are the targets), a recovery demonstration (the same, less the perturbed turns) or
+/// a DAgger rollout (each turn also carries the expert's label).
 #[derive(Clone, Debug)]
 pub struct Demo {
     /// Instruction token ids (padding removed).
@@ -39,24 +40,44 @@ pub struct Demo {
     pub frames: Vec<Vec<u8>>,
     /// DAgger: the expert's chunk per turn, the targets (none for a demonstration).
     pub labels: Option<Vec<Vec<u32>>>,
+    /// Recovery demonstration: per turn, whether a random chunk acted instead of the expert
+    /// (then its tokens are context, not a target). Empty for the other kinds.
+    pub perturbed: Vec<bool>,
 }
 
 impl Demo {
     /// Action tokens the loss predicts: every token of every turn (of every label for a DAgger
     /// rollout), in either paradigm.
     pub fn target_tokens(&self) -> usize {
-        self.labels
-            .as_ref()
-            .unwrap_or(&self.turns)
-            .iter()
-            .map(Vec::len)
+        let targets = self.labels.as_ref().unwrap_or(&self.turns);
+        let trained = |t: usize| !self.perturbed.get(t).copied().unwrap_or(false);
+        (targets.iter().enumerate())
+            .filter(|&(t, _)| trained(t))
+            .map(|(_, turn)| turn.len())
             .sum()
+    }
+
+    /// A recovery demonstration from a labelled noisy-expert episode: a turn whose executed
+    /// chunk is not its label was the perturbation's. `None` when no turn was the expert's.
+    pub fn into_recovery(self) -> Option<Self> {
+        let labels = self.labels?;
+        let perturbed: Vec<bool> = (self.turns.iter().zip(&labels))
+            .map(|(exec, label)| exec != label)
+            .collect();
+        perturbed.contains(&false).then_some(Self {
+            labels: None,
+            perturbed,
+            ..self
+        })
     }
 
     /// The episode's training sequences ([`episode_sequences`], or for a DAgger rollout
     /// [`policy::labelled_sequences`]), frame indices from 0.
     pub fn sequences(&self, pcfg: &PolicyConfig) -> Vec<Sequence> {
         match &self.labels {
+            None if !self.perturbed.is_empty() => {
+                policy::perturbed_sequences(pcfg, &self.instruction, &self.turns, &self.perturbed)
+            }
             None => episode_sequences(pcfg, &self.instruction, &self.turns),
             Some(labels) => {
                 policy::labelled_sequences(pcfg, &self.instruction, &self.turns, labels)
@@ -113,6 +134,7 @@ impl DemoBuffer {
                 turns: tokens,
                 frames,
                 labels,
+                perturbed: Vec::new(),
             });
         }
         (out, incomplete)
@@ -184,7 +206,8 @@ pub fn run_il(ctx: &mut StageCtx, il: &IlSection) -> Result<IlOutcome> {
     }
     let mut log = IlLog::open(ctx.run_dir)?;
     let random = random_baseline(ctx, il, &mut log)?;
-    let demos = demonstrations(ctx, il.train_episodes, train)?;
+    let mut demos = demonstrations(ctx, il.train_episodes, train)?;
+    demos.extend(recovery_demonstrations(ctx, il, train)?);
     let trainer = Trainer::start(ctx, il, &pcfg, &mut log)?;
     let t_train = Instant::now();
     let (policy, last_val) = trainer.train(ctx, &demos, &mut log)?;
@@ -396,6 +419,78 @@ pub fn demonstrations(
         s.turn_records
     );
     anyhow::ensure!(!demos.is_empty(), "no complete demonstration arrived");
+    Ok(demos)
+}
+
+/// `il.recovery_passes` noisy passes of the expert over the same training episodes (DART):
+/// every complete episode, each turn labelled with the expert's chunk from its pose. Episodes
+/// that end early (a perturbation left too few steps) still teach every turn they took.
+pub fn recovery_demonstrations(
+    ctx: &mut StageCtx,
+    il: &IlSection,
+    train: &EpisodeDataset,
+) -> Result<Vec<Demo>> {
+    if il.recovery_passes == 0 {
+        return Ok(Vec::new());
+    }
+    let mut tasks = Vec::new();
+    let mut ids = Vec::new();
+    // A pass's task ids are new, and so are the episodes' seeds drawn from them.
+    for _ in 0..il.recovery_passes {
+        let (t, i) = ctx.episode_tasks(TaskSpec {
+            split: "train",
+            episodes: il.train_episodes,
+            kind: PolicyKind::NoisyExpert,
+            policy_version: 0,
+            flags: 0,
+        })?;
+        tasks.extend(t);
+        ids.extend(i);
+    }
+    for t in &mut tasks {
+        t.expert_mix = 1.0 - il.recovery_noise;
+    }
+    let by_id: BTreeMap<&str, &simcore::dataset::Episode> = train
+        .episodes
+        .iter()
+        .map(|e| (e.episode_id.as_str(), e))
+        .collect();
+    let instr: BTreeMap<u64, Vec<u32>> = tasks
+        .iter()
+        .zip(&ids)
+        .map(|(t, id)| (t.task_id, by_id[id.as_str()].instruction.unpadded_tokens()))
+        .collect();
+    let mut buffer = DemoBuffer::default();
+    let log = "recovery_demonstrations.jsonl";
+    let (records, s) = ctx.run_tasks(tasks, &ids, log, &mut |h, f| buffer.push(h, f))?;
+    let expected: BTreeMap<u64, (Vec<u32>, u32)> = records
+        .iter()
+        .filter(|r| r.status != EpisodeStatus::Error && r.turns > 0)
+        .map(|r| (r.task_id, (instr[&r.task_id].clone(), r.turns)))
+        .collect();
+    let (labelled, incomplete) = buffer.finish(&expected);
+    anyhow::ensure!(
+        labelled.iter().all(|d| d.labels.is_some()),
+        "a recovery demonstration arrived without the expert's labels"
+    );
+    let demos: Vec<Demo> = labelled
+        .into_iter()
+        .filter_map(Demo::into_recovery)
+        .collect();
+    let turns: usize = demos.iter().map(|d| d.turns.len()).sum();
+    let perturbed: usize = demos
+        .iter()
+        .flat_map(|d| &d.perturbed)
+        .filter(|&&p| p)
+        .count();
+    println!(
+        "recovery demonstrations: {} episodes ({} passes, noise {}), SR {:.3}, {turns} turns of which {perturbed} perturbed, in {:.1} s ({incomplete} incomplete dropped)",
+        demos.len(),
+        il.recovery_passes,
+        il.recovery_noise,
+        s.sr,
+        s.seconds
+    );
     Ok(demos)
 }
 
@@ -704,4 +799,47 @@ fn token_hits(out: &policy::SequenceOutput) -> f64 {
     let pred = out.logits.clone().argmax(2).squeeze_dim::<2>(2);
     let hit = pred.equal(out.targets.clone()).float() * out.mask.clone();
     f64::from(hit.sum().into_scalar::<f32>())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use policy::{Paradigm, SeqItem};
+
+    #[test]
+    fn a_recovery_demonstration_trains_on_the_expert_turns_only() {
+        // Turn 1 was the perturbation's (executed 3, labelled 0 0), turn 0 and 2 the expert's.
+        let noisy = Demo {
+            instruction: vec![5, 6],
+            turns: vec![vec![0, 10], vec![3, 10], vec![9]],
+            frames: vec![vec![0; 3]; 3],
+            labels: Some(vec![vec![0, 10], vec![0, 0, 10], vec![9]]),
+            perturbed: Vec::new(),
+        };
+        let demo = noisy.clone().into_recovery().unwrap();
+        assert_eq!(demo.perturbed, vec![false, true, false]);
+        assert_eq!(demo.labels, None);
+        assert_eq!(demo.target_tokens(), 3, "turns 0 and 2");
+        let pcfg = PolicyConfig::default();
+        assert_eq!(pcfg.paradigm, Paradigm::MultiTurn);
+        let seqs = demo.sequences(&pcfg);
+        use SeqItem::{Action as A, Frame as F, Given as G};
+        assert_eq!(seqs.len(), 1, "one sequence, as a demonstration");
+        assert_eq!(
+            seqs[0].items,
+            vec![F(0), A(0), A(10), F(1), G(3), G(10), F(2), A(9)],
+            "the perturbed turn is context, as executed"
+        );
+        let single = PolicyConfig {
+            paradigm: Paradigm::SingleTurn,
+            ..pcfg
+        };
+        assert_eq!(demo.sequences(&single).len(), 2, "one per expert turn");
+        // An episode whose every turn was perturbed teaches nothing.
+        let all_random = Demo {
+            labels: Some(vec![vec![1, 10], vec![1, 10], vec![2, 10]]),
+            ..noisy
+        };
+        assert!(all_random.into_recovery().is_none());
+    }
 }

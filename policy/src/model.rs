@@ -425,6 +425,40 @@ pub fn labelled_sequences(
     }
 }
 
+/// The training sequences of a recovery demonstration (DART): turn `t` observed frame `t` and
+/// executed `executed[t]`, which the expert chose unless `perturbed[t]` (a random chunk). Only
+/// the expert's turns are targets; a perturbed turn's tokens are context, as the policy will
+/// see its own mistakes. Multi-turn gives one sequence; single-turn one per expert turn.
+pub fn perturbed_sequences(
+    config: &PolicyConfig,
+    instruction: &[u32],
+    executed: &[Vec<u32>],
+    perturbed: &[bool],
+) -> Vec<Sequence> {
+    let frames: Vec<usize> = (0..executed.len()).collect();
+    match config.paradigm {
+        Paradigm::SingleTurn => (executed.iter().zip(perturbed).enumerate())
+            .filter(|(_, (_, p))| !**p)
+            .map(|(t, (tokens, _))| {
+                let first = (t + 1).saturating_sub(config.history_frames);
+                Sequence::single_turn(instruction, &frames[first..=t], tokens)
+            })
+            .collect(),
+        Paradigm::MultiTurn => {
+            let mut items = Vec::new();
+            for (t, (tokens, &p)) in executed.iter().zip(perturbed).enumerate() {
+                items.push(SeqItem::Frame(t));
+                let item = if p { SeqItem::Given } else { SeqItem::Action };
+                items.extend(tokens.iter().map(|&tok| item(tok)));
+            }
+            vec![Sequence {
+                instruction: instruction.to_vec(),
+                items,
+            }]
+        }
+    }
+}
+
 /// The result of [`Policy::forward_sequence`].
 #[derive(Clone, Debug)]
 pub struct SequenceOutput {

@@ -215,6 +215,15 @@ pub struct IlSection {
     pub val_episodes: usize,
     /// Also run the uniform-random policy on the validation episodes first (default true).
     pub random_baseline: bool,
+    /// Recovery demonstrations (DART, Laskey et al. 2017): after the expert's own pass, this
+    /// many more passes over the same training episodes in which each turn is, with probability
+    /// `recovery_noise`, a random chunk of moves (never STOP) instead of the expert's, and
+    /// every turn is labelled with the expert's chunk from where the agent then stands. The
+    /// expert's clean demonstrations show no way back from a wall or a wrong turn; these do.
+    /// Default 0: none.
+    pub recovery_passes: u32,
+    /// The probability that a recovery pass's turn is random (default 0.3).
+    pub recovery_noise: f32,
 }
 
 impl Default for IlSection {
@@ -232,6 +241,8 @@ impl Default for IlSection {
             val_split: "val_unseen".into(),
             val_episodes: 100,
             random_baseline: true,
+            recovery_passes: 0,
+            recovery_noise: 0.3,
         }
     }
 }
@@ -483,6 +494,18 @@ impl RunConfig {
                 p.push(format!(
                     "il.max_grad_norm {} must be positive and finite",
                     il.max_grad_norm
+                ));
+            }
+            if !(il.recovery_noise > 0.0 && il.recovery_noise <= 1.0) {
+                p.push(format!(
+                    "il.recovery_noise {} is outside (0, 1]",
+                    il.recovery_noise
+                ));
+            }
+            if il.recovery_passes > 16 {
+                p.push(format!(
+                    "il.recovery_passes {} is more than 16 passes over the training episodes",
+                    il.recovery_passes
                 ));
             }
             if !(il.weight_decay >= 0.0 && il.weight_decay.is_finite()) {

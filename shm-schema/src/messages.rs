@@ -44,6 +44,10 @@ raw_enum!(
         /// ([`TurnRecordHeader::label`]), and [`TurnRecordHeader::FLAG_DISAGREED`] when the
         /// policy's own chunk differed from the label.
         Dagger = 3,
+        /// Recovery demonstrations: the expert, each turn replaced with probability
+        /// 1 − [`TaskAssignment::expert_mix`] by a random chunk of moves (never STOP); every
+        /// turn record is labelled with the expert's chunk from the turn's pose, as DAgger's.
+        NoisyExpert = 4,
     }
 );
 
