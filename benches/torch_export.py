@@ -97,7 +97,8 @@ class ExportedPolicy(torch.nn.Module):
         return x + y
 
     def forward_sequence(self, instruction, frames_u8, turns):
-        """Teacher forcing over one episode: `instruction` token ids, `frames_u8` [T, H, W, 3],
+        """Teacher forcing over one episode: `instruction` token ids, `frames_u8` [T, H, W, C]
+        (C = 3, or 4 with depth as the fourth channel),
         `turns[t]` the action tokens after frame t (a final STOP is not fed). Returns the
         action-head log-probs predicting each action token, one list per turn.
 
@@ -166,7 +167,8 @@ def check(directory, tolerance=1e-4):
     episode = json.loads((Path(directory) / "check_episode.json").read_text())
     s = episode["image_size"]
     frames = torch.stack([
-        torch.frombuffer(bytearray(base64.b64decode(t["frame_rgb_base64"])), dtype=torch.uint8).reshape(s, s, 3)
+        torch.frombuffer(bytearray(base64.b64decode(t["frame_rgb_base64"])), dtype=torch.uint8)
+        .reshape(s, s, 4 if policy.cfg.get("depth") else 3)
         for t in episode["turns"]
     ])
     turns = [t["tokens"] for t in episode["turns"]]

@@ -62,8 +62,9 @@ impl TurnDecision {
 
 /// A policy that acts one turn at a time.
 pub trait TurnPolicy {
-    /// The next turn, given the frame observed at `pose`.
-    fn next_turn(&mut self, frame_rgb: &[u8], pose: &Pose) -> Result<TurnDecision, String>;
+    /// The next turn, given what was observed at `pose` (RGB bytes, or RGB-D: see
+    /// `simcore::render::Frame::observation`).
+    fn next_turn(&mut self, observation: &[u8], pose: &Pose) -> Result<TurnDecision, String>;
 
     /// Whether the policy can take no further turn (a multi-turn model's context is full): the
     /// episode then ends as if its step budget ran out.

@@ -8,7 +8,8 @@
 //! ```text
 //! GET  /v1/env           {"split", "episodes", "next", "width", "height"}
 //! POST /v1/env/episodes  the next episode: {"index", "episode_id", "instruction",
-//!                        "instruction_tokens", "frame"} (frame: base64 of raw RGB, row-major)
+//!                        "instruction_tokens", "frame"} (frame: base64 of raw RGB, row-major;
+//!                        RGB-D, depth the fourth byte, when the run's policy sees depth)
 //! POST /v1/env/turn      {"tokens": [...], "context_full": bool} (the policy server's answer)
 //!                        → {"frame", "done": false} or {"done": true, "end", "metrics"}
 //! ```

@@ -519,7 +519,7 @@ impl Actor {
                     },
                     frame_width: turn.frame.width,
                     frame_height: turn.frame.height,
-                    frame_channels: 3,
+                    frame_channels: if cam.depth { 4 } else { 3 },
                     ..Default::default()
                 };
                 h.set_tokens(TurnTokens {
@@ -534,7 +534,7 @@ impl Actor {
                     h.flags |= TurnRecordHeader::FLAG_DISAGREED;
                 }
                 h.set_distance_to_goal(turn.distance_to_goal);
-                if let Err(e) = ep.send_turn(&h, &turn.frame.rgb) {
+                if let Err(e) = ep.send_turn(&h, turn.observation) {
                     send_error.get_or_insert(e.to_string());
                 }
                 if delay > 0 {

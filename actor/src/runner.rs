@@ -49,8 +49,11 @@ pub struct TurnEvent<'a> {
     pub pose: Pose,
     /// Geodesic distance from `pose` to the nearest goal (metres; infinite when unreachable).
     pub distance_to_goal: f32,
-    /// The frame the policy saw.
+    /// The frame rendered.
     pub frame: &'a Frame,
+    /// What the policy observed of it: RGB, or RGB-D when the camera renders depth
+    /// ([`Frame::observation`]).
+    pub observation: &'a [u8],
     /// What it decided.
     pub decision: &'a TurnDecision,
 }
@@ -101,13 +104,17 @@ pub fn run_episode(
             break EndReason::EarlyStopped;
         }
         let frame = world.renderer.render_with(&pose, camera, &mut target);
-        let decision = policy.next_turn(&frame.rgb, &pose)?;
+        let observation = frame
+            .observation(camera.depth)
+            .expect("a camera with depth renders it");
+        let decision = policy.next_turn(&observation, &pose)?;
         on_turn(TurnEvent {
             index: turns,
             steps_before: prims,
             pose,
             distance_to_goal: world.paths.geodesic_distance_multi(pose.position, &goals),
             frame: &frame,
+            observation: &observation,
             decision: &decision,
         });
         turns += 1;

@@ -131,10 +131,10 @@ fn check_episode(policy: &Policy) -> Result<serde_json::Value> {
         if !decoder.has_room() {
             break;
         }
-        let s = c.image_size;
-        let frame: Vec<u8> = (0..s * s * 3)
+        let (s, n) = (c.image_size, c.frame_channels());
+        let frame: Vec<u8> = (0..s * s * n)
             .map(|i| {
-                let (p, ch) = (i / 3, i % 3);
+                let (p, ch) = (i / n, i % n);
                 let (x, y) = (p % s, p / s);
                 ((x * 7 + y * 13 + ch * 50 + t * 31) % 256) as u8
             })

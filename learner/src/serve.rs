@@ -335,8 +335,8 @@ impl Shared {
     }
 
     fn step(&self, id: &str, kind: FrameBody<'_>, body: &[u8]) -> Result<StepReply, ApiError> {
-        let side = self.model.policy.config().image_size;
-        let frame = frames::decode(kind, body, side)?;
+        let c = self.model.policy.config();
+        let frame = frames::decode(kind, body, c.image_size, c.depth)?;
         let episode = self.episodes.get(id)?;
         let mut ep = episode.lock().unwrap_or_else(|p| p.into_inner());
         if ep.ended {

@@ -15,7 +15,9 @@ pub enum Error {
         max: usize,
     },
     /// A frame's byte count does not match the configured image size.
-    #[error("frame has {got} bytes, expected {expected} ({size}x{size} RGB)")]
+    #[error(
+        "frame has {got} bytes, expected {expected} ({size}x{size} pixels, RGB or RGB-D as the policy was built)"
+    )]
     FrameSize {
         /// Bytes given.
         got: usize,

@@ -72,8 +72,12 @@ pub struct PolicyConfig {
     pub d_ff: usize,
     /// Visual tokens per frame (K). Default 4.
     pub visual_tokens: usize,
-    /// Side of the square RGB input frames in pixels. Default 64.
+    /// Side of the square input frames in pixels. Default 64.
     pub image_size: usize,
+    /// Frames carry depth as a fourth channel beside RGB (the actors then render it; see
+    /// `simcore::render::Frame::observation` for its encoding). VLN-CE's agents see depth.
+    /// Default false: RGB only.
+    pub depth: bool,
     /// Output channels of the encoder's stride-2 3×3 convolutions, one entry per layer; the image
     /// side must be divisible by `2^len`. Default `[32, 64, 64, 64]` (64×64 → 4×4).
     pub encoder_channels: Vec<usize>,
@@ -101,6 +105,7 @@ impl Default for PolicyConfig {
             d_ff: 512,
             visual_tokens: 4,
             image_size: 64,
+            depth: false,
             encoder_channels: vec![32, 64, 64, 64],
             freeze_encoder: false,
             vocab_size: 1000,
@@ -157,9 +162,14 @@ impl PolicyConfig {
         }
     }
 
-    /// Bytes of one RGB frame (`3 * image_size²`).
+    /// Channels of a frame: RGB, then depth when the policy sees it.
+    pub fn frame_channels(&self) -> usize {
+        3 + usize::from(self.depth)
+    }
+
+    /// Bytes of one frame (`frame_channels * image_size²`, interleaved per pixel).
     pub fn frame_bytes(&self) -> usize {
-        3 * self.image_size * self.image_size
+        self.frame_channels() * self.image_size * self.image_size
     }
 }
 
@@ -197,7 +207,7 @@ pub struct ImageEncoder {
 impl ImageEncoder {
     fn new(config: &PolicyConfig, device: &Device) -> Self {
         let mut convs = Vec::new();
-        let mut c_in = 3;
+        let mut c_in = config.frame_channels();
         for &c in &config.encoder_channels {
             convs.push(
                 Conv2dConfig::new([c_in, c], [3, 3])
@@ -218,7 +228,7 @@ impl ImageEncoder {
         }
     }
 
-    /// Encodes `[n, 3, H, W]` images (values in [-0.5, 0.5]) into `[n, K, d_model]` tokens.
+    /// Encodes `[n, C, H, W]` images (values in [-0.5, 0.5]) into `[n, K, d_model]` tokens.
     pub fn forward(&self, images: Tensor<4>) -> Tensor<3> {
         let n = images.dims()[0];
         let mut x = images;
@@ -603,11 +613,11 @@ impl Policy {
         out
     }
 
-    /// Encodes frames (HWC RGB bytes of `image_size²`) into `[n, K, d_model]` visual tokens,
-    /// outside the autodiff graph when the encoder is frozen.
+    /// Encodes frames (HWC bytes of `image_size²` pixels, RGB or RGB-D) into `[n, K, d_model]`
+    /// visual tokens, outside the autodiff graph when the encoder is frozen.
     pub fn encode_frames(&self, frames: &[&[u8]]) -> Result<Tensor<3>> {
         let c = &self.config;
-        let (s, per) = (c.image_size, c.frame_bytes());
+        let (s, per, channels) = (c.image_size, c.frame_bytes(), c.frame_channels());
         let mut data = vec![0f32; frames.len() * per];
         for (i, f) in frames.iter().enumerate() {
             if f.len() != per {
@@ -618,14 +628,14 @@ impl Policy {
                 });
             }
             let img = &mut data[i * per..(i + 1) * per];
-            for (p, px) in f.chunks_exact(3).enumerate() {
-                for ch in 0..3 {
-                    img[ch * s * s + p] = f32::from(px[ch]) / 255.0 - 0.5;
+            for (p, px) in f.chunks_exact(channels).enumerate() {
+                for (ch, &v) in px.iter().enumerate() {
+                    img[ch * s * s + p] = f32::from(v) / 255.0 - 0.5;
                 }
             }
         }
         let images = Tensor::<4>::from_data(
-            TensorData::new(data, [frames.len(), 3, s, s]),
+            TensorData::new(data, [frames.len(), channels, s, s]),
             &self.device(),
         );
         // A frozen encoder runs without autodiff and its tokens enter the graph as constants.

@@ -360,8 +360,10 @@ impl RunConfig {
 
     /// Parses and validates TOML text from `origin`.
     pub fn from_toml(text: &str, origin: &str) -> crate::Result<Self> {
-        let cfg: Self = toml::from_str(text)
+        let mut cfg: Self = toml::from_str(text)
             .map_err(|e| crate::Error::InvalidConfig(format!("{origin}: {e}")))?;
+        // The camera renders what the policy observes.
+        cfg.actor.camera.depth |= cfg.policy.depth;
         cfg.validate().map_err(|p| {
             crate::Error::InvalidConfig(format!("{origin}:\n  - {}", p.join("\n  - ")))
         })?;
@@ -584,6 +586,12 @@ impl RunConfig {
     fn policy_problems(&self, p: &mut Vec<String>) {
         if let Err(e) = self.policy.validate() {
             p.push(format!("policy: {e}"));
+        }
+        if self.actor.camera.depth != self.policy.depth {
+            p.push(format!(
+                "actor.camera.depth {} differs from policy.depth {}: the policy observes what the camera renders (set policy.depth)",
+                self.actor.camera.depth, self.policy.depth
+            ));
         }
         if self.policy.max_chunk != self.actor.max_chunk {
             p.push(format!(

@@ -73,7 +73,7 @@ impl ProcessArgs {
             t.zenoh_config = r.zenoh_config.clone();
         }
         let cam = &cfg.actor.camera;
-        t.max_frame_bytes = (cam.width * cam.height * 3) as usize;
+        t.max_frame_bytes = (cam.width * cam.height) as usize * cfg.policy.frame_channels();
         t.send_timeout = Duration::from_secs(5);
         t.layout_version_override = self.layout_version;
         t.spin_wait = cfg.run.spin_wait();

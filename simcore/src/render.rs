@@ -99,7 +99,35 @@ pub struct Frame {
     pub depth: Option<Vec<f32>>,
 }
 
+/// Depth in an observation's fourth channel: metres × 255 / this, clamped; beyond it (or
+/// where nothing was hit) 255. VLN-CE's depth sensor clips at 10 m the same way.
+pub const OBSERVATION_MAX_DEPTH_M: f32 = 10.0;
+
 impl Frame {
+    /// What an agent observes: the RGB bytes, or with `depth` each pixel's RGB followed by its
+    /// depth byte (see [`OBSERVATION_MAX_DEPTH_M`]). `None` when depth is asked of a frame
+    /// rendered without it.
+    pub fn observation(&self, depth: bool) -> Option<std::borrow::Cow<'_, [u8]>> {
+        use std::borrow::Cow;
+        if !depth {
+            return Some(Cow::Borrowed(&self.rgb));
+        }
+        let d = self.depth.as_ref()?;
+        let byte = |m: f32| {
+            if m > 0.0 && m < OBSERVATION_MAX_DEPTH_M {
+                (m * (255.0 / OBSERVATION_MAX_DEPTH_M)).round() as u8
+            } else {
+                255
+            }
+        };
+        let mut out = Vec::with_capacity(self.rgb.len() / 3 * 4);
+        for (px, &m) in self.rgb.chunks_exact(3).zip(d) {
+            out.extend_from_slice(px);
+            out.push(byte(m));
+        }
+        Some(Cow::Owned(out))
+    }
+
     /// Writes the RGB image as a PNG.
     pub fn save_png(&self, path: &std::path::Path) -> crate::Result<()> {
         image::save_buffer(
@@ -520,9 +548,25 @@ mod tests {
             &Pose::new(Vec3::new(2.0, 0.0, 2.0), std::f32::consts::FRAC_PI_2),
             &cam,
         );
-        let d = f.depth.unwrap()[16 * 33 + 16];
+        let d = f.depth.as_ref().unwrap()[16 * 33 + 16];
         assert!((d - 1.95).abs() < 1e-3, "{d}");
         assert!(f.rgb.iter().any(|&c| c > 0), "image is not black");
+        // The RGB-D observation: each pixel's RGB, then 1.95 m as 1.95 × 25.5 ≈ 50.
+        let obs = f.observation(true).unwrap();
+        assert_eq!(obs.len(), 33 * 33 * 4);
+        let centre = 16 * 33 + 16;
+        assert_eq!(
+            &obs[centre * 4..centre * 4 + 3],
+            &f.rgb[centre * 3..centre * 3 + 3]
+        );
+        assert_eq!(obs[centre * 4 + 3], 50);
+        assert_eq!(&*f.observation(false).unwrap(), &f.rgb[..]);
+        let rgb_only =
+            Renderer::new(&s).render(&Pose::new(Vec3::ZERO, 0.0), &CameraConfig::default());
+        assert!(
+            rgb_only.observation(true).is_none(),
+            "no depth was rendered"
+        );
     }
 
     /// Views of the two-room fixture that see floors, walls, the box and the ceiling.

@@ -350,13 +350,13 @@ proptest::proptest! {
         let (png, open) = seeds();
         let client_error = |e: &super::protocol::ApiError| (400..500).contains(&e.status);
         for body in [mutate(png, keep, &flips), bytes.clone()] {
-            if let Err(e) = decode(FrameBody::Png, &body, 64) {
+            if let Err(e) = decode(FrameBody::Png, &body, 64, false) {
                 proptest::prop_assert!(client_error(&e), "{e:?}");
             }
         }
         match FrameBody::from_headers(Some("application/octet-stream"), Some(&size)) {
             Ok(kind) => {
-                if let Err(e) = decode(kind, &bytes, 64) {
+                if let Err(e) = decode(kind, &bytes, 64, false) {
                     proptest::prop_assert!(client_error(&e), "{e:?}");
                 }
             }
