@@ -13,7 +13,10 @@ fn an_rgbd_policy_trains_through_the_actors_and_exports() {
         .unwrap();
     let body = full
         .replace("[dataset]\nconfig = \"configs/dataset_ci.toml\"\n", "")
-        .replace("paradigm = \"single_turn\"\nhistory_frames = 4\n", "depth = true\n");
+        .replace(
+            "paradigm = \"single_turn\"\nhistory_frames = 4\n",
+            "depth = true\n",
+        );
     assert!(body.contains("depth = true"), "{body}");
     let out = sb.launch(&sb.run_config(&body)).output().unwrap();
     let log = text(&out);
@@ -26,7 +29,10 @@ fn an_rgbd_policy_trains_through_the_actors_and_exports() {
     let resolved = std::fs::read_to_string(sb.path("run/config.toml")).unwrap();
     let camera = resolved.split("[actor.camera]").nth(1).unwrap();
     assert!(
-        camera.lines().take_while(|l| !l.starts_with('[')).any(|l| l == "depth = true"),
+        camera
+            .lines()
+            .take_while(|l| !l.starts_with('['))
+            .any(|l| l == "depth = true"),
         "the camera renders what the policy sees: {resolved}"
     );
     let latest = std::fs::read_to_string(sb.path("run/checkpoints/latest")).unwrap();

@@ -13,6 +13,12 @@
 //! below `max_actors`), so long polls never hold more than `max_actors` of the
 //! `max_actors + 4` workers, and a flood from outside the run costs a worker a few
 //! microseconds per request, not the run.
+//!
+//! Sessions: an accepted `POST /hello` is answered with a fresh random session token for its
+//! actor id (a later hello of the same id, a restarted actor, replaces it). Turns, episode
+//! ends, heartbeats and task polls of actor N must carry N's token in `X-Actor-Session`, or get
+//! 403: a process holding the run secret cannot speak for another live actor without taking
+//! its id over by a hello of its own, which the learner logs as a reconnection.
 
 use std::collections::{HashMap, VecDeque};
 use std::io::{Cursor, Read};
@@ -101,6 +107,8 @@ struct State {
     /// Actors with a task long poll held now: one each, so long polls hold at most
     /// `max_actors` of the `max_actors + 4` workers whoever sends them.
     polling: std::collections::HashSet<u32>,
+    /// The session token of each actor id's newest accepted hello.
+    sessions: HashMap<u32, String>,
 }
 
 struct Shared {
@@ -181,6 +189,24 @@ fn body_json<T: for<'de> Deserialize<'de>>(
     serde_json::from_slice(&buf).map_err(|e| text(400, &format!("bad json: {e}")))
 }
 
+/// The header an actor's session token travels in.
+const SESSION_HEADER: &str = "X-Actor-Session";
+
+/// A fresh session token: 128 random bits as hex.
+fn new_session() -> Result<String, rand::rand_core::OsError> {
+    use rand::TryRngCore;
+    let mut bytes = [0u8; 16];
+    rand::rngs::OsRng.try_fill_bytes(&mut bytes)?;
+    Ok(bytes.iter().map(|b| format!("{b:02x}")).collect())
+}
+
+fn not_in_session(actor: u32) -> Reply {
+    text(
+        403,
+        &format!("not actor {actor}'s session: send the token its hello was answered with"),
+    )
+}
+
 /// Equal bytes, in time independent of where they differ.
 fn same_secret(a: &[u8], b: &[u8]) -> bool {
     a.len() == b.len() && a.iter().zip(b).fold(0u8, |d, (x, y)| d | (x ^ y)) == 0
@@ -210,6 +236,18 @@ impl Shared {
         false
     }
 
+    /// Whether `req` carries the session token of `actor`'s newest accepted hello.
+    fn in_session(&self, req: &tiny_http::Request, actor: u32) -> bool {
+        let given = (req.headers().iter())
+            .find(|h| h.field.equiv(SESSION_HEADER))
+            .map(|h| h.value.as_str().as_bytes());
+        let st = self.lock();
+        match (st.sessions.get(&actor), given) {
+            (Some(want), Some(given)) => same_secret(given, want.as_bytes()),
+            _ => false,
+        }
+    }
+
     /// The largest body of a turn record: its largest frame as base64 of a PNG (which can
     /// exceed the raw bytes on noise) plus the header.
     fn max_turn_body(&self) -> usize {
@@ -230,11 +268,18 @@ fn handle(sh: &Shared, mut req: tiny_http::Request) {
     let reply: Reply = match (&method, path.as_str()) {
         (Get, "/hello") => json(&sh.hello),
         (Post, "/hello") => match body_json::<Hello>(&mut req, small) {
+            Ok(hello) if hello.actor_id as usize >= sh.max_actors => {
+                text(400, "actor id out of range")
+            }
             Ok(hello) => match check_hello(&sh.hello, &hello) {
-                Ok(()) => {
-                    sh.push_event(OwnedLearnerEvent::Hello(hello));
-                    text(200, "ok")
-                }
+                Ok(()) => match new_session() {
+                    Ok(token) => {
+                        sh.lock().sessions.insert(hello.actor_id, token.clone());
+                        sh.push_event(OwnedLearnerEvent::Hello(hello));
+                        text(200, &token)
+                    }
+                    Err(e) => text(500, &format!("drawing a session token: {e}")),
+                },
                 Err(error) => {
                     let msg = error.to_string();
                     sh.push_event(OwnedLearnerEvent::HelloRefused { hello, error });
@@ -244,6 +289,7 @@ fn handle(sh: &Shared, mut req: tiny_http::Request) {
             Err(r) => r,
         },
         (Post, "/turns") => match body_json::<TurnJson>(&mut req, sh.max_turn_body()) {
+            Ok(t) if !sh.in_session(&req, t.header.actor_id) => not_in_session(t.header.actor_id),
             Ok(t) if t.header.frame_len() > sh.max_frame_bytes => text(413, "frame too large"),
             Ok(t) => match decode_frame(&t.header, &t.png_b64) {
                 Ok(frame) => {
@@ -258,6 +304,7 @@ fn handle(sh: &Shared, mut req: tiny_http::Request) {
             Err(r) => r,
         },
         (Post, "/episode-ends") => match body_json::<EpisodeEnd>(&mut req, small) {
+            Ok(e) if !sh.in_session(&req, e.actor_id) => not_in_session(e.actor_id),
             Ok(e) => {
                 sh.push_event(OwnedLearnerEvent::EpisodeEnd(e));
                 text(200, "ok")
@@ -265,6 +312,7 @@ fn handle(sh: &Shared, mut req: tiny_http::Request) {
             Err(r) => r,
         },
         (Post, "/heartbeat") => match body_json::<Heartbeat>(&mut req, small) {
+            Ok(h) if !sh.in_session(&req, h.actor_id) => not_in_session(h.actor_id),
             Ok(h) => {
                 sh.push_event(OwnedLearnerEvent::Heartbeat(h));
                 text(200, "ok")
@@ -273,6 +321,7 @@ fn handle(sh: &Shared, mut req: tiny_http::Request) {
         },
         (Get, p) if p.starts_with("/tasks/") => match p["/tasks/".len()..].parse::<u32>() {
             Ok(actor) if actor as usize >= sh.max_actors => text(400, "actor id out of range"),
+            Ok(actor) if !sh.in_session(&req, actor) => not_in_session(actor),
             Ok(actor) => {
                 let mut wait = Duration::from_millis(query_u64(&url, "wait_ms").unwrap_or(0))
                     .min(MAX_LONG_POLL);
@@ -473,6 +522,8 @@ pub(crate) struct HttpActor {
     agent: ureq::Agent,
     /// `Bearer <secret>`, sent with every request when the run has a secret.
     auth: Option<String>,
+    /// The session token the learner answered this actor's hello with.
+    session: Option<String>,
     max_frame_bytes: usize,
     last_policy: Option<u64>,
     last_control: u64,
@@ -510,6 +561,7 @@ impl HttpActor {
             base: format!("http://{}", cfg.http_addr),
             agent,
             auth: cfg.secret.as_ref().map(|s| format!("Bearer {s}")),
+            session: None,
             max_frame_bytes: cfg.max_frame_bytes,
             last_policy: None,
             last_control: 0,
@@ -538,8 +590,12 @@ impl HttpActor {
     }
 
     fn authorize(&self, req: ureq::Request) -> ureq::Request {
-        match &self.auth {
+        let req = match &self.auth {
             Some(a) => req.set("Authorization", a),
+            None => req,
+        };
+        match &self.session {
+            Some(s) => req.set(SESSION_HEADER, s),
             None => req,
         }
     }
@@ -574,7 +630,11 @@ impl ActorEndpoint for HttpActor {
             .http_post(&format!("{}/hello", self.base))
             .send_json(hello)
         {
-            Ok(_) => Ok(()),
+            Ok(resp) => {
+                let token = resp.into_string().map_err(io_err("post hello"))?;
+                self.session = Some(token.trim().to_owned());
+                Ok(())
+            }
             // The learner refused our schema; reproduce its check locally for a typed error.
             Err(ureq::Error::Status(409, resp)) => {
                 let learner = Hello::new(Role::Learner, 0, 0);

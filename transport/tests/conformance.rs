@@ -428,7 +428,11 @@ fn isolated_runs_never_meet(kind: TransportKind) {
     la.send_task(0, &task(1)).unwrap();
     la.publish_policy(5, 1, &[1, 2, 3]).unwrap();
     la.publish_control(ControlCommand::Pause).unwrap();
-    aa.send_turn(&turn(1, 0, 8, 8), &frame(0, 192)).unwrap();
+    let mine = TurnRecordHeader {
+        actor_id: 0,
+        ..turn(1, 0, 8, 8)
+    };
+    aa.send_turn(&mine, &frame(0, 192)).unwrap();
     pump_until(la.as_mut(), &mut eva, |e| {
         e.iter()
             .any(|x| matches!(x, OwnedLearnerEvent::Turn { .. }))
@@ -490,9 +494,11 @@ fn no_stale_shared_memory_after_drop(kind: TransportKind) {
         pump_until(learner.as_mut(), &mut ev, |e| count_hellos(e) == 1);
         learner.send_task(0, &task(1)).unwrap();
         learner.publish_policy(1, 1, &[0; 1000]).unwrap();
-        actor
-            .send_turn(&turn(1, 0, 64, 64), &frame(0, 64 * 64 * 3))
-            .unwrap();
+        let mine = TurnRecordHeader {
+            actor_id: 0,
+            ..turn(1, 0, 64, 64)
+        };
+        actor.send_turn(&mine, &frame(0, 64 * 64 * 3)).unwrap();
         pump_until(learner.as_mut(), &mut ev, |e| e.len() == 2);
         if kind == TransportKind::Iceoryx2 {
             assert!(
@@ -549,9 +555,17 @@ fn episode_ends_never_overtake_their_turns(kind: TransportKind) {
                 for e in 0..episodes {
                     let id = u64::from(a) * 1_000_000 + e;
                     for i in 0..turns {
-                        actor.send_turn(&turn(id, i, 4, 4), &frame(id, 48)).unwrap();
+                        let t = TurnRecordHeader {
+                            actor_id: a,
+                            ..turn(id, i, 4, 4)
+                        };
+                        actor.send_turn(&t, &frame(id, 48)).unwrap();
                     }
-                    actor.send_episode_end(&episode_end(id)).unwrap();
+                    let end = EpisodeEnd {
+                        actor_id: a,
+                        ..episode_end(id)
+                    };
+                    actor.send_episode_end(&end).unwrap();
                 }
                 // Keep the ports (and the samples they own) until the learner has drained them.
                 let _ = done_rx.lock().unwrap().recv();
@@ -594,6 +608,49 @@ fn episode_ends_never_overtake_their_turns(kind: TransportKind) {
         early.len(),
         &early[..early.len().min(10)]
     );
+}
+
+/// HTTP: an actor's requests carry the session its hello was given, so a process holding the
+/// run secret cannot send records in another actor's name; a restarted actor's hello takes
+/// its id over.
+#[test]
+fn http_records_in_another_actors_name_are_refused() {
+    let mut fx = fixture(TransportKind::Http);
+    fx.cfg.secret = Some("the-run-secret".into());
+    let mut learner = connect_learner(&fx.cfg).unwrap();
+    let mut a0 = connect_actor(&learner.actor_config(), 0).unwrap();
+    let mut a1 = connect_actor(&learner.actor_config(), 1).unwrap();
+    let mut ev = Vec::new();
+    pump_until(learner.as_mut(), &mut ev, |e| count_hellos(e) == 2);
+    let as_0 = TurnRecordHeader {
+        actor_id: 0,
+        ..turn(1, 0, 4, 4)
+    };
+    let e = a1.send_turn(&as_0, &frame(1, 48)).unwrap_err();
+    assert!(e.to_string().contains("not actor 0's session"), "{e}");
+    let e = a1
+        .send_episode_end(&EpisodeEnd {
+            actor_id: 0,
+            ..episode_end(1)
+        })
+        .unwrap_err();
+    assert!(e.to_string().contains("403"), "{e}");
+    a0.send_turn(&as_0, &frame(1, 48)).unwrap();
+    pump_until(learner.as_mut(), &mut ev, |e| {
+        e.iter()
+            .any(|x| matches!(x, OwnedLearnerEvent::Turn { .. }))
+    });
+    let turns: Vec<_> = (ev.iter())
+        .filter_map(|x| match x {
+            OwnedLearnerEvent::Turn { header, .. } => Some(header.actor_id),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(turns, vec![0], "only actor 0's own turn arrived");
+    // Actor 0 restarted: the new process's hello takes the id, the old one's session ends.
+    let mut again = connect_actor(&learner.actor_config(), 0).unwrap();
+    again.send_turn(&as_0, &frame(2, 48)).unwrap();
+    assert!(a0.send_turn(&as_0, &frame(3, 48)).is_err());
 }
 
 macro_rules! conformance {

@@ -76,9 +76,9 @@ fn peers_without_the_run_secret_are_refused() {
     drop(learner);
 }
 
-/// A holder of the secret opening long polls by the dozen: each actor id holds at most one
-/// (a second is answered at once), ids past `max_actors` are refused, so the workers left
-/// still serve a real actor's task at once.
+/// A holder of the secret opening long polls by the dozen in actors' names: without an actor's
+/// session each is refused at once (403), ids past `max_actors` are refused (400), and the
+/// real actor's task reaches it, not a poser.
 #[test]
 fn long_polls_by_the_dozen_do_not_starve_the_workers() {
     let mut cfg = config(Some("s3cret"));
@@ -121,15 +121,15 @@ fn long_polls_by_the_dozen_do_not_starve_the_workers() {
     };
     learner.send_task(1, &task).unwrap();
     let got = actor.recv_task(Duration::from_secs(3)).unwrap();
-    // A poller may take the task first (they pose as actor 1); either way it was served now.
     let answered: Vec<u16> = pollers.into_iter().map(|p| p.join().unwrap()).collect();
-    assert!(
-        got.map(|t| t.task_id) == Some(42) || answered.contains(&200),
-        "the task was not served"
+    assert_eq!(
+        got.map(|t| t.task_id),
+        Some(42),
+        "the real actor got its task"
     );
     assert!(
-        answered.iter().filter(|&&c| c == 204).count() >= 22,
-        "all but one long poll per actor answered at once: {answered:?}"
+        answered.iter().all(|&c| c == 403),
+        "every poser refused: {answered:?}"
     );
     assert!(started.elapsed() < Duration::from_secs(8));
 }
