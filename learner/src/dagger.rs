@@ -230,13 +230,7 @@ pub fn run_dagger(
         let version = ctx.publish(&policy)?;
         let picks = round_episodes(ctx.cfg.run.seed, round, pool, d.episodes_per_round);
         let (tasks, ids) = round_tasks(ctx, d, &templates, &template_ids, &picks, version, beta);
-        let instructions: BTreeMap<u64, Vec<u32>> = tasks
-            .iter()
-            .map(|t| {
-                let e = &train.dataset.episodes[t.episode.index as usize];
-                (t.task_id, e.instruction.unpadded_tokens())
-            })
-            .collect();
+        let instructions = crate::il::task_instructions(&tasks, &train.dataset);
         let mut buffer = DemoBuffer::default();
         let (mut turns, mut disagreed) = (0usize, 0usize);
         let log_name = format!("dagger_round_{round:03}.jsonl");

@@ -370,6 +370,20 @@ fn random_baseline(
     Ok(Some(s))
 }
 
+/// Each task's instruction tokens (padding removed) by task id; `split` holds the tasks'
+/// episodes.
+pub fn task_instructions(
+    tasks: &[TaskAssignment],
+    split: &EpisodeDataset,
+) -> BTreeMap<u64, Vec<u32>> {
+    (tasks.iter())
+        .map(|t| {
+            let e = &split.episodes[t.episode.index as usize];
+            (t.task_id, e.instruction.unpadded_tokens())
+        })
+        .collect()
+}
+
 /// The expert on the first `episodes` training episodes (0: all), streamed turn by turn:
 /// every complete episode.
 pub fn demonstrations(
@@ -384,16 +398,7 @@ pub fn demonstrations(
         policy_version: 0,
         flags: 0,
     })?;
-    let by_id: BTreeMap<&str, &simcore::dataset::Episode> = train
-        .episodes
-        .iter()
-        .map(|e| (e.episode_id.as_str(), e))
-        .collect();
-    let instr: BTreeMap<u64, Vec<u32>> = tasks
-        .iter()
-        .zip(&ids)
-        .map(|(t, id)| (t.task_id, by_id[id.as_str()].instruction.unpadded_tokens()))
-        .collect();
+    let instr = task_instructions(&tasks, train);
     let mut buffer = DemoBuffer::default();
     let (records, s) = ctx.run_tasks(tasks, &ids, "demonstrations.jsonl", &mut |h, f| {
         buffer.push(h, f)
@@ -450,16 +455,7 @@ pub fn recovery_demonstrations(
     for t in &mut tasks {
         t.expert_mix = 1.0 - il.recovery_noise;
     }
-    let by_id: BTreeMap<&str, &simcore::dataset::Episode> = train
-        .episodes
-        .iter()
-        .map(|e| (e.episode_id.as_str(), e))
-        .collect();
-    let instr: BTreeMap<u64, Vec<u32>> = tasks
-        .iter()
-        .zip(&ids)
-        .map(|(t, id)| (t.task_id, by_id[id.as_str()].instruction.unpadded_tokens()))
-        .collect();
+    let instr = task_instructions(&tasks, train);
     let mut buffer = DemoBuffer::default();
     let log = "recovery_demonstrations.jsonl";
     let (records, s) = ctx.run_tasks(tasks, &ids, log, &mut |h, f| buffer.push(h, f))?;
