@@ -54,6 +54,25 @@ fn scenes_renders_and_maps_are_written() {
     ));
     assert!(out.starts_with(&format!("rendered {scene} at (")), "{out}");
     assert!(dir.path().join("o.png").exists());
+    // The RGB-D observation: the same RGB, depth as its alpha and as the grey image.
+    #[rustfmt::skip]
+    stdout(&simcore(
+        &[
+            "render", "--scene", scene, "--width", "32", "--height", "32", "--out", "o.png",
+            "--depth-out", "d.png", "--observation-out", "rgbd.png",
+        ],
+        dir.path(),
+    ));
+    let rgb = image::open(dir.path().join("o.png")).unwrap().to_rgb8();
+    let grey = image::open(dir.path().join("d.png")).unwrap().to_luma8();
+    let rgbd = image::open(dir.path().join("rgbd.png")).unwrap();
+    assert_eq!(rgbd.color(), image::ColorType::Rgba8);
+    let rgbd = rgbd.to_rgba8();
+    for ((o, d), g) in rgbd.pixels().zip(rgb.pixels()).zip(grey.pixels()) {
+        assert_eq!(&o.0[..3], &d.0[..], "the colour is the RGB view's");
+        assert_eq!(o.0[3], g.0[0], "the alpha is the depth");
+    }
+    assert!(grey.pixels().any(|g| g.0[0] < 255), "something within 10 m");
 
     let out = stdout(&simcore(
         &[

@@ -1,11 +1,12 @@
-//! `simcore render`: the forward RGB view (and optionally depth) from a pose, to PNG.
+//! `simcore render`: the forward RGB view (and optionally depth, or the RGB-D observation an
+//! RGB-D policy sees) from a pose, to PNG.
 
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use glam::Vec3;
 use rand::SeedableRng;
-use simcore::render::{CameraConfig, Frame};
+use simcore::render::CameraConfig;
 use simcore::{Pose, World};
 
 use super::load_world;
@@ -37,9 +38,14 @@ pub struct Args {
     /// Output PNG.
     #[arg(long)]
     out: PathBuf,
-    /// Also write depth (0–10 m as grey) to this PNG.
+    /// Also write depth to this PNG: grey as an RGB-D policy sees it (metres × 25.5, white
+    /// at 10 m and beyond).
     #[arg(long)]
     depth_out: Option<PathBuf>,
+    /// Also write the RGB-D observation to this PNG, depth in its alpha channel: the frame
+    /// `learner serve` takes for a policy that sees depth.
+    #[arg(long)]
+    observation_out: Option<PathBuf>,
 }
 
 /// Renders the view and writes the PNG(s).
@@ -50,15 +56,22 @@ pub fn run(args: Args) -> Result<()> {
         width: args.width,
         height: args.height,
         hfov_deg: args.hfov,
-        depth: args.depth_out.is_some(),
+        depth: args.depth_out.is_some() || args.observation_out.is_some(),
         ..Default::default()
     };
     cam.validate()
         .map_err(|p| anyhow::anyhow!("bad camera: {}", p.join("; ")))?;
     let frame = world.renderer.render(&pose, &cam);
     frame.save_png(&args.out)?;
-    if let Some(path) = &args.depth_out {
-        save_depth(&frame, path, &cam)?;
+    if cam.depth {
+        let rgbd = frame.observation(true).context("rendering depth")?;
+        if let Some(path) = &args.depth_out {
+            let grey: Vec<u8> = rgbd.chunks_exact(4).map(|px| px[3]).collect();
+            save(path, &grey, &cam, image::ColorType::L8)?;
+        }
+        if let Some(path) = &args.observation_out {
+            save(path, &rgbd, &cam, image::ColorType::Rgba8)?;
+        }
     }
     println!(
         "rendered {} at ({:.2}, {:.2}, {:.2}) yaw {:.1}° to {}",
@@ -92,16 +105,9 @@ fn agent_pose(world: &World, args: &Args) -> Result<Pose> {
     }
 }
 
-/// Writes the frame's depth as 8-bit grey, 0 (at the camera) to 255 (10 m and beyond).
-fn save_depth(frame: &Frame, path: &Path, cam: &CameraConfig) -> Result<()> {
-    let Some(depth) = &frame.depth else {
-        return Ok(());
-    };
-    let grey: Vec<u8> = depth
-        .iter()
-        .map(|d| ((d / 10.0).clamp(0.0, 1.0) * 255.0) as u8)
-        .collect();
-    image::save_buffer(path, &grey, cam.width, cam.height, image::ColorType::L8)
+/// Writes `bytes` as a PNG of the camera's size.
+fn save(path: &Path, bytes: &[u8], cam: &CameraConfig, color: image::ColorType) -> Result<()> {
+    image::save_buffer(path, bytes, cam.width, cam.height, color)
         .with_context(|| format!("writing {}", path.display()))
 }
 
