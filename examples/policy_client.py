@@ -205,7 +205,7 @@ def main(argv=None):
     if not args.instruction or not args.frames:
         parser.error("without --env, an --instruction and frame files are needed")
     info = client.info()
-    print(json.dumps({"info": {k: info[k] for k in ("policy_version", "image_size", "paradigm")}}))
+    print(json.dumps({"info": {k: info[k] for k in ("policy_version", "image_size", "depth", "paradigm")}}))
     episode = client.open(args.instruction)
     print(json.dumps({"opened": episode.opened}))
     try:

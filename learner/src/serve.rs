@@ -276,6 +276,7 @@ impl Shared {
             }
             .to_owned(),
             image_size: c.image_size,
+            depth: c.depth,
             max_chunk: c.max_chunk,
             vocab_size: c.vocab_size,
             actions: protocol::action_table(),

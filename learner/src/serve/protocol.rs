@@ -140,6 +140,8 @@ pub struct Info {
     pub paradigm: String,
     /// Frame side in pixels.
     pub image_size: usize,
+    /// Frames are RGB-D (depth the fourth byte of each pixel, or a PNG's alpha), not RGB.
+    pub depth: bool,
     /// Merged actions per turn at most.
     pub max_chunk: usize,
     /// Instruction vocabulary size.
