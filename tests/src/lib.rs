@@ -132,6 +132,13 @@ impl Sandbox {
         c
     }
 
+    /// The `meta.json` of the run's newest checkpoint (`run/checkpoints/latest`).
+    pub fn latest_checkpoint_meta(&self) -> String {
+        let latest = std::fs::read_to_string(self.path("run/checkpoints/latest")).unwrap();
+        let meta = format!("run/checkpoints/{}/meta.json", latest.trim());
+        std::fs::read_to_string(self.path(&meta)).unwrap()
+    }
+
     /// The `launch` command for `config` with the sandbox's run directory and iceoryx2
     /// isolation.
     pub fn launch(&self, config: &Path) -> Command {
@@ -293,6 +300,13 @@ pub fn assert_same_weights(a: &Path, b: &Path) {
         let max_diff: f64 = row.split_whitespace().nth(2).unwrap().parse().unwrap();
         assert_eq!(max_diff, 0.0, "weights differ: {row}\n{report}");
     }
+}
+
+/// `configs/<name>` without its `[dataset]` section (a sandbox's run config supplies its own).
+pub fn ci_config(name: &str) -> String {
+    let path = workspace().join("configs").join(name);
+    let full = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    full.replace("[dataset]\nconfig = \"configs/dataset_ci.toml\"\n", "")
 }
 
 /// The training losses of a run's IL log (`run/il_log.jsonl`, its `train` lines), in order.

@@ -8,9 +8,7 @@ use e2e_tests::{Sandbox, jsonl, text};
 #[test]
 fn dagger_improves_on_its_il_start_on_its_training_episodes() {
     let sb = Sandbox::new("dagger");
-    let full =
-        std::fs::read_to_string(e2e_tests::workspace().join("configs/ci_dagger.toml")).unwrap();
-    let body = full.replace("[dataset]\nconfig = \"configs/dataset_ci.toml\"\n", "");
+    let body = e2e_tests::ci_config("ci_dagger.toml");
     let out = sb.launch(&sb.run_config(&body)).output().unwrap();
     let log = text(&out);
     assert!(out.status.success(), "{log}");

@@ -9,14 +9,10 @@ use e2e_tests::{Sandbox, text};
 #[test]
 fn an_rgbd_policy_trains_through_the_actors_and_exports() {
     let sb = Sandbox::new("depth");
-    let full = std::fs::read_to_string(e2e_tests::workspace().join("configs/ci_single_turn.toml"))
-        .unwrap();
-    let body = full
-        .replace("[dataset]\nconfig = \"configs/dataset_ci.toml\"\n", "")
-        .replace(
-            "paradigm = \"single_turn\"\nhistory_frames = 4\n",
-            "depth = true\n",
-        );
+    let body = e2e_tests::ci_config("ci_single_turn.toml").replace(
+        "paradigm = \"single_turn\"\nhistory_frames = 4\n",
+        "depth = true\n",
+    );
     assert!(body.contains("depth = true"), "{body}");
     let out = sb.launch(&sb.run_config(&body)).output().unwrap();
     let log = text(&out);
@@ -35,10 +31,7 @@ fn an_rgbd_policy_trains_through_the_actors_and_exports() {
             .any(|l| l == "depth = true"),
         "the camera renders what the policy sees: {resolved}"
     );
-    let latest = std::fs::read_to_string(sb.path("run/checkpoints/latest")).unwrap();
-    let meta =
-        std::fs::read_to_string(sb.path(&format!("run/checkpoints/{}/meta.json", latest.trim())))
-            .unwrap();
+    let meta = sb.latest_checkpoint_meta();
     assert!(meta.contains("\"depth\": true"), "{meta}");
     assert!(sb.stale_shm().is_empty(), "{:?}", sb.stale_shm());
     sb.export_and_check_in_torch("run");

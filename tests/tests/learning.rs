@@ -8,9 +8,7 @@ use e2e_tests::{Sandbox, bin_dir, text};
 #[test]
 fn ci_sized_imitation_learning_beats_the_random_policy() {
     let sb = Sandbox::new("il");
-    // configs/ci_il.toml without its [dataset] section (the sandbox supplies its own).
-    let full = std::fs::read_to_string(e2e_tests::workspace().join("configs/ci_il.toml")).unwrap();
-    let body: String = full.replace("[dataset]\nconfig = \"configs/dataset_ci.toml\"\n", "");
+    let body = e2e_tests::ci_config("ci_il.toml");
     let out = sb.launch(&sb.run_config(&body)).output().unwrap();
     assert!(out.status.success(), "{}", text(&out));
     let summary: serde_json::Value =

@@ -15,8 +15,7 @@ use e2e_tests::{Sandbox, text};
 #[test]
 fn ci_sized_grpo_run_logs_consistent_advantages_and_improves_reward() {
     let sb = Sandbox::new("rl");
-    let full = std::fs::read_to_string(e2e_tests::workspace().join("configs/ci_rl.toml")).unwrap();
-    let body = full.replace("[dataset]\nconfig = \"configs/dataset_ci.toml\"\n", "");
+    let body = e2e_tests::ci_config("ci_rl.toml");
     let out = sb.launch(&sb.run_config(&body)).output().unwrap();
     assert!(out.status.success(), "{}", text(&out));
 

@@ -72,9 +72,7 @@ fn raw(addr: &str, head: &str, body: &[u8]) -> (u16, String) {
 #[test]
 fn a_served_checkpoint_drives_the_validation_episodes_as_the_run_did() {
     let sb = Sandbox::new("serve");
-    let full = std::fs::read_to_string(e2e_tests::workspace().join("configs/ci_il.toml")).unwrap();
-    let body = full
-        .replace("[dataset]\nconfig = \"configs/dataset_ci.toml\"\n", "")
+    let body = e2e_tests::ci_config("ci_il.toml")
         .replace("steps = 300", "steps = 60")
         .replace("val_every = 300", "val_every = 60");
     let out = sb.launch(&sb.run_config(&body)).output().unwrap();

@@ -8,9 +8,7 @@ use e2e_tests::{Sandbox, text};
 #[test]
 fn single_turn_il_then_grpo_through_the_actors() {
     let sb = Sandbox::new("single");
-    let full = std::fs::read_to_string(e2e_tests::workspace().join("configs/ci_single_turn.toml"))
-        .unwrap();
-    let body = full.replace("[dataset]\nconfig = \"configs/dataset_ci.toml\"\n", "");
+    let body = e2e_tests::ci_config("ci_single_turn.toml");
     let out = sb.launch(&sb.run_config(&body)).output().unwrap();
     let log = text(&out);
     assert!(out.status.success(), "{log}");
@@ -26,10 +24,7 @@ fn single_turn_il_then_grpo_through_the_actors() {
         .collect();
     assert_eq!(rl_lines.len(), 4, "{iters:?}");
     assert!(rl_lines.iter().all(|v| v["reward_mean"].as_f64().is_some()));
-    let latest = std::fs::read_to_string(sb.path("run/checkpoints/latest")).unwrap();
-    let meta =
-        std::fs::read_to_string(sb.path(&format!("run/checkpoints/{}/meta.json", latest.trim())))
-            .unwrap();
+    let meta = sb.latest_checkpoint_meta();
     assert!(meta.contains("single_turn"), "{meta}");
     assert!(sb.stale_shm().is_empty(), "{:?}", sb.stale_shm());
     // The exported single-turn policy, rebuilt in PyTorch, reproduces its log-probs.
