@@ -334,6 +334,23 @@ fn listener(node: &Node<Ipc>, name: &str, s: &Sizes) -> Result<Listener<Ipc>, Tr
         .map_err(iox_err("listener create"))
 }
 
+/// An actor's lossless publisher on a fixed-size up-stream (episode ends, hellos, their
+/// proofs): a full queue is retried for at most `timeout` ([`bounded_retry`]).
+fn lossless_up_publisher<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
+    node: &Node<Ipc>,
+    name: &str,
+    s: &Sizes,
+    timeout: Duration,
+    what: &'static str,
+) -> Result<Publisher<Ipc, T, ()>, TransportError> {
+    up_service::<T>(node, name, s, false)?
+        .publisher_builder()
+        .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+        .set_backpressure_handler(bounded_retry(timeout))
+        .create()
+        .map_err(iox_err(what))
+}
+
 /// A publisher that retries a full queue for at most `timeout`, then fails the send.
 fn bounded_retry(timeout: Duration) -> impl Fn(&BackpressureInfo) -> BackpressureAction + Send {
     move |info: &BackpressureInfo| {
@@ -742,28 +759,16 @@ impl IoxActor {
             .set_backpressure_handler(bounded_retry(cfg.send_timeout))
             .create()
             .map_err(iox_err("turn publisher"))?;
-        let ends = up_service::<EpisodeEnd>(&node, &names.episode_ends, &s, false)?
-            .publisher_builder()
-            .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
-            .set_backpressure_handler(bounded_retry(cfg.send_timeout))
-            .create()
-            .map_err(iox_err("episode-end publisher"))?;
+        let t = cfg.send_timeout;
+        let ends =
+            lossless_up_publisher(&node, &names.episode_ends, &s, t, "episode-end publisher")?;
+        let hellos = lossless_up_publisher(&node, &names.hello, &s, t, "hello publisher")?;
+        let proofs =
+            lossless_up_publisher(&node, &names.hello_proof, &s, t, "hello proof publisher")?;
         let heartbeats = up_service::<Heartbeat>(&node, &names.heartbeat, &s, true)?
             .publisher_builder()
             .create()
             .map_err(iox_err("heartbeat publisher"))?;
-        let hellos = up_service::<Hello>(&node, &names.hello, &s, false)?
-            .publisher_builder()
-            .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
-            .set_backpressure_handler(bounded_retry(cfg.send_timeout))
-            .create()
-            .map_err(iox_err("hello publisher"))?;
-        let proofs = up_service::<HelloProof>(&node, &names.hello_proof, &s, false)?
-            .publisher_builder()
-            .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
-            .set_backpressure_handler(bounded_retry(cfg.send_timeout))
-            .create()
-            .map_err(iox_err("hello proof publisher"))?;
         let mut me = Self {
             actor_id,
             max_frame_bytes: cfg.max_frame_bytes,
