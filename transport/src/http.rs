@@ -192,12 +192,11 @@ fn body_json<T: for<'de> Deserialize<'de>>(
 /// The header an actor's session token travels in.
 const SESSION_HEADER: &str = "X-Actor-Session";
 
-/// A fresh session token: 128 random bits as hex.
-fn new_session() -> Result<String, rand::rand_core::OsError> {
-    use rand::TryRngCore;
-    let mut bytes = [0u8; 16];
-    rand::rngs::OsRng.try_fill_bytes(&mut bytes)?;
-    Ok(bytes.iter().map(|b| format!("{b:02x}")).collect())
+/// The value of the request's header `name`.
+fn header_bytes<'r>(req: &'r tiny_http::Request, name: &'static str) -> Option<&'r [u8]> {
+    (req.headers().iter())
+        .find(|h| h.field.equiv(name))
+        .map(|h| h.value.as_str().as_bytes())
 }
 
 fn not_in_session(actor: u32) -> Reply {
@@ -219,10 +218,7 @@ impl Shared {
         let Some(want) = &self.expected_auth else {
             return true;
         };
-        let given = (req.headers().iter())
-            .find(|h| h.field.equiv("Authorization"))
-            .map(|h| h.value.as_str().as_bytes());
-        if given.is_some_and(|g| same_secret(g, want.as_bytes())) {
+        if header_bytes(req, "Authorization").is_some_and(|g| same_secret(g, want.as_bytes())) {
             return true;
         }
         let n = self.refused.fetch_add(1, Ordering::Relaxed) + 1;
@@ -238,11 +234,8 @@ impl Shared {
 
     /// Whether `req` carries the session token of `actor`'s newest accepted hello.
     fn in_session(&self, req: &tiny_http::Request, actor: u32) -> bool {
-        let given = (req.headers().iter())
-            .find(|h| h.field.equiv(SESSION_HEADER))
-            .map(|h| h.value.as_str().as_bytes());
         let st = self.lock();
-        match (st.sessions.get(&actor), given) {
+        match (st.sessions.get(&actor), header_bytes(req, SESSION_HEADER)) {
             (Some(want), Some(given)) => same_secret(given, want.as_bytes()),
             _ => false,
         }
@@ -272,7 +265,8 @@ fn handle(sh: &Shared, mut req: tiny_http::Request) {
                 text(400, "actor id out of range")
             }
             Ok(hello) => match check_hello(&sh.hello, &hello) {
-                Ok(()) => match new_session() {
+                // A session token: 128 random bits.
+                Ok(()) => match crate::random_hex(16) {
                     Ok(token) => {
                         sh.lock().sessions.insert(hello.actor_id, token.clone());
                         sh.push_event(OwnedLearnerEvent::Hello(hello));

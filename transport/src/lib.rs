@@ -289,3 +289,12 @@ pub fn now_us() -> u64 {
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_micros() as u64)
 }
+
+/// `bytes` random bytes from the operating system as lowercase hex: run secrets (`launch`)
+/// and HTTP session tokens.
+pub fn random_hex(bytes: usize) -> Result<String, rand::rand_core::OsError> {
+    use rand::TryRngCore;
+    let mut buf = vec![0u8; bytes];
+    rand::rngs::OsRng.try_fill_bytes(&mut buf)?;
+    Ok(buf.iter().map(|b| format!("{b:02x}")).collect())
+}

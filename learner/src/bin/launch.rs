@@ -370,14 +370,9 @@ fn process_args(args: &Args, cfg: &RunConfig, run_dir: &Path) -> Result<ProcessA
 /// A new run secret in `<run>/secret`, readable by this user only (a resumed run gets a new
 /// one: its processes are all new). The transports require it from every peer.
 fn write_secret(run_dir: &Path) -> Result<()> {
-    use rand::TryRngCore;
     use std::io::Write;
     use std::os::unix::fs::{OpenOptionsExt, PermissionsExt};
-    let mut bytes = [0u8; 32];
-    rand::rngs::OsRng
-        .try_fill_bytes(&mut bytes)
-        .context("drawing the run secret")?;
-    let hex: String = bytes.iter().map(|b| format!("{b:02x}")).collect();
+    let hex = transport::random_hex(32).context("drawing the run secret")?;
     let path = run_dir.join(run_contract::process::SECRET_FILE);
     if path.exists() {
         // An old one's mode is narrowed before it is overwritten.
