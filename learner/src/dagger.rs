@@ -19,7 +19,6 @@
 //! Resume: DAgger's aggregate lives in memory, so `--resume` restarts the stage from its start
 //! policy (IL itself resumes exactly), with the stage's logs of the interrupted attempt removed.
 
-use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -28,11 +27,11 @@ use anyhow::{Context, Result};
 use burn::optim::{AdamWConfig, ModuleOptimizer};
 use rand::seq::SliceRandom;
 use serde::Serialize;
-use shm_schema::{EpisodeStatus, PolicyKind, TaskAssignment, TurnRecordHeader};
+use shm_schema::{PolicyKind, TaskAssignment, TurnRecordHeader};
 
 use crate::checkpoint::{CHECKPOINTS_DIR, Checkpoint, RunState, Stage};
-use crate::collect::{CollectSummary, EpisodeRecord, TaskSpec, episode_tasks};
-use crate::il::{Demo, DemoBuffer, ImitationStep};
+use crate::collect::{CollectSummary, TaskSpec, episode_tasks};
+use crate::il::{Demo, DemoBuffer, ImitationStep, expected_turns, task_instructions};
 use crate::stage::StageCtx;
 use crate::streams::{Purpose, stream};
 use policy::Policy;
@@ -230,7 +229,7 @@ pub fn run_dagger(
         let version = ctx.publish(&policy)?;
         let picks = round_episodes(ctx.cfg.run.seed, round, pool, d.episodes_per_round);
         let (tasks, ids) = round_tasks(ctx, d, &templates, &template_ids, &picks, version, beta);
-        let instructions = crate::il::task_instructions(&tasks, &train.dataset);
+        let instructions = task_instructions(&tasks, &train.dataset);
         let mut buffer = DemoBuffer::default();
         let (mut turns, mut disagreed) = (0usize, 0usize);
         let log_name = format!("dagger_round_{round:03}.jsonl");
@@ -338,18 +337,6 @@ fn round_tasks(
     (tasks, ids)
 }
 
-/// The turns expected of each episode that ran (errors carry no labels).
-fn expected_turns(
-    records: &[EpisodeRecord],
-    instructions: &BTreeMap<u64, Vec<u32>>,
-) -> BTreeMap<u64, (Vec<u32>, u32)> {
-    records
-        .iter()
-        .filter(|r| r.status != EpisodeStatus::Error && r.turns > 0)
-        .map(|r| (r.task_id, (instructions[&r.task_id].clone(), r.turns)))
-        .collect()
-}
-
 /// `steps_per_round` imitation steps on the aggregate, with a progress bar.
 #[allow(clippy::too_many_arguments)]
 fn train_round(
@@ -453,6 +440,9 @@ fn forget_interrupted_attempt(run_dir: &Path, version: u64) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::collect::EpisodeRecord;
+    use shm_schema::EpisodeStatus;
+    use std::collections::BTreeMap;
 
     fn demo(tag: u32, turns: usize) -> Demo {
         Demo {

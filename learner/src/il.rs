@@ -19,7 +19,7 @@ use shm_schema::{EpisodeStatus, PolicyKind, TaskAssignment, TurnRecordHeader};
 use simcore::dataset::EpisodeDataset;
 
 use crate::checkpoint::{Checkpoint, RunState, Stage};
-use crate::collect::{CollectSummary, TaskSpec};
+use crate::collect::{CollectSummary, EpisodeRecord, TaskSpec};
 use crate::shards::{shard_ranges, sharded_gradients};
 use crate::stage::StageCtx;
 use crate::streams::{Purpose, stream};
@@ -427,6 +427,19 @@ pub fn demonstrations(
     Ok(demos)
 }
 
+/// The turns expected of each labelled episode that ran, whatever its end (errors carry no
+/// labels): DAgger's rollouts and recovery demonstrations.
+pub fn expected_turns(
+    records: &[EpisodeRecord],
+    instructions: &BTreeMap<u64, Vec<u32>>,
+) -> BTreeMap<u64, (Vec<u32>, u32)> {
+    records
+        .iter()
+        .filter(|r| r.status != EpisodeStatus::Error && r.turns > 0)
+        .map(|r| (r.task_id, (instructions[&r.task_id].clone(), r.turns)))
+        .collect()
+}
+
 /// `il.recovery_passes` noisy passes of the expert over the same training episodes (DART):
 /// every complete episode, each turn labelled with the expert's chunk from its pose. Episodes
 /// that end early (a perturbation left too few steps) still teach every turn they took.
@@ -459,12 +472,7 @@ pub fn recovery_demonstrations(
     let mut buffer = DemoBuffer::default();
     let log = "recovery_demonstrations.jsonl";
     let (records, s) = ctx.run_tasks(tasks, &ids, log, &mut |h, f| buffer.push(h, f))?;
-    let expected: BTreeMap<u64, (Vec<u32>, u32)> = records
-        .iter()
-        .filter(|r| r.status != EpisodeStatus::Error && r.turns > 0)
-        .map(|r| (r.task_id, (instr[&r.task_id].clone(), r.turns)))
-        .collect();
-    let (labelled, incomplete) = buffer.finish(&expected);
+    let (labelled, incomplete) = buffer.finish(&expected_turns(&records, &instr));
     anyhow::ensure!(
         labelled.iter().all(|d| d.labels.is_some()),
         "a recovery demonstration arrived without the expert's labels"
