@@ -227,6 +227,25 @@ fn prepare_generated_dataset(cfg: &RunConfig) -> Result<()> {
 
 /// Connects, retrying while the learner is not up yet; a schema mismatch or a refused join is
 /// final.
+/// The expert that labels every pose `episode` visits in `world` (DAgger, recovery
+/// demonstrations), with STOP within `stop_radius` of the goal when given.
+fn teacher<'w>(
+    world: &'w simcore::World,
+    dataset: &'w Benchmark,
+    episode: &simcore::dataset::Episode,
+    max_chunk: usize,
+    stop_radius: Option<f32>,
+) -> Result<ExpertTeacher<'w>, String> {
+    Ok(ExpertTeacher {
+        paths: &world.paths,
+        goal: simcore::evaluate::first_goal(episode).map_err(|e| e.to_string())?,
+        motion: &dataset.motion,
+        expert: &dataset.expert,
+        max_chunk,
+        stop_radius,
+    })
+}
+
 fn connect(cfg: &transport::TransportConfig, id: u32) -> Result<Box<dyn ActorEndpoint>> {
     let deadline = Instant::now() + Duration::from_secs(60);
     loop {
@@ -448,14 +467,7 @@ impl Actor {
                 // DAgger's mixing and labelling, with random moves in the policy's place.
                 PolicyKind::NoisyExpert => Box::new(DaggerDriver::new(
                     RandomDriver::moves_only(task.seed, max_chunk),
-                    ExpertTeacher {
-                        paths: &world.paths,
-                        goal: simcore::evaluate::first_goal(episode).map_err(|e| e.to_string())?,
-                        motion: &self.dataset.motion,
-                        expert: &self.dataset.expert,
-                        max_chunk,
-                        stop_radius: None,
-                    },
+                    teacher(&world, &self.dataset, episode, max_chunk, None)?,
                     task.expert_mix,
                     task.seed,
                 )),
@@ -474,15 +486,9 @@ impl Actor {
                     };
                     let own = PolicyDriver::new(decoder, sampling, task.seed);
                     if kind == PolicyKind::Dagger {
-                        let teacher = ExpertTeacher {
-                            paths: &world.paths,
-                            goal: simcore::evaluate::first_goal(episode)
-                                .map_err(|e| e.to_string())?,
-                            motion: &self.dataset.motion,
-                            expert: &self.dataset.expert,
-                            max_chunk,
-                            stop_radius: self.cfg.dagger.as_ref().and_then(|d| d.stop_radius),
-                        };
+                        let stop_radius = self.cfg.dagger.as_ref().and_then(|d| d.stop_radius);
+                        let teacher =
+                            teacher(&world, &self.dataset, episode, max_chunk, stop_radius)?;
                         Box::new(DaggerDriver::new(own, teacher, task.expert_mix, task.seed))
                     } else {
                         Box::new(own)
