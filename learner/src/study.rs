@@ -20,7 +20,9 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 pub use chart::draw;
-pub use table::{ArmResult, Cell, PairedDiff, SplitResult, StudyResult, markdown, tabulate};
+pub use table::{
+    ArmResult, Cell, PairedDiff, SplitResult, StudyResult, markdown, relative_change, tabulate,
+};
 
 use crate::error::{Error, Result};
 pub use crate::overrides::{Override, remove_key};

@@ -2,7 +2,8 @@
 //! standard error across seeds of NE, OSR, SR, SPL and nDTW before and after post-training,
 //! the SR gain, and the paired difference against the reference arm; plus the post-training
 //! stage's cost (rollout and update seconds per RL iteration, early-stopped share, environment
-//! steps). [`markdown`] writes it as tables.
+//! steps), with the seconds also relative to the reference arm's of the same seed.
+//! [`markdown`] writes it as tables.
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -84,6 +85,14 @@ pub struct ArmResult {
     pub rl_rollout_s: Option<Cell>,
     /// Seconds of update per RL iteration.
     pub rl_update_s: Option<Cell>,
+    /// Seconds per RL iteration in all: publish, rollout (or the wait for a batch generated
+    /// ahead) and update, validations aside.
+    pub rl_iteration_s: Option<Cell>,
+    /// Rollout seconds per iteration against the reference arm's: per seed the change in %,
+    /// then mean ± standard error across seeds (none for the reference itself).
+    pub rollout_vs_reference: Option<Cell>,
+    /// The same for the seconds per iteration in all.
+    pub iteration_vs_reference: Option<Cell>,
     /// Share of RL rollouts early-stopped.
     pub early_stopped: Option<Cell>,
     /// Environment steps of the post-training rollouts (RL batches or DAgger rounds).
@@ -125,6 +134,7 @@ struct RunRecords {
     post: bool,
     rl_rollout_s: Option<f64>,
     rl_update_s: Option<f64>,
+    rl_iteration_s: Option<f64>,
     early_stopped: Option<f64>,
     post_env_steps: Option<f64>,
 }
@@ -247,6 +257,7 @@ fn read_run(dir: &Path) -> Result<RunRecords> {
         post,
         rl_rollout_s: None,
         rl_update_s: None,
+        rl_iteration_s: None,
         early_stopped: None,
         post_env_steps: None,
     };
@@ -263,6 +274,10 @@ fn read_run(dir: &Path) -> Result<RunRecords> {
         };
         rec.rl_rollout_s = mean("seconds_rollout");
         rec.rl_update_s = mean("seconds_update");
+        rec.rl_iteration_s = match (rec.rl_rollout_s, rec.rl_update_s, mean("seconds_publish")) {
+            (Some(r), Some(u), p) => Some(r + u + p.unwrap_or(0.0)),
+            _ => None,
+        };
         let episodes = jsonl(&dir.join("rl_episodes.jsonl"))?;
         let early = episodes
             .iter()
@@ -367,6 +382,12 @@ pub fn tabulate(study: &StudyFile, plan: &Plan) -> Result<StudyResult> {
             let v: Vec<f64> = recs.iter().filter_map(|r| f(r)).collect();
             (v.len() == recs.len() && !v.is_empty()).then(|| Cell::of(&v))
         };
+        let vs_reference = |f: fn(&RunRecords) -> Option<f64>| {
+            let of = |rs: &[&RunRecords]| rs.iter().map(|r| f(r)).collect::<Vec<_>>();
+            (arm.name != study.reference)
+                .then(|| relative_change(&of(&recs), &of(&reference)))
+                .flatten()
+        };
         arms.push(ArmResult {
             arm: arm.name.clone(),
             label: arm.label.clone(),
@@ -375,6 +396,9 @@ pub fn tabulate(study: &StudyFile, plan: &Plan) -> Result<StudyResult> {
             splits,
             rl_rollout_s: opt(|r| r.rl_rollout_s),
             rl_update_s: opt(|r| r.rl_update_s),
+            rl_iteration_s: opt(|r| r.rl_iteration_s),
+            rollout_vs_reference: vs_reference(|r| r.rl_rollout_s),
+            iteration_vs_reference: vs_reference(|r| r.rl_iteration_s),
             early_stopped: opt(|r| r.early_stopped),
             post_env_steps: opt(|r| r.post_env_steps),
             runs: study
@@ -392,6 +416,24 @@ pub fn tabulate(study: &StudyFile, plan: &Plan) -> Result<StudyResult> {
         arms,
         overrides: Vec::new(),
     })
+}
+
+/// Per seed, how far `arm`'s figure lies above the reference arm's of the same seed (%), then
+/// the mean ± standard error across seeds; none unless every seed has both (and a positive
+/// reference). Paired because a seed's arms run one after another: a machine whose speed
+/// drifts between seeds (virtual machines do, by a quarter) moves both figures alike.
+pub fn relative_change(arm: &[Option<f64>], reference: &[Option<f64>]) -> Option<Cell> {
+    let per_seed: Option<Vec<f64>> = arm
+        .iter()
+        .zip(reference)
+        .map(|(a, r)| match (*a, *r) {
+            (Some(a), Some(r)) if r > 0.0 => Some(100.0 * (a / r - 1.0)),
+            _ => None,
+        })
+        .collect();
+    per_seed
+        .filter(|v| !v.is_empty() && v.len() == arm.len())
+        .map(|v| Cell::of(&v))
 }
 
 /// The arm's final policies against the reference's on evaluation `k`, seed by seed.
@@ -533,20 +575,28 @@ pub fn markdown(r: &StudyResult) -> String {
         let _ = writeln!(s, "### Post-training cost\n");
         let _ = writeln!(
             s,
-            "| arm | env steps of rollouts | rollout s / RL iteration | update s / RL iteration | early-stopped rollouts |"
+            "| arm | env steps of rollouts | rollout s / RL iteration | rollout vs {reference} | update s / RL iteration | s / RL iteration in all | in all vs {reference} | early-stopped rollouts |"
         );
-        let _ = writeln!(s, "|---|---|---|---|---|");
+        let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
         let f = |c: &Option<Cell>, scale: f64, d: usize| {
             c.as_ref().map_or("—".into(), |c| pm(c, scale, d))
+        };
+        let vs = |a: &ArmResult, c: &Option<Cell>| match c {
+            Some(c) => format!("{} %", signed(c)),
+            None if a.arm == r.reference && a.rl_rollout_s.is_some() => "(reference)".into(),
+            None => "—".into(),
         };
         for a in r.arms.iter().filter(|a| a.post) {
             let _ = writeln!(
                 s,
-                "| {} | {} | {} | {} | {} |",
+                "| {} | {} | {} | {} | {} | {} | {} | {} |",
                 a.label,
                 f(&a.post_env_steps, 1.0, 0),
                 f(&a.rl_rollout_s, 1.0, 2),
+                vs(a, &a.rollout_vs_reference),
                 f(&a.rl_update_s, 1.0, 2),
+                f(&a.rl_iteration_s, 1.0, 2),
+                vs(a, &a.iteration_vs_reference),
                 a.early_stopped
                     .as_ref()
                     .map_or("—".into(), |c| format!("{} %", pm(c, 100.0, 1))),

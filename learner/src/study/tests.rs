@@ -249,3 +249,54 @@ fn overrides_set_keys_where_their_table_exists_and_must_apply_somewhere() {
     assert!(err.contains("no run of the study"), "{err}");
     assert!("noequals".parse::<Override>().is_err());
 }
+
+#[test]
+fn costs_are_compared_with_the_reference_seed_by_seed() {
+    let c = relative_change(&[Some(11.0), Some(30.0)], &[Some(10.0), Some(20.0)]).unwrap();
+    assert!((c.mean - 30.0).abs() < 1e-9, "+10 % and +50 %: {c:?}");
+    assert!((c.se - 20.0).abs() < 1e-9, "sd 28.3 over two seeds: {c:?}");
+    assert_eq!(
+        relative_change(&[Some(1.0), None], &[Some(1.0), Some(1.0)]),
+        None
+    );
+    assert_eq!(
+        relative_change(&[Some(1.0)], &[Some(0.0)]),
+        None,
+        "no reference time"
+    );
+
+    let arm = |name: &str, rollout: f64, vs: Option<Cell>| ArmResult {
+        arm: name.into(),
+        label: format!("{name} label"),
+        post: true,
+        paper: None,
+        splits: Vec::new(),
+        rl_rollout_s: Some(Cell::of(&[rollout, rollout])),
+        rl_update_s: Some(Cell::of(&[1.0, 1.0])),
+        rl_iteration_s: Some(Cell::of(&[rollout + 1.0, rollout + 1.0])),
+        rollout_vs_reference: vs,
+        iteration_vs_reference: vs,
+        early_stopped: Some(Cell::of(&[0.1, 0.1])),
+        post_env_steps: Some(Cell::of(&[100.0, 100.0])),
+        runs: Default::default(),
+    };
+    let result = StudyResult {
+        name: "costs".into(),
+        description: String::new(),
+        reference: "on".into(),
+        seeds: vec![0, 1],
+        arms: vec![
+            arm("on", 2.0, None),
+            arm("off", 2.2, Some(Cell::of(&[10.0, 10.0]))),
+        ],
+        overrides: Vec::new(),
+    };
+    let md = markdown(&result);
+    for want in [
+        "| arm | env steps of rollouts | rollout s / RL iteration | rollout vs on label |",
+        "| on label | 100 ± 0 | 2.00 ± 0.00 | (reference) | 1.00 ± 0.00 | 3.00 ± 0.00 | (reference) | 10.0 ± 0.0 % |",
+        "| off label | 100 ± 0 | 2.20 ± 0.00 | +10.0 ± 0.0 % | 1.00 ± 0.00 | 3.20 ± 0.00 | +10.0 ± 0.0 % | 10.0 ± 0.0 % |",
+    ] {
+        assert!(md.contains(want), "{want:?} not in\n{md}");
+    }
+}
