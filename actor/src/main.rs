@@ -225,8 +225,6 @@ fn prepare_generated_dataset(cfg: &RunConfig) -> Result<()> {
     Ok(())
 }
 
-/// Connects, retrying while the learner is not up yet; a schema mismatch or a refused join is
-/// final.
 /// The expert that labels every pose `episode` visits in `world` (DAgger, recovery
 /// demonstrations), with STOP within `stop_radius` of the goal when given.
 fn teacher<'w>(
@@ -246,6 +244,8 @@ fn teacher<'w>(
     })
 }
 
+/// Connects, retrying while the learner is not up yet; a schema mismatch or a refused join is
+/// final.
 fn connect(cfg: &transport::TransportConfig, id: u32) -> Result<Box<dyn ActorEndpoint>> {
     let deadline = Instant::now() + Duration::from_secs(60);
     loop {
