@@ -423,6 +423,9 @@ pub fn tabulate(study: &StudyFile, plan: &Plan) -> Result<StudyResult> {
 /// reference). Paired because a seed's arms run one after another: a machine whose speed
 /// drifts between seeds (virtual machines do, by a quarter) moves both figures alike.
 pub fn relative_change(arm: &[Option<f64>], reference: &[Option<f64>]) -> Option<Cell> {
+    if arm.is_empty() || arm.len() != reference.len() {
+        return None;
+    }
     let per_seed: Option<Vec<f64>> = arm
         .iter()
         .zip(reference)
@@ -431,9 +434,7 @@ pub fn relative_change(arm: &[Option<f64>], reference: &[Option<f64>]) -> Option
             _ => None,
         })
         .collect();
-    per_seed
-        .filter(|v| !v.is_empty() && v.len() == arm.len())
-        .map(|v| Cell::of(&v))
+    per_seed.map(|v| Cell::of(&v))
 }
 
 /// The arm's final policies against the reference's on evaluation `k`, seed by seed.
