@@ -424,12 +424,18 @@ fn run_eval(
     ctx.enter(TaskRange::Eval);
     let device = ctx.cfg.run.device.device();
     let config = run_policy(ctx.cfg, ctx.dataset)?;
-    let mut rows = Vec::new();
+    let mut rows: Vec<(String, CollectSummary)> = Vec::new();
     let mut json = Vec::new();
-    for (label, ckpt) in policies {
+    for (i, (label, ckpt)) in policies.iter().enumerate() {
         let (policy, _, meta) = learner::Checkpoint::load_with_config(ckpt, &config, &device)
             .with_context(|| format!("loading {label} for [eval]: {}", ckpt.display()))?;
-        let summary = ctx.validate(&policy, &e.split, e.episodes)?;
+        // Greedy evaluation of one checkpoint is deterministic: a checkpoint listed twice
+        // (IL+RL* is often the last iteration's) is scored once and its row repeated.
+        let earlier = policies[..i].iter().position(|(_, c)| c == ckpt);
+        let summary = match earlier {
+            Some(j) => rows[j].1.clone(),
+            None => ctx.validate(&policy, &e.split, e.episodes)?,
+        };
         tracing::info!(%label, checkpoint = %ckpt.display(), sr = summary.sr, "evaluated");
         json.push(serde_json::json!({
             "label": label,
