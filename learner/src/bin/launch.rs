@@ -406,6 +406,12 @@ fn learner_args(args: &Args, process: &ProcessArgs) -> Vec<String> {
     v
 }
 
+/// The learner's environment unless the caller set it: mimalloc never hands freed memory back
+/// to the OS. burn allocates and frees its buffers per tensor op; with mimalloc's default
+/// (purge after 1 s) every RL rollout returns the update's half gigabyte and the next update
+/// faults it back in, so about a fifth of the learner's CPU time went to the kernel.
+const LEARNER_ENV: [(&str, &str); 1] = [("MIMALLOC_PURGE_DELAY", "-1")];
+
 struct Supervisor {
     bin: PathBuf,
     process: ProcessArgs,
@@ -427,8 +433,15 @@ impl Supervisor {
         } else {
             Stdio::from(file.try_clone()?)
         };
-        Command::new(&path)
-            .args(args)
+        let mut cmd = Command::new(&path);
+        if exe == "learner" {
+            for (key, value) in LEARNER_ENV {
+                if std::env::var_os(key).is_none() {
+                    cmd.env(key, value);
+                }
+            }
+        }
+        cmd.args(args)
             .stdout(stdout)
             .stderr(Stdio::from(file))
             .stdin(Stdio::null())
