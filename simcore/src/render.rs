@@ -429,54 +429,60 @@ impl Renderer {
             enc[i.min(ENC_STEPS - 1)]
         };
         let colored = !self.colors.is_empty();
-        for (i, &id) in t.ids.iter().enumerate() {
-            if id == NO_HIT {
-                continue;
-            }
-            let s = &t.setups[id as usize];
-            let tri = &self.tris[s.tri as usize];
-            let side = s.back as usize;
-            if let Some(d) = depth.as_deref_mut() {
-                d[i] = 1.0 / t.inv_depth[i];
-            }
-            let out = &mut rgb[i * 3..i * 3 + 3];
-            if tri.tex == NO_TEX && !colored {
-                out.copy_from_slice(&tri.flat[side]);
-                continue;
-            }
-            let (x, y) = ((i % w) as f32 + 0.5, (i / w) as f32 + 0.5);
-            let l = [0, 1, 2].map(|k| s.a[k] * x + s.b[k] * y + s.c[k]);
-            let inv = 1.0 / (l[0] + l[1] + l[2]);
-            let (b1, b2) = (l[1] * inv, l[2] * inv);
-            let sh = tri.shade[side];
-            // Vertex colours multiply the lit albedo (glTF: factor × texture × COLOR_0). Meshes
-            // without them take the paths below unchanged, so their pixels stay bit-identical.
-            let sh = if colored {
-                let c = &self.colors[s.tri as usize];
-                std::array::from_fn(|k| {
-                    sh[k] * (c[0][k] + b1 * (c[1][k] - c[0][k]) + b2 * (c[2][k] - c[0][k]))
-                })
-            } else {
-                sh
-            };
-            if tri.tex == NO_TEX {
-                for k in 0..3 {
-                    out[k] = encode(sh[k]);
+        // Rows and columns are counted, not divided out of the pixel index: two integer
+        // divisions per pixel cost a tenth of a 64×64 frame of a 60k-triangle scan.
+        for (row, ids) in t.ids.chunks_exact(w).enumerate() {
+            let y = row as f32 + 0.5;
+            for (col, &id) in ids.iter().enumerate() {
+                let i = row * w + col;
+                if id == NO_HIT {
+                    continue;
                 }
-                continue;
-            }
-            let u = tri.uv[0][0]
-                + b1 * (tri.uv[1][0] - tri.uv[0][0])
-                + b2 * (tri.uv[2][0] - tri.uv[0][0]);
-            let v = tri.uv[0][1]
-                + b1 * (tri.uv[1][1] - tri.uv[0][1])
-                + b2 * (tri.uv[2][1] - tri.uv[0][1]);
-            let (tw, th, px) = &self.textures[tri.tex as usize];
-            let tx = ((u * *tw as f32).floor() as i32).rem_euclid(*tw as i32) as usize;
-            let ty = ((v * *th as f32).floor() as i32).rem_euclid(*th as i32) as usize;
-            let texel = px[ty * *tw as usize + tx];
-            for k in 0..3 {
-                out[k] = encode(lin[texel[k] as usize] * sh[k]);
+                let s = &t.setups[id as usize];
+                let tri = &self.tris[s.tri as usize];
+                let side = s.back as usize;
+                if let Some(d) = depth.as_deref_mut() {
+                    d[i] = 1.0 / t.inv_depth[i];
+                }
+                let out = &mut rgb[i * 3..i * 3 + 3];
+                if tri.tex == NO_TEX && !colored {
+                    out.copy_from_slice(&tri.flat[side]);
+                    continue;
+                }
+                let x = col as f32 + 0.5;
+                let l = [0, 1, 2].map(|k| s.a[k] * x + s.b[k] * y + s.c[k]);
+                let inv = 1.0 / (l[0] + l[1] + l[2]);
+                let (b1, b2) = (l[1] * inv, l[2] * inv);
+                let sh = tri.shade[side];
+                // Vertex colours multiply the lit albedo (glTF: factor × texture × COLOR_0). Meshes
+                // without them take the paths below unchanged, so their pixels stay bit-identical.
+                let sh = if colored {
+                    let c = &self.colors[s.tri as usize];
+                    std::array::from_fn(|k| {
+                        sh[k] * (c[0][k] + b1 * (c[1][k] - c[0][k]) + b2 * (c[2][k] - c[0][k]))
+                    })
+                } else {
+                    sh
+                };
+                if tri.tex == NO_TEX {
+                    for k in 0..3 {
+                        out[k] = encode(sh[k]);
+                    }
+                    continue;
+                }
+                let u = tri.uv[0][0]
+                    + b1 * (tri.uv[1][0] - tri.uv[0][0])
+                    + b2 * (tri.uv[2][0] - tri.uv[0][0]);
+                let v = tri.uv[0][1]
+                    + b1 * (tri.uv[1][1] - tri.uv[0][1])
+                    + b2 * (tri.uv[2][1] - tri.uv[0][1]);
+                let (tw, th, px) = &self.textures[tri.tex as usize];
+                let tx = ((u * *tw as f32).floor() as i32).rem_euclid(*tw as i32) as usize;
+                let ty = ((v * *th as f32).floor() as i32).rem_euclid(*th as i32) as usize;
+                let texel = px[ty * *tw as usize + tx];
+                for k in 0..3 {
+                    out[k] = encode(lin[texel[k] as usize] * sh[k]);
+                }
             }
         }
     }

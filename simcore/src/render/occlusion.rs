@@ -22,6 +22,10 @@ pub(super) const TILE: usize = 8;
 /// are computed by different float operations, so equal values may differ by rounding.
 const MARGIN: f32 = 1e-4;
 
+/// Rectangles up to this many pixels are tested pixel by pixel: a distant node's few pixels
+/// are then not judged by the farthest hit of the whole tiles around them.
+const EXACT_MAX_PIXELS: usize = 64;
+
 /// Inclusive pixel index ranges.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub(super) struct PixelRect {
@@ -63,8 +67,17 @@ impl Tiles {
     }
 
     /// Whether every pixel of `r` holds a hit strictly nearer than inverse depth `near_inv`.
+    /// Small rectangles read their own pixels, larger ones the tiles they touch.
     pub(super) fn hide(&mut self, r: PixelRect, near_inv: f32, inv_depth: &[f32]) -> bool {
         let bound = near_inv * (1.0 + MARGIN);
+        if (r.x1 - r.x0 + 1) * (r.y1 - r.y0 + 1) <= EXACT_MAX_PIXELS {
+            return (r.y0..=r.y1).all(|y| {
+                let row = y * self.w;
+                inv_depth[row + r.x0..=row + r.x1]
+                    .iter()
+                    .all(|&v| v > bound)
+            });
+        }
         for ty in r.y0 / TILE..=r.y1 / TILE {
             for tx in r.x0 / TILE..=r.x1 / TILE {
                 if self.farthest(tx, ty, inv_depth) <= bound {
