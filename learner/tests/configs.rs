@@ -66,3 +66,28 @@ fn every_study_plans() {
     }
     assert!(n >= 4, "found {n} studies");
 }
+
+/// The configs that take the main job's checkpoints describe its policy (a checkpoint of the
+/// main job loads in them), and `quickstart_rl.toml` repeats its RL stage from one.
+#[test]
+fn configs_for_the_main_jobs_checkpoints_match_it() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+    let load = |name: &str| {
+        run_contract::config::RunConfig::load(&dir.join(name)).unwrap_or_else(|e| panic!("{e}"))
+    };
+    let main = load("quickstart.toml");
+    for name in ["eval.toml", "quickstart_rl.toml"] {
+        assert_eq!(
+            format!("{:?}", load(name).policy),
+            format!("{:?}", main.policy),
+            "{name}'s [policy]"
+        );
+    }
+    let mut rl = load("quickstart_rl.toml").rl.expect("[rl]");
+    rl.init_checkpoint = None;
+    assert_eq!(
+        format!("{rl:?}"),
+        format!("{:?}", main.rl.expect("[rl]")),
+        "quickstart_rl.toml's [rl]"
+    );
+}
