@@ -421,70 +421,74 @@ impl Renderer {
         }
     }
 
+    /// Colour (and depth) of every pixel from its nearest hit.
     fn shade(&self, t: &RenderTarget, rgb: &mut [u8], mut depth: Option<&mut [f32]>, w: usize) {
-        let lin = srgb_to_linear_table();
-        let enc = linear_to_srgb_table();
-        let encode = |c: f32| {
-            let i = (c.clamp(0.0, 1.0) * (ENC_STEPS - 1) as f32 + 0.5) as usize;
-            enc[i.min(ENC_STEPS - 1)]
-        };
-        let colored = !self.colors.is_empty();
+        let tables = (srgb_to_linear_table(), linear_to_srgb_table());
         // Rows and columns are counted, not divided out of the pixel index: two integer
         // divisions per pixel cost a tenth of a 64×64 frame of a 60k-triangle scan.
         for (row, ids) in t.ids.chunks_exact(w).enumerate() {
             let y = row as f32 + 0.5;
             for (col, &id) in ids.iter().enumerate() {
-                let i = row * w + col;
                 if id == NO_HIT {
                     continue;
                 }
-                let s = &t.setups[id as usize];
-                let tri = &self.tris[s.tri as usize];
-                let side = s.back as usize;
+                let i = row * w + col;
                 if let Some(d) = depth.as_deref_mut() {
                     d[i] = 1.0 / t.inv_depth[i];
                 }
-                let out = &mut rgb[i * 3..i * 3 + 3];
-                if tri.tex == NO_TEX && !colored {
-                    out.copy_from_slice(&tri.flat[side]);
-                    continue;
-                }
-                let x = col as f32 + 0.5;
-                let l = [0, 1, 2].map(|k| s.a[k] * x + s.b[k] * y + s.c[k]);
-                let inv = 1.0 / (l[0] + l[1] + l[2]);
-                let (b1, b2) = (l[1] * inv, l[2] * inv);
-                let sh = tri.shade[side];
-                // Vertex colours multiply the lit albedo (glTF: factor × texture × COLOR_0). Meshes
-                // without them take the paths below unchanged, so their pixels stay bit-identical.
-                let sh = if colored {
-                    let c = &self.colors[s.tri as usize];
-                    std::array::from_fn(|k| {
-                        sh[k] * (c[0][k] + b1 * (c[1][k] - c[0][k]) + b2 * (c[2][k] - c[0][k]))
-                    })
-                } else {
-                    sh
-                };
-                if tri.tex == NO_TEX {
-                    for k in 0..3 {
-                        out[k] = encode(sh[k]);
-                    }
-                    continue;
-                }
-                let u = tri.uv[0][0]
-                    + b1 * (tri.uv[1][0] - tri.uv[0][0])
-                    + b2 * (tri.uv[2][0] - tri.uv[0][0]);
-                let v = tri.uv[0][1]
-                    + b1 * (tri.uv[1][1] - tri.uv[0][1])
-                    + b2 * (tri.uv[2][1] - tri.uv[0][1]);
-                let (tw, th, px) = &self.textures[tri.tex as usize];
-                let tx = ((u * *tw as f32).floor() as i32).rem_euclid(*tw as i32) as usize;
-                let ty = ((v * *th as f32).floor() as i32).rem_euclid(*th as i32) as usize;
-                let texel = px[ty * *tw as usize + tx];
-                for k in 0..3 {
-                    out[k] = encode(lin[texel[k] as usize] * sh[k]);
-                }
+                let s = &t.setups[id as usize];
+                let px = self.pixel_colour(s, col as f32 + 0.5, y, tables);
+                rgb[i * 3..i * 3 + 3].copy_from_slice(&px);
             }
         }
+    }
+
+    /// The sRGB colour of set-up `s` at pixel coordinates `(x, y)`: its lit albedo, times its
+    /// vertex colours and texture where it has them, at the exact hit on the pixel's ray.
+    #[inline(always)]
+    fn pixel_colour(
+        &self,
+        s: &Setup,
+        x: f32,
+        y: f32,
+        (lin, enc): (&[f32; 256], &[u8; ENC_STEPS]),
+    ) -> [u8; 3] {
+        let encode = |c: f32| {
+            let i = (c.clamp(0.0, 1.0) * (ENC_STEPS - 1) as f32 + 0.5) as usize;
+            enc[i.min(ENC_STEPS - 1)]
+        };
+        let tri = &self.tris[s.tri as usize];
+        let side = s.back as usize;
+        let colored = !self.colors.is_empty();
+        if tri.tex == NO_TEX && !colored {
+            return tri.flat[side];
+        }
+        let l = [0, 1, 2].map(|k| s.a[k] * x + s.b[k] * y + s.c[k]);
+        let inv = 1.0 / (l[0] + l[1] + l[2]);
+        let (b1, b2) = (l[1] * inv, l[2] * inv);
+        let sh = tri.shade[side];
+        // Vertex colours multiply the lit albedo (glTF: factor × texture × COLOR_0). Meshes
+        // without them take the paths below unchanged, so their pixels stay bit-identical.
+        let sh = if colored {
+            let c = &self.colors[s.tri as usize];
+            std::array::from_fn(|k| {
+                sh[k] * (c[0][k] + b1 * (c[1][k] - c[0][k]) + b2 * (c[2][k] - c[0][k]))
+            })
+        } else {
+            sh
+        };
+        if tri.tex == NO_TEX {
+            return sh.map(encode);
+        }
+        let u =
+            tri.uv[0][0] + b1 * (tri.uv[1][0] - tri.uv[0][0]) + b2 * (tri.uv[2][0] - tri.uv[0][0]);
+        let v =
+            tri.uv[0][1] + b1 * (tri.uv[1][1] - tri.uv[0][1]) + b2 * (tri.uv[2][1] - tri.uv[0][1]);
+        let (tw, th, px) = &self.textures[tri.tex as usize];
+        let tx = ((u * *tw as f32).floor() as i32).rem_euclid(*tw as i32) as usize;
+        let ty = ((v * *th as f32).floor() as i32).rem_euclid(*th as i32) as usize;
+        let texel = px[ty * *tw as usize + tx];
+        std::array::from_fn(|k| encode(lin[texel[k] as usize] * sh[k]))
     }
 }
 

@@ -127,32 +127,51 @@ mod tests {
     }
 
     #[test]
-    fn a_box_is_hidden_only_behind_tiles_drawn_whole_and_nearer() {
+    fn a_small_box_is_hidden_by_its_own_pixels() {
         let (w, h) = (20, 12);
         let mut tiles = Tiles::default();
         tiles.reset(w, h);
         let mut inv = vec![0.0f32; w * h];
-        // Nothing drawn: nothing hidden.
-        assert!(!tiles.hide(rect(0, 3, 0, 3), 0.1, &inv));
-        // The first tile drawn whole at inverse depth 1 (depth 1 m), except one pixel.
-        fill(&mut inv, w, rect(0, TILE - 1, 0, TILE - 1), 1.0);
-        inv[3 * w + 5] = 0.0;
-        tiles.touch(rect(0, 7, 0, 7));
-        assert!(!tiles.hide(rect(0, 3, 0, 3), 0.1, &inv), "a pixel is empty");
-        inv[3 * w + 5] = 0.5;
-        tiles.touch(rect(5, 5, 3, 3));
-        assert!(tiles.hide(rect(0, 7, 0, 7), 0.4, &inv), "everything nearer");
+        let small = rect(0, 3, 0, 3);
+        assert!(!tiles.hide(small, 0.1, &inv), "nothing drawn");
+        // The box's pixels drawn at inverse depth 1 (depth 1 m) but one; the rest of its tile
+        // stays empty, which a box this small does not look at.
+        fill(&mut inv, w, small, 1.0);
+        inv[2 * w + 2] = 0.0;
+        tiles.touch(small);
+        assert!(!tiles.hide(small, 0.1, &inv), "a pixel is empty");
+        inv[2 * w + 2] = 0.5;
+        assert!(tiles.hide(small, 0.4, &inv), "everything nearer");
+        assert!(!tiles.hide(small, 0.5, &inv), "a tie is not hidden");
+        assert!(!tiles.hide(small, 0.6, &inv), "the box reaches nearer");
+    }
+
+    #[test]
+    fn a_large_box_is_hidden_only_behind_tiles_drawn_whole_and_nearer() {
+        let (w, h) = (20, 12);
+        let mut tiles = Tiles::default();
+        tiles.reset(w, h);
+        let mut inv = vec![0.0f32; w * h];
+        // 9 x 8 pixels: more than a box tested pixel by pixel, so judged by its two tiles.
+        let large = rect(0, TILE, 0, TILE - 1);
+        assert!(!tiles.hide(large, 0.1, &inv), "nothing drawn");
+        let two_tiles = rect(0, 2 * TILE - 1, 0, TILE - 1);
+        fill(&mut inv, w, two_tiles, 1.0);
+        // Empty: a pixel of the second tile outside the box.
+        inv[3 * w + 12] = 0.0;
+        tiles.touch(two_tiles);
         assert!(
-            !tiles.hide(rect(0, 7, 0, 7), 0.5, &inv),
-            "a tie is not hidden"
+            !tiles.hide(large, 0.1, &inv),
+            "a pixel of its tiles is empty"
         );
+        inv[3 * w + 12] = 0.5;
+        tiles.touch(rect(12, 12, 3, 3));
+        assert!(tiles.hide(large, 0.4, &inv), "everything nearer");
+        assert!(!tiles.hide(large, 0.5, &inv), "a tie is not hidden");
+        assert!(!tiles.hide(large, 0.6, &inv), "the box reaches nearer");
         assert!(
-            !tiles.hide(rect(0, 7, 0, 7), 0.6, &inv),
-            "the box reaches nearer"
-        );
-        assert!(
-            !tiles.hide(rect(0, 8, 0, 7), 0.4, &inv),
-            "the next tile is empty"
+            !tiles.hide(rect(0, 2 * TILE, 0, TILE - 1), 0.4, &inv),
+            "the third tile is empty"
         );
     }
 
@@ -162,8 +181,9 @@ mod tests {
         let mut tiles = Tiles::default();
         tiles.reset(w, h);
         let mut inv = vec![0.0f32; w * h];
-        fill(&mut inv, w, rect(8, 9, 8, 9), 2.0);
-        tiles.touch(rect(8, 9, 8, 9));
-        assert!(tiles.hide(rect(8, 9, 8, 9), 1.0, &inv));
+        let all = rect(0, 9, 0, 9);
+        fill(&mut inv, w, all, 2.0);
+        tiles.touch(all);
+        assert!(tiles.hide(all, 1.0, &inv));
     }
 }
