@@ -1,5 +1,6 @@
 //! Every run config under `configs/` (all but the `dataset_*` ones, which simcore's tests load)
-//! loads and validates.
+//! loads and validates, the configs made for the main job's checkpoints agree with it, and every
+//! study plans.
 
 use std::path::Path;
 
