@@ -425,27 +425,33 @@ fn run_eval(
     let device = ctx.cfg.run.device.device();
     let config = run_policy(ctx.cfg, ctx.dataset)?;
     let mut rows: Vec<(String, CollectSummary)> = Vec::new();
-    let mut json = Vec::new();
+    let mut json: Vec<serde_json::Value> = Vec::new();
     for (i, (label, ckpt)) in policies.iter().enumerate() {
-        let (policy, _, meta) = learner::Checkpoint::load_with_config(ckpt, &config, &device)
-            .with_context(|| format!("loading {label} for [eval]: {}", ckpt.display()))?;
         // Greedy evaluation of one checkpoint is deterministic: a checkpoint listed twice
-        // (IL+RL* is often the last iteration's) is scored once and its row repeated.
-        let earlier = policies[..i].iter().position(|(_, c)| c == ckpt);
-        let summary = match earlier {
-            Some(j) => rows[j].1.clone(),
-            None => ctx.validate(&policy, &e.split, e.episodes)?,
+        // (IL+RL* is often the last iteration's) is loaded and scored once, its row repeated.
+        let (summary, mut entry) = match policies[..i].iter().position(|(_, c)| c == ckpt) {
+            Some(j) => (rows[j].1.clone(), json[j].clone()),
+            None => {
+                let (policy, _, meta) = learner::Checkpoint::load_with_config(
+                    ckpt, &config, &device,
+                )
+                .with_context(|| format!("loading {label} for [eval]: {}", ckpt.display()))?;
+                let summary = ctx.validate(&policy, &e.split, e.episodes)?;
+                let entry = serde_json::json!({
+                    "label": label,
+                    "checkpoint": ckpt,
+                    "step": meta.run.step,
+                    "iteration": meta.run.iteration,
+                    "stage": meta.run.stage,
+                    "split": e.split,
+                    "summary": summary,
+                });
+                (summary, entry)
+            }
         };
         tracing::info!(%label, checkpoint = %ckpt.display(), sr = summary.sr, "evaluated");
-        json.push(serde_json::json!({
-            "label": label,
-            "checkpoint": ckpt,
-            "step": meta.run.step,
-            "iteration": meta.run.iteration,
-            "stage": meta.run.stage,
-            "split": e.split,
-            "summary": summary,
-        }));
+        entry["label"] = label.as_str().into();
+        json.push(entry);
         rows.push((label.clone(), summary));
     }
     let episodes = rows.first().map_or(0, |(_, s)| s.episodes);
