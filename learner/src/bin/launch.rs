@@ -112,6 +112,7 @@ fn run(mut args: Args) -> Result<ExitCode> {
         &learner_args(&args, &sup.process),
         "learner",
         true,
+        &LEARNER_ENV,
     )?;
     for i in 0..cfg.run.actors {
         let child = sup.spawn_actor(i)?;
@@ -421,7 +422,16 @@ struct Supervisor {
 }
 
 impl Supervisor {
-    fn spawn(&self, exe: &str, args: &[String], log: &str, inherit_stdout: bool) -> Result<Child> {
+    /// Starts `exe` with `args`, logging to `logs/<log>.log`, with each of `defaults` in its
+    /// environment unless the caller's environment sets that variable.
+    fn spawn(
+        &self,
+        exe: &str,
+        args: &[String],
+        log: &str,
+        inherit_stdout: bool,
+        defaults: &[(&str, &str)],
+    ) -> Result<Child> {
         let path = self.bin.join(exe);
         let log_path = self.run_dir.join("logs").join(format!("{log}.log"));
         let file = std::fs::OpenOptions::new()
@@ -434,11 +444,9 @@ impl Supervisor {
             Stdio::from(file.try_clone()?)
         };
         let mut cmd = Command::new(&path);
-        if exe == "learner" {
-            for (key, value) in LEARNER_ENV {
-                if std::env::var_os(key).is_none() {
-                    cmd.env(key, value);
-                }
+        for &(key, value) in defaults {
+            if std::env::var_os(key).is_none() {
+                cmd.env(key, value);
             }
         }
         cmd.args(args)
@@ -452,7 +460,7 @@ impl Supervisor {
     fn spawn_actor(&self, i: u32) -> Result<Child> {
         let mut args = self.process.to_args();
         args.extend(["--actor-id".into(), i.to_string()]);
-        self.spawn("actor", &args, &format!("actor-{i}"), false)
+        self.spawn("actor", &args, &format!("actor-{i}"), false, &[])
     }
 
     /// Watches the children until the learner exits; returns its exit code.
