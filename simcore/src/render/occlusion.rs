@@ -119,6 +119,13 @@ mod tests {
         PixelRect { x0, x1, y0, y1 }
     }
 
+    /// The tiles and inverse depths of an empty `w`×`h` image.
+    fn empty(w: usize, h: usize) -> (Tiles, Vec<f32>) {
+        let mut tiles = Tiles::default();
+        tiles.reset(w, h);
+        (tiles, vec![0.0; w * h])
+    }
+
     /// Draws inverse depth `v` into the pixels of `r` of a `w`-wide buffer.
     fn fill(inv: &mut [f32], w: usize, r: PixelRect, v: f32) {
         for y in r.y0..=r.y1 {
@@ -128,10 +135,8 @@ mod tests {
 
     #[test]
     fn a_small_box_is_hidden_by_its_own_pixels() {
-        let (w, h) = (20, 12);
-        let mut tiles = Tiles::default();
-        tiles.reset(w, h);
-        let mut inv = vec![0.0f32; w * h];
+        let w = 20;
+        let (mut tiles, mut inv) = empty(w, 12);
         let small = rect(0, 3, 0, 3);
         assert!(!tiles.hide(small, 0.1, &inv), "nothing drawn");
         // The box's pixels drawn at inverse depth 1 (depth 1 m) but one; the rest of its tile
@@ -148,10 +153,8 @@ mod tests {
 
     #[test]
     fn a_large_box_is_hidden_only_behind_tiles_drawn_whole_and_nearer() {
-        let (w, h) = (20, 12);
-        let mut tiles = Tiles::default();
-        tiles.reset(w, h);
-        let mut inv = vec![0.0f32; w * h];
+        let w = 20;
+        let (mut tiles, mut inv) = empty(w, 12);
         // 9 x 8 pixels: more than a box tested pixel by pixel, so judged by its two tiles.
         let large = rect(0, TILE, 0, TILE - 1);
         assert!(!tiles.hide(large, 0.1, &inv), "nothing drawn");
@@ -177,10 +180,8 @@ mod tests {
 
     #[test]
     fn partial_tiles_at_the_border_count_their_pixels_only() {
-        let (w, h) = (10, 10);
-        let mut tiles = Tiles::default();
-        tiles.reset(w, h);
-        let mut inv = vec![0.0f32; w * h];
+        let w = 10;
+        let (mut tiles, mut inv) = empty(w, 10);
         let all = rect(0, 9, 0, 9);
         fill(&mut inv, w, all, 2.0);
         tiles.touch(all);
