@@ -71,6 +71,18 @@ pub trait TurnPolicy {
     fn exhausted(&self) -> bool {
         false
     }
+
+    /// For a policy whose context slides (an evaluation's): the first turn decoded after a
+    /// slide and how many slides there were; `None` when it never slid.
+    fn context_slides(&self) -> Option<(u32, u32)> {
+        None
+    }
+
+    /// Its last turn was overruled and `tokens` executed instead (DAgger's mixture): a policy
+    /// that keeps a history makes it the executed one.
+    fn overruled(&mut self, _tokens: &[u32]) -> Result<(), String> {
+        Ok(())
+    }
 }
 
 /// Replays the expert's trajectory (computed once at the start), chunked into turns exactly as
@@ -178,6 +190,14 @@ impl TurnPolicy for PolicyDriver {
         !self.decoder.has_room()
     }
 
+    fn context_slides(&self) -> Option<(u32, u32)> {
+        self.decoder.slides()
+    }
+
+    fn overruled(&mut self, tokens: &[u32]) -> Result<(), String> {
+        self.decoder.replace_turn(tokens).map_err(|e| e.to_string())
+    }
+
     fn next_turn(&mut self, frame: &[u8], _pose: &Pose) -> Result<TurnDecision, String> {
         let turn = self
             .decoder
@@ -240,17 +260,17 @@ impl ExpertTeacher<'_> {
 }
 
 /// DAgger's mixed policy π = β·expert + (1 − β)·policy, mixed per turn: the policy (the
-/// learner's snapshot in a run) decodes every turn, so its KV cache holds its own decisions as
-/// when it runs alone, and with probability β the expert's chunk acts instead. The decision's
-/// tokens are the executed chunk's and its label the expert's chunk from the turn's pose: DAgger
-/// trains on the label in the context of what was executed. A policy whose STOP was overruled
-/// has ended its decoding; the expert acts from then on.
+/// learner's snapshot in a run) decodes every turn, and with probability β the expert's chunk
+/// acts instead, which the policy is then told ([`TurnPolicy::overruled`]): its history is
+/// what was executed, as VLN-CE's DAgger feeds its policy the executed previous action. The
+/// decision's tokens are the executed chunk's and its label the expert's chunk from the turn's
+/// pose: DAgger trains on the label in the context of what was executed. An overruled STOP
+/// does not end the episode; the policy decodes on.
 pub struct DaggerDriver<'w, P> {
     policy: P,
     teacher: ExpertTeacher<'w>,
     beta: f32,
     rng: Pcg64Mcg,
-    policy_stopped: bool,
 }
 
 impl<'w, P: TurnPolicy> DaggerDriver<'w, P> {
@@ -263,14 +283,13 @@ impl<'w, P: TurnPolicy> DaggerDriver<'w, P> {
             beta,
             // Its own stream, apart from the policy's sampling RNG (seeded with `seed` too).
             rng: Pcg64Mcg::seed_from_u64(seed ^ 0x6461_6767_6572_5f62), // "dagger_b"
-            policy_stopped: false,
         }
     }
 }
 
 impl<P: TurnPolicy> TurnPolicy for DaggerDriver<'_, P> {
     fn exhausted(&self) -> bool {
-        !self.policy_stopped && self.policy.exhausted()
+        self.policy.exhausted()
     }
 
     fn next_turn(&mut self, frame: &[u8], pose: &Pose) -> Result<TurnDecision, String> {
@@ -281,13 +300,12 @@ impl<P: TurnPolicy> TurnPolicy for DaggerDriver<'_, P> {
             d.label = Some(label_tokens.clone());
             d
         };
-        if self.policy_stopped {
-            return Ok(expert());
-        }
         let own = self.policy.next_turn(frame, pose)?;
         let disagreed = own.chunk != label;
         let mut decision = if self.rng.random::<f32>() < self.beta {
-            self.policy_stopped = own.chunk.last() == Some(&MergedAction::Stop);
+            if disagreed {
+                self.policy.overruled(&label_tokens)?;
+            }
             expert()
         } else {
             TurnDecision {
@@ -472,22 +490,24 @@ mod tests {
                 }
             }
         }
-        // A STOP the expert overrules ends the policy's decoding: the expert acts after it.
-        struct Stopper(usize);
+        // An overruled turn is replaced in the policy's history by the executed one (an
+        // overruled STOP too: the policy decodes on); an agreeing one is left as it was.
+        struct Stopper(Vec<Vec<u32>>);
         impl TurnPolicy for Stopper {
             fn next_turn(&mut self, _: &[u8], _: &Pose) -> Result<TurnDecision, String> {
-                self.0 += 1;
-                if self.0 > 1 {
-                    return Err("episode already ended with stop".into());
-                }
                 Ok(TurnDecision::from_chunk(vec![MergedAction::Stop], None))
             }
+            fn overruled(&mut self, tokens: &[u32]) -> Result<(), String> {
+                self.0.push(tokens.to_vec());
+                Ok(())
+            }
         }
-        let mut d = DaggerDriver::new(Stopper(0), t, 1.0, 1);
+        let mut d = DaggerDriver::new(Stopper(Vec::new()), t, 1.0, 1);
         for _ in 0..3 {
             let got = d.next_turn(&[], &pose).unwrap();
             assert_eq!(got.chunk, label);
         }
+        assert_eq!(d.policy.0, vec![turn_tokens(&label); 3]);
         // β 0.5: about half the turns (where the two differ) are the expert's; a STOP of
         // the policy, executed or overruled, ends its episode and the next one starts.
         let (mut expert, mut differ) = (0, 0);

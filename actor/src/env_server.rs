@@ -187,6 +187,7 @@ impl EnvServer {
                                 "end": match r.end {
                                     EndReason::Stopped => "stopped",
                                     EndReason::EarlyStopped => "early_stopped",
+                                    EndReason::ContextFull => "context_full",
                                 },
                                 "metrics": r.metrics,
                             }),

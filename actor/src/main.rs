@@ -19,7 +19,7 @@ use clap::Parser;
 use run_contract::RunConfig;
 use run_contract::process::{EXIT_BAD_SETUP, EXIT_SCHEMA_MISMATCH, ProcessArgs};
 use run_contract::splits::split_name;
-use run_contract::tasks::NAVMESH_REASON_PREFIX;
+use run_contract::tasks::{CONTEXT_FULL_REASON, CONTEXT_SLID_REASON, NAVMESH_REASON_PREFIX};
 use shm_schema::{
     ControlCommand, EpisodeEnd, EpisodeMetrics, EpisodeStatus, Heartbeat, PolicyKind,
     Pose as WirePose, Reason, TaskAssignment, TurnRecordHeader, TurnTokens,
@@ -476,9 +476,15 @@ impl Actor {
                     let (v, policy) = self.policy_at_least(ep, task.policy_version, vocab)?;
                     acting_version = v;
                     let instruction = episode.instruction.unpadded_tokens();
-                    let decoder = policy
-                        .start_episode(&instruction)
-                        .map_err(|e| e.to_string())?;
+                    // An evaluated episode runs to STOP or its step limit: its context slides
+                    // rather than filling up. A training rollout is scored by the learner as
+                    // one sequence, so its context ends it when full.
+                    let decoder = if task.flags & TaskAssignment::FLAG_EVAL != 0 {
+                        policy.start_evaluation(&instruction)
+                    } else {
+                        policy.start_episode(&instruction)
+                    }
+                    .map_err(|e| e.to_string())?;
                     let sampling = if task.flags & TaskAssignment::FLAG_GREEDY != 0 {
                         policy::Sampling::Greedy
                     } else {
@@ -499,6 +505,7 @@ impl Actor {
         let cam = self.cfg.actor.camera.clone();
         let delay = self.cfg.actor.turn_delay_ms;
         let mut send_error = None;
+        let mut turn_steps = Vec::new();
         let run = run_episode(
             &world,
             episode,
@@ -511,6 +518,7 @@ impl Actor {
                 metrics: MetricsConfig::default(),
             },
             |turn| {
+                turn_steps.push(turn.steps_before);
                 let mut h = TurnRecordHeader {
                     task_id: task.task_id,
                     policy_version: acting_version,
@@ -567,11 +575,24 @@ impl Actor {
         }
         let m = &run.metrics;
         end.status = match run.end {
-            EndReason::EarlyStopped => EpisodeStatus::EarlyStopped,
+            EndReason::EarlyStopped | EndReason::ContextFull => EpisodeStatus::EarlyStopped,
             EndReason::Stopped if m.success > 0.5 => EpisodeStatus::Success,
             EndReason::Stopped => EpisodeStatus::Failed,
         } as u32;
-        end.early_stopped = (run.end == EndReason::EarlyStopped) as u32;
+        end.early_stopped = (run.end != EndReason::Stopped) as u32;
+        if run.end == EndReason::ContextFull {
+            end.reason = Reason::truncated(CONTEXT_FULL_REASON);
+        }
+        // Where an evaluation's context first slid is where a full context would have ended it.
+        if let Some((turn, slides)) = driver.context_slides() {
+            let step = turn_steps
+                .get(turn as usize)
+                .copied()
+                .unwrap_or(run.primitive_steps);
+            end.reason = Reason::truncated(&format!(
+                "{CONTEXT_SLID_REASON} at step {step} (turn {turn}; {slides} slides)"
+            ));
+        }
         end.n_turns = run.turns;
         end.collisions = run.collisions;
         end.metrics = EpisodeMetrics {

@@ -1,7 +1,7 @@
 //! Running one episode: render, ask the policy for a turn, execute its primitives, report the
-//! turn; stop on STOP, or once the step budget is spent (dynamic early stopping: the learner
-//! sets the budget to min(α·|τ*|, cap) primitive steps). Metrics are scored exactly as
-//! `simcore eval-predictions` scores them.
+//! turn; stop on STOP, or once the step budget is spent (an evaluation's budget is the step
+//! limit, VLN-CE's 500; a training rollout's is dynamic early stopping's min(α·|τ*|, cap)).
+//! Metrics are scored exactly as `simcore eval-predictions` scores them.
 
 use policy::actions::turn_to_primitives;
 use simcore::Pose;
@@ -20,6 +20,9 @@ pub enum EndReason {
     Stopped,
     /// The step budget ran out first (early stop: a failure).
     EarlyStopped,
+    /// The policy's context was full before STOP or the budget (a training rollout's
+    /// multi-turn decoder; evaluations slide theirs): a failure, scored where the agent stands.
+    ContextFull,
 }
 
 /// The result of one episode.
@@ -61,7 +64,7 @@ pub struct TurnEvent<'a> {
 /// The rules an episode runs under.
 #[derive(Clone, Copy, Debug)]
 pub struct EpisodeRules<'a> {
-    /// Primitive steps allowed (the early-stop budget).
+    /// Primitive steps allowed (the step limit, or a training rollout's early-stop budget).
     pub budget: u32,
     /// The agent's camera.
     pub camera: &'a CameraConfig,
@@ -97,11 +100,13 @@ pub fn run_episode(
     let mut target = RenderTarget::default();
     let goals: Vec<_> = episode.goals.iter().map(|g| g.position).collect();
     let end = 'episode: loop {
-        // A policy out of context has no further turn: counted as the budget running out (a
-        // failure scored where the agent stands), never as an error that would drop the
-        // episode from the metrics.
-        if prims >= budget || policy.exhausted() {
+        // A policy out of context has no further turn: a failure scored where the agent
+        // stands, never an error that would drop the episode from the metrics.
+        if prims >= budget {
             break EndReason::EarlyStopped;
+        }
+        if policy.exhausted() {
+            break EndReason::ContextFull;
         }
         let frame = world.renderer.render_with(&pose, camera, &mut target);
         let observation = frame
@@ -156,11 +161,6 @@ pub fn run_episode(
         turns,
         collisions,
     })
-}
-
-/// The early-stopping budget: min(α·|τ*|, cap) primitive steps.
-pub fn step_budget(expert_len: usize, alpha: f32, cap: u32) -> u32 {
-    ((alpha * expert_len as f32).ceil() as u32).min(cap).max(1)
 }
 
 #[cfg(test)]
@@ -279,8 +279,8 @@ mod tests {
             .unwrap();
             assert!(rnd.primitive_steps <= 120);
         }
-        // A policy whose context fills up after two turns ends the episode as early-stopped,
-        // scored where it stands, not as an error.
+        // A policy whose context fills up after two turns ends the episode, scored where it
+        // stands, not as an error.
         struct TwoTurns(u32);
         impl TurnPolicy for TwoTurns {
             fn next_turn(&mut self, _: &[u8], _: &Pose) -> Result<TurnDecision, String> {
@@ -316,10 +316,8 @@ mod tests {
         .unwrap();
         assert_eq!(
             (full.end, full.turns, full.primitive_steps),
-            (EndReason::EarlyStopped, 2, 2)
+            (EndReason::ContextFull, 2, 2)
         );
         assert_eq!(full.metrics.success, 0.0);
-        assert_eq!(step_budget(45, 2.0, 120), 90);
-        assert_eq!(step_budget(80, 2.0, 120), 120);
     }
 }

@@ -106,9 +106,18 @@ pub struct CollectSummary {
     /// Mean nDTW.
     #[serde(deserialize_with = "f64_or_nan")]
     pub ndtw: f64,
-    /// Early-stop rate.
+    /// Share of episodes that ended without STOP: the step budget ran out (an evaluation's:
+    /// the step limit) or the policy's context was full.
     #[serde(deserialize_with = "f64_or_nan")]
     pub early_stop_rate: f64,
+    /// Episodes that ended because the policy's context was full (training rollouts only:
+    /// an evaluation's context slides).
+    #[serde(default)]
+    pub context_full: usize,
+    /// Evaluated episodes that ran on after their context filled, the context sliding over
+    /// recent turns (a decoder without the window would have ended them there).
+    #[serde(default)]
+    pub context_slid: usize,
     /// Tasks re-issued after an actor restart or timeout.
     pub reissued: u64,
     /// Actor restarts seen.
@@ -136,7 +145,7 @@ pub struct CollectSummary {
     pub log: String,
 }
 
-use run_contract::tasks::NAVMESH_REASON_PREFIX;
+use run_contract::tasks::{CONTEXT_FULL_REASON, CONTEXT_SLID_REASON, NAVMESH_REASON_PREFIX};
 
 /// An `f64` that JSON wrote as `null` (serde_json's spelling of NaN) reads back as NaN.
 fn f64_or_nan<'de, D: serde::Deserializer<'de>>(d: D) -> std::result::Result<f64, D::Error> {
@@ -183,6 +192,13 @@ impl CollectSummary {
                 .iter()
                 .filter(|r| r.reason.starts_with(NAVMESH_REASON_PREFIX))
                 .count(),
+            context_full: ok
+                .iter()
+                .filter(|r| r.reason == CONTEXT_FULL_REASON)
+                .count(),
+            context_slid: (ok.iter())
+                .filter(|r| r.reason.starts_with(CONTEXT_SLID_REASON))
+                .count(),
             ne,
             osr: mean(&|r| r.oracle_success as u8 as f64),
             sr: mean(&|r| r.success as u8 as f64),
@@ -209,8 +225,9 @@ pub struct TaskSpec<'s> {
     pub flags: u32,
 }
 
-/// The tasks of `spec`, numbered from `first_id`: step budgets from the expert's length, seeds
-/// from the run seed and the task id.
+/// The tasks of `spec`, numbered from `first_id`, seeds from the run seed and the task id. An
+/// evaluation task's step budget is the step limit (VLN-CE's protocol: its ground truth is
+/// never read here); a training task's is the early-stop budget from the expert's length.
 pub fn episode_tasks(
     cfg: &RunConfig,
     dataset: &Benchmark,
@@ -232,10 +249,15 @@ pub fn episode_tasks(
     let n = if n == 0 { ds.episodes.len() } else { n };
     let mut tasks = Vec::new();
     let mut ids = Vec::new();
+    let eval = flags & TaskAssignment::FLAG_EVAL != 0;
     for (i, e) in ds.episodes.iter().take(n).enumerate() {
-        let expert_len = gt
-            .get(&e.episode_id)
-            .map_or(cfg.actor.max_episode_steps as usize, |g| g.actions.len());
+        let step_budget = if eval {
+            cfg.actor.eval_budget()
+        } else {
+            let expert_len = (gt.get(&e.episode_id))
+                .map_or(cfg.actor.max_episode_steps as usize, |g| g.actions.len());
+            cfg.actor.training_budget(expert_len)
+        };
         let episode_id = SceneId::new(&e.episode_id)
             .map_err(|err| crate::Error::InvalidConfig(err.to_string()))?;
         let task_id = first_id + i as u64;
@@ -252,7 +274,7 @@ pub fn episode_tasks(
                 .seed
                 .wrapping_mul(0x9e37_79b9_7f4a_7c15)
                 .wrapping_add(task_id),
-            step_budget: cfg.actor.step_budget(expert_len),
+            step_budget,
             temperature: 1.0,
             policy_kind: kind as u32,
             policy_version,
@@ -487,17 +509,21 @@ impl Collector {
     }
 }
 
-/// `", N off the navmesh or unreachable (named in logs/learner.log)"` when any, else nothing:
-/// what a printed summary line adds so such episodes never pass unremarked.
-pub fn off_navmesh_note(s: &CollectSummary) -> String {
-    if s.off_navmesh == 0 {
-        String::new()
-    } else {
-        format!(
+/// `", N off the navmesh or unreachable (named in logs/learner.log)"` and `", N ran on past a
+/// full context"` when any, else nothing: what a printed summary line adds so such episodes
+/// never pass unremarked.
+pub fn episode_notes(s: &CollectSummary) -> String {
+    let mut note = String::new();
+    if s.off_navmesh > 0 {
+        note += &format!(
             ", {} off the navmesh or unreachable (named in logs/learner.log)",
             s.off_navmesh
-        )
+        );
     }
+    if s.context_slid > 0 {
+        note += &format!(", {} ran on past a full context", s.context_slid);
+    }
+    note
 }
 
 /// Why a turn record cannot be trained on, if it cannot: its action tokens (and a DAgger

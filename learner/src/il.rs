@@ -551,7 +551,7 @@ pub fn val_line(what: &str, split: &str, v: &CollectSummary) -> String {
         v.ndtw,
         v.ne,
         v.episodes,
-        crate::collect::off_navmesh_note(v),
+        crate::collect::episode_notes(v),
         v.seconds
     )
 }

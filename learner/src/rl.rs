@@ -441,7 +441,7 @@ impl<'c, 'a> RlStage<'c, 'a> {
             self.rl.val_split,
             v.summary.sr,
             v.summary.spl,
-            crate::collect::off_navmesh_note(&v.summary)
+            crate::collect::episode_notes(&v.summary)
         );
         self.vals.push(v);
         Ok(())
@@ -960,7 +960,7 @@ impl<'c, 'a> RlStage<'c, 'a> {
             &run_dir.join("rl_episode_lengths.png"),
             &format!("RL rollouts vs the expert ({share:.1} % early-stopped)"),
             &points,
-            |x| f64::from(actor.step_budget(x.round() as usize)),
+            |x| f64::from(actor.training_budget(x.round() as usize)),
         )?;
         Ok(())
     }

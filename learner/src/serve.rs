@@ -314,8 +314,10 @@ impl Shared {
                 )));
             }
         };
+        // A served agent is evaluated as VLN-CE evaluates: to STOP or the caller's step limit,
+        // its context sliding over recent turns rather than filling up.
         let decoder = (self.model.policy)
-            .start_episode(&tokens)
+            .start_evaluation(&tokens)
             .map_err(|e| ApiError::bad_request(format!("the instruction: {e}")))?;
         let max_len = self.model.policy.config().max_instruction_len;
         let truncated = tokens.len() > max_len;

@@ -54,6 +54,10 @@ pub enum Error {
     /// A batch without sequences.
     #[error("empty batch")]
     EmptyBatch,
+    /// A target right after a run of labels, which would be predicted from the label branch:
+    /// a label run is followed by the turn's executed tokens, given as context.
+    #[error("an action target follows a label run directly (give the executed tokens instead)")]
+    TargetAfterLabels,
     /// Weights could not be encoded or decoded.
     #[error("weights: {0}")]
     Record(#[from] burn::store::RecordError),

@@ -32,6 +32,14 @@ impl LayerCache {
         self.k.as_ref().map_or(0, |k| k.dims()[2])
     }
 
+    /// Keeps the first `len` positions.
+    pub fn truncate(&mut self, len: usize) {
+        if len < self.len() {
+            self.k = self.k.take().map(|k| k.narrow(2, 0, len));
+            self.v = self.v.take().map(|v| v.narrow(2, 0, len));
+        }
+    }
+
     /// Whether nothing is cached.
     pub fn is_empty(&self) -> bool {
         self.len() == 0
@@ -54,6 +62,14 @@ impl KvCache {
             layers: vec![LayerCache::default(); n_layers],
             masked_keys: Vec::new(),
         }
+    }
+
+    /// Keeps the first `len` positions (forgets what was decoded after them).
+    pub fn truncate(&mut self, len: usize) {
+        for layer in &mut self.layers {
+            layer.truncate(len);
+        }
+        self.masked_keys.truncate(len);
     }
 
     /// Cached positions (the position index of the next token).

@@ -21,5 +21,6 @@ pub use device::DeviceChoice;
 pub use error::{Error, Result};
 pub use model::{
     DecodeState, EpisodeDecoder, Paradigm, Policy, PolicyConfig, Sampling, SeqItem, Sequence,
-    SequenceOutput, Turn, episode_sequences, labelled_sequences, perturbed_sequences,
+    SequenceOutput, SlidingDecoder, Turn, episode_sequences, labelled_sequences,
+    perturbed_sequences,
 };

@@ -42,6 +42,9 @@ use crate::actions::{ACTION_VOCAB_SIZE, END_OF_TURN, STOP, is_action_token};
 use crate::error::{Error, Result};
 use crate::kv_cache::{KvCache, LayerCache};
 
+mod window;
+pub use window::SlidingDecoder;
+
 /// How past context enters each decision (the paper's ablation).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -317,6 +320,11 @@ pub enum SeqItem {
     /// An action token given as context only: in the input, never a target (DAgger's executed
     /// history before the labelled turn).
     Given(u32),
+    /// A target on a side branch (DAgger's label of a turn whose executed chunk differs): a run
+    /// of labels takes the positions the turn's executed tokens take after it, attends what
+    /// came before and its own run, and is attended by nothing else, so the tokens after the
+    /// run see the executed history alone.
+    Label(u32),
 }
 
 /// A token sequence for teacher forcing: the instruction, then frames and action tokens.
@@ -366,16 +374,31 @@ impl Sequence {
         }
     }
 
-    /// Positions this sequence takes with instruction length `l` and `k` tokens per frame.
+    /// Slots this sequence takes in a batch with instruction length `l` and `k` tokens per
+    /// frame (label runs included).
     pub fn len_with(&self, l: usize, k: usize) -> usize {
         l + self
             .items
             .iter()
             .map(|it| match it {
                 SeqItem::Frame(_) => k,
-                SeqItem::Action(_) | SeqItem::Given(_) => 1,
+                SeqItem::Action(_) | SeqItem::Given(_) | SeqItem::Label(_) => 1,
             })
             .sum::<usize>()
+    }
+
+    /// Positions of the context this sequence needs (label runs share the executed tokens'):
+    /// what `max_seq_len` bounds.
+    pub fn positions_with(&self, l: usize, k: usize) -> usize {
+        let labels = (self.items.iter())
+            .filter(|it| matches!(it, SeqItem::Label(_)))
+            .count();
+        self.len_with(l, k) - labels
+    }
+
+    /// Whether any item is a [`SeqItem::Label`].
+    pub fn has_labels(&self) -> bool {
+        self.items.iter().any(|it| matches!(it, SeqItem::Label(_)))
     }
 }
 
@@ -404,10 +427,12 @@ pub fn episode_sequences(
 }
 
 /// The training sequences of a DAgger episode: turn `t` observed frame `t`, executed
-/// `executed[t]` and was labelled `labels[t]` (the expert's chunk from there). Each turn is its
-/// own sequence whose only targets are its label: multi-turn, the frames and executed tokens of
-/// the turns before it as context (the history the policy will see when it acts); single-turn,
-/// the last `history_frames` frames.
+/// `executed[t]` and was labelled `labels[t]` (the expert's chunk from there). Only the labels
+/// are targets, each in the context of the frames and executed tokens before it (the history
+/// the policy sees when it acts). Multi-turn gives one sequence: a turn whose executed chunk is
+/// its label is a target as it stands; otherwise the label is a [`SeqItem::Label`] run that no
+/// later token sees, followed by the executed tokens as context. Single-turn gives one
+/// sequence per turn, with the last `history_frames` frames.
 pub fn labelled_sequences(
     config: &PolicyConfig,
     instruction: &[u32],
@@ -417,20 +442,20 @@ pub fn labelled_sequences(
     match config.paradigm {
         Paradigm::SingleTurn => episode_sequences(config, instruction, labels),
         Paradigm::MultiTurn => {
-            let mut context = Vec::new();
-            let mut out = Vec::with_capacity(labels.len());
+            let mut items = Vec::new();
             for (t, (exec, label)) in executed.iter().zip(labels).enumerate() {
-                let mut items = context.clone();
                 items.push(SeqItem::Frame(t));
-                items.extend(label.iter().map(|&tok| SeqItem::Action(tok)));
-                out.push(Sequence {
-                    instruction: instruction.to_vec(),
-                    items,
-                });
-                context.push(SeqItem::Frame(t));
-                context.extend(exec.iter().map(|&tok| SeqItem::Given(tok)));
+                if exec == label {
+                    items.extend(exec.iter().map(|&tok| SeqItem::Action(tok)));
+                } else {
+                    items.extend(label.iter().map(|&tok| SeqItem::Label(tok)));
+                    items.extend(exec.iter().map(|&tok| SeqItem::Given(tok)));
+                }
             }
-            out
+            vec![Sequence {
+                instruction: instruction.to_vec(),
+                items,
+            }]
         }
     }
 }
@@ -678,12 +703,16 @@ impl Policy {
         );
         let b = seqs.len();
         let t = seqs.iter().map(|s| s.len_with(l, k)).max().unwrap_or(l);
-        if t > c.max_seq_len {
+        let positions = (seqs.iter().map(|s| s.positions_with(l, k)))
+            .max()
+            .unwrap_or(l);
+        if positions > c.max_seq_len {
             return Err(Error::SequenceTooLong {
-                len: t,
+                len: positions,
                 max: c.max_seq_len,
             });
         }
+        let labelled = seqs.iter().any(Sequence::has_labels);
         let a = ACTION_VOCAB_SIZE;
         let vis_base = v + a;
         // Row of the embedding table each position reads; end padding reads the pad word.
@@ -692,6 +721,9 @@ impl Policy {
         let mut targets = vec![0i64; b * t];
         let mut loss_mask = vec![0f32; b * t];
         let mut target_positions = Vec::with_capacity(b);
+        // Per slot: its position id, and the label run it belongs to (0: none).
+        let mut pos_ids: Vec<i64> = (0..b).flat_map(|_| 0..t as i64).collect();
+        let mut branch = vec![0u32; b * t];
         for (bi, seq) in seqs.iter().enumerate() {
             let row = &mut rows[bi * t..(bi + 1) * t];
             let msk = &mut masked[bi * t..(bi + 1) * t];
@@ -700,8 +732,29 @@ impl Policy {
                 msk[p] = w == Vocab::PAD;
             }
             let mut p = l;
+            // The position id of the next slot outside label runs, and of the next label.
+            let (mut pos, mut label_pos, mut run) = (l, l, 0u32);
             let mut positions = Vec::new();
             for item in &seq.items {
+                if let SeqItem::Label(tok) = *item {
+                    if !is_action_token(tok) {
+                        return Err(Error::InvalidActionToken(tok));
+                    }
+                    if p == l || branch[bi * t + p - 1] == 0 {
+                        run += 1;
+                        label_pos = pos;
+                    }
+                    targets[bi * t + p - 1] = i64::from(tok);
+                    loss_mask[bi * t + p - 1] = 1.0;
+                    positions.push(p - 1);
+                    row[p] = (v + tok as usize) as i64;
+                    msk[p] = false;
+                    pos_ids[bi * t + p] = label_pos as i64;
+                    branch[bi * t + p] = run;
+                    label_pos += 1;
+                    p += 1;
+                    continue;
+                }
                 match *item {
                     SeqItem::Frame(f) => {
                         if f >= frames.len() {
@@ -713,14 +766,19 @@ impl Policy {
                         for j in 0..k {
                             row[p + j] = (vis_base + f * k + j) as i64;
                             msk[p + j] = false;
+                            pos_ids[bi * t + p + j] = (pos + j) as i64;
                         }
                         p += k;
+                        pos += k;
                     }
                     SeqItem::Action(tok) | SeqItem::Given(tok) => {
                         if !is_action_token(tok) {
                             return Err(Error::InvalidActionToken(tok));
                         }
                         if matches!(item, SeqItem::Action(_)) {
+                            if branch[bi * t + p - 1] != 0 {
+                                return Err(Error::TargetAfterLabels);
+                            }
                             // The previous position predicts this token.
                             targets[bi * t + p - 1] = i64::from(tok);
                             loss_mask[bi * t + p - 1] = 1.0;
@@ -728,10 +786,15 @@ impl Policy {
                         }
                         row[p] = (v + tok as usize) as i64;
                         msk[p] = false;
+                        pos_ids[bi * t + p] = pos as i64;
                         p += 1;
+                        pos += 1;
                     }
+                    SeqItem::Label(_) => unreachable!("labels are placed above"),
                 }
             }
+            // End padding reads position 0 (it is masked and never a target).
+            pos_ids[bi * t + p..(bi + 1) * t].fill(0);
             target_positions.push(positions);
         }
         let device = self.device();
@@ -742,20 +805,33 @@ impl Policy {
         }
         let table = Tensor::cat(parts, 0);
         let idx = Tensor::<1, Int>::from_data(TensorData::new(rows, [b * t]), &device);
-        let pos = self
-            .pos_embed
-            .weight
-            .val()
-            .narrow(0, 0, t)
-            .unsqueeze_dim::<3>(0);
-        let x: Tensor<3> = table.select(0, idx).reshape([b, t, d]) + pos;
+        let x: Tensor<3> = table.select(0, idx).reshape([b, t, d]);
+        let x = if labelled {
+            let ids = Tensor::<1, Int>::from_data(TensorData::new(pos_ids, [b * t]), &device);
+            x + self
+                .pos_embed
+                .weight
+                .val()
+                .select(0, ids)
+                .reshape([b, t, d])
+        } else {
+            // Slot = position: the plain broadcast (and its gradient) of every other batch.
+            x + self
+                .pos_embed
+                .weight
+                .val()
+                .narrow(0, 0, t)
+                .unsqueeze_dim::<3>(0)
+        };
 
         let mut mask = vec![false; b * t * t];
         for bi in 0..b {
+            let branch = &branch[bi * t..(bi + 1) * t];
             for q in 0..t {
                 let m = &mut mask[(bi * t + q) * t..(bi * t + q + 1) * t];
                 for (kk, mk) in m.iter_mut().enumerate() {
-                    *mk = kk > q || (kk != q && masked[bi * t + kk]);
+                    let other_run = branch[kk] != 0 && branch[kk] != branch[q];
+                    *mk = kk > q || (kk != q && masked[bi * t + kk]) || other_run;
                 }
             }
         }
@@ -794,10 +870,23 @@ impl Policy {
             cache: KvCache::new(self.config.n_layers),
             last_logits: None,
             ended: false,
+            turn_start: None,
         };
         state.feed(x, &masked)?;
         state.last_logits = None;
         Ok(state)
+    }
+
+    /// Starts an evaluated episode: as [`Self::start_episode`], but a multi-turn context slides
+    /// over its recent turns instead of filling up ([`SlidingDecoder`]), so that the episode
+    /// runs to STOP or its step limit.
+    pub fn start_evaluation(&self, instruction: &[u32]) -> Result<EpisodeDecoder> {
+        Ok(match self.start_episode(instruction)? {
+            EpisodeDecoder::MultiTurn(state) => {
+                EpisodeDecoder::Sliding(SlidingDecoder::new(state, instruction))
+            }
+            single => single,
+        })
     }
 
     /// Starts an episode under the configured paradigm (see [`EpisodeDecoder`]).
@@ -848,6 +937,8 @@ pub struct DecodeState {
     cache: KvCache,
     last_logits: Option<Vec<f32>>,
     ended: bool,
+    /// Where the last decoded turn began: the cache length and the logits after its frame.
+    turn_start: Option<(usize, Vec<f32>)>,
 }
 
 impl DecodeState {
@@ -982,6 +1073,8 @@ impl DecodeState {
             log_probs: Vec::new(),
             sampled: Vec::new(),
         };
+        let after_frame = self.last_logits.clone().ok_or(Error::NoObservation)?;
+        self.turn_start = Some((self.cache.len(), after_frame));
         loop {
             let logits = self.last_logits.as_ref().ok_or(Error::NoObservation)?;
             let temperature = match sampling {
@@ -1008,6 +1101,20 @@ impl DecodeState {
         }
     }
 
+    /// Replaces the last decoded turn's tokens by `tokens` (a chunk and END_OF_TURN, or one
+    /// ending in STOP): what was executed instead (DAgger's expert), so that the history the
+    /// policy acts on next is the executed one.
+    pub fn replace_turn(&mut self, tokens: &[u32]) -> Result<()> {
+        let (len, after_frame) = self.turn_start.clone().ok_or(Error::NoObservation)?;
+        self.cache.truncate(len);
+        self.ended = false;
+        self.last_logits = Some(after_frame);
+        for &tok in tokens {
+            self.append_action(tok)?;
+        }
+        Ok(())
+    }
+
     /// Greedy [`Self::sample_turn`].
     pub fn greedy_turn(&mut self, max_chunk: usize) -> Result<Turn> {
         let mut rng = <rand::rngs::StdRng as rand::SeedableRng>::seed_from_u64(0);
@@ -1020,6 +1127,8 @@ impl DecodeState {
 pub enum EpisodeDecoder {
     /// One growing cached sequence for the whole episode.
     MultiTurn(DecodeState),
+    /// Multi-turn with a context that slides over the recent turns once full (evaluation).
+    Sliding(SlidingDecoder),
     /// The cached instruction prefix, copied for every step, plus the encoded recent frames.
     SingleTurn {
         /// The state after the instruction.
@@ -1031,15 +1140,34 @@ pub enum EpisodeDecoder {
 
 impl EpisodeDecoder {
     /// Whether one more turn (a frame's visual tokens and a full chunk with END_OF_TURN) fits
-    /// the model's `max_seq_len`. A single-turn decoder always has room: its context does not
-    /// grow.
+    /// the model's `max_seq_len`. Single-turn and sliding decoders always have room: their
+    /// context does not grow.
     pub fn has_room(&self) -> bool {
         match self {
             EpisodeDecoder::MultiTurn(state) => {
                 let c = &state.policy.config;
                 state.len() + c.visual_tokens + c.max_chunk < c.max_seq_len
             }
-            EpisodeDecoder::SingleTurn { .. } => true,
+            EpisodeDecoder::Sliding(_) | EpisodeDecoder::SingleTurn { .. } => true,
+        }
+    }
+
+    /// Replaces the last turn's tokens by the executed `tokens` ([`DecodeState::replace_turn`]);
+    /// a single-turn decoder keeps no past actions, so nothing changes there.
+    pub fn replace_turn(&mut self, tokens: &[u32]) -> Result<()> {
+        match self {
+            EpisodeDecoder::MultiTurn(state) => state.replace_turn(tokens),
+            EpisodeDecoder::Sliding(s) => s.replace_turn(tokens),
+            EpisodeDecoder::SingleTurn { .. } => Ok(()),
+        }
+    }
+
+    /// For a sliding decoder that has slid: the first turn decoded after a slide and how many
+    /// slides there were.
+    pub fn slides(&self) -> Option<(u32, u32)> {
+        match self {
+            EpisodeDecoder::Sliding(s) => s.first_slide().map(|first| (first, s.slides())),
+            _ => None,
         }
     }
 
@@ -1057,6 +1185,7 @@ impl EpisodeDecoder {
                 state.observe(frame_rgb)?;
                 state.sample_turn(sampling, rng, max_chunk)
             }
+            EpisodeDecoder::Sliding(decoder) => decoder.act(frame_rgb, sampling, rng),
             EpisodeDecoder::SingleTurn { prefix, history } => {
                 let config = &prefix.policy.config;
                 let (max_chunk, keep) = (config.max_chunk, config.history_frames);

@@ -120,13 +120,16 @@ pub struct ActorSection {
     pub scene_cache: bool,
     /// The agent's camera (default 64×64, HFOV 90, 1.25 m).
     pub camera: CameraConfig,
-    /// Dynamic early stopping: budget = min(alpha · |τ*|, cap) primitive steps (default on).
+    /// Dynamic early stopping of training rollouts: budget = min(alpha · |τ*|, cap) primitive
+    /// steps (default on). Never applied to an evaluated episode, which runs to STOP or
+    /// `max_episode_steps` without reading the reference path.
     pub early_stop: bool,
     /// α of the budget (default 2).
     pub early_stop_alpha: f32,
     /// Cap of the budget (default 120 primitive steps).
     pub early_stop_cap: u32,
-    /// Step limit without early stopping (default 500, VLN-CE's).
+    /// Step limit of every evaluated episode (default 500, VLN-CE's), and of training rollouts
+    /// when `early_stop` is off.
     pub max_episode_steps: u32,
     /// Merged actions per turn (default 3).
     pub max_chunk: usize,
@@ -153,8 +156,14 @@ impl Default for ActorSection {
 }
 
 impl ActorSection {
-    /// The step budget of an episode whose expert takes `expert_len` primitive actions.
-    pub fn step_budget(&self, expert_len: usize) -> u32 {
+    /// The step budget of an evaluated episode: the step limit, whatever the episode (VLN-CE's
+    /// protocol: nothing from the reference path reaches an evaluated episode).
+    pub fn eval_budget(&self) -> u32 {
+        self.max_episode_steps
+    }
+
+    /// The step budget of a training rollout whose expert takes `expert_len` primitive actions.
+    pub fn training_budget(&self, expert_len: usize) -> u32 {
         if self.early_stop {
             ((self.early_stop_alpha * expert_len as f32).ceil() as u32)
                 .clamp(1, self.early_stop_cap)
@@ -685,15 +694,18 @@ mod tests {
     }
 
     #[test]
-    fn budgets_follow_alpha_and_cap() {
+    fn training_budgets_follow_alpha_and_cap_and_evaluation_has_the_step_limit() {
         let a = ActorSection::default();
-        assert_eq!(a.step_budget(45), 90);
-        assert_eq!(a.step_budget(70), 120);
+        assert_eq!(a.training_budget(45), 90);
+        assert_eq!(a.training_budget(70), 120);
+        assert_eq!(a.eval_budget(), 500);
         let off = ActorSection {
             early_stop: false,
+            max_episode_steps: 400,
             ..ActorSection::default()
         };
-        assert_eq!(off.step_budget(45), 500);
+        assert_eq!(off.training_budget(45), 400);
+        assert_eq!(off.eval_budget(), 400);
     }
 
     #[test]

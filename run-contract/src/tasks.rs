@@ -34,3 +34,11 @@ impl TaskRange {
 /// How an actor marks the reason of an episode that ran but whose start or goal is off
 /// simcore's navmesh, or whose goal is unreachable; the learner names and counts such episodes.
 pub const NAVMESH_REASON_PREFIX: &str = "navmesh: ";
+
+/// The reason of an episode that ended because the policy's context was full (a training
+/// rollout's; evaluations slide their context): its status is early-stopped.
+pub const CONTEXT_FULL_REASON: &str = "context full";
+
+/// How the reason of an evaluated episode whose context slid begins ("… at step N (turn T; S
+/// slides)"): step N is where a context that cannot slide would have ended the episode.
+pub const CONTEXT_SLID_REASON: &str = "context slid";

@@ -4,7 +4,8 @@
 //! through `[dataset] path` + `scenes_dir`; since habitat's frame rule brings the meshes back
 //! exactly and simcore's expert stands in for the missing ground truth with the very
 //! trajectories the generator wrote, the run must equal the same run on the generated dataset:
-//! the same validation metrics and the same final weights.
+//! the same validation metrics and the same final weights. An evaluation never reads the
+//! reference path: with val_unseen's gt actions cut short it takes the same trajectories.
 
 use e2e_tests::{Sandbox, text};
 use simcore::dataset::EpisodeDataset;
@@ -132,6 +133,7 @@ fn il_and_validation_on_a_released_format_dataset_over_z_up_meshes() {
         &rel.path("run/checkpoints/step_000020"),
     );
     assert!(rel.stale_shm().is_empty(), "{:?}", rel.stale_shm());
+    the_reference_path_never_reaches_an_evaluation(&gen_run, &rel, &eval(&rel));
 
     // One validation goal moved 20 m out of the building: the run still finishes, and the
     // episode is named and counted, never averaged in silently.
@@ -150,5 +152,68 @@ fn il_and_validation_on_a_released_format_dataset_over_z_up_meshes() {
     assert!(
         learner_log.contains(&format!("episode {bad_id:?}: goal off the navmesh")),
         "{learner_log}"
+    );
+}
+
+/// VLN-CE's protocol: an evaluated episode runs to STOP or the step limit and never reads the
+/// reference path. `rel`'s IL policy evaluated again on a copy whose val_unseen ground truth has
+/// its actions cut to 2 per episode (the locations nDTW compares against kept) takes the very
+/// same trajectories and scores the same, to the digit.
+fn the_reference_path_never_reaches_an_evaluation(
+    gen_run: &Sandbox,
+    rel: &Sandbox,
+    scored: &serde_json::Value,
+) {
+    let cut = Sandbox::new("relcutgt");
+    write_released_copy(&gen_run.path("data"), cut.dir.path());
+    let (_, gt_file) = simcore::datagen::split_files(&gen_run.path("data"), "val_unseen");
+    let mut gt = simcore::dataset::read_gt(&gt_file).unwrap();
+    for g in gt.values_mut() {
+        assert!(g.actions.len() > 4, "a reference path longer than the cut");
+        g.actions.truncate(2);
+        g.forward_steps = g.actions.iter().filter(|&&a| a == 1).count() as u32;
+    }
+    let cut_gt = cut.path("R2R_VLNCE_v1-3/val_unseen/val_unseen_gt.json.gz");
+    simcore::dataset::write_gt(&cut_gt, &gt).unwrap();
+    let body = format!(
+        "[run]\nname = \"relcutgt\"\nactors = 2\n\n{}\n[eval]\nsplit = \"val_unseen\"\nepisodes = 12\ncheckpoints = [{:?}]\n",
+        e2e_tests::TINY_POLICY,
+        rel.path("run/checkpoints/step_000020"),
+    );
+    let out = launch_released(&cut, &body);
+    assert!(out.status.success(), "{}", text(&out));
+    let rows: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(cut.path("run/eval_metrics.json")).unwrap())
+            .unwrap();
+    let again = &rows[0]["summary"];
+    for key in [
+        "episodes",
+        "errors",
+        "sr",
+        "osr",
+        "spl",
+        "ndtw",
+        "ne",
+        "env_steps",
+    ] {
+        assert!(!scored[key].is_null(), "{key} in {scored}");
+        assert_eq!(scored[key], again[key], "{key}: {scored} vs cut gt {again}");
+    }
+    // Every position of every trajectory, from the submission files of both evaluations.
+    let predictions = |sb: &Sandbox, summary: &serde_json::Value| -> serde_json::Value {
+        let log = summary["log"]
+            .as_str()
+            .expect("the summary names its records");
+        let file = sb.path(&format!(
+            "run/{}_predictions.json",
+            log.trim_end_matches(".jsonl")
+        ));
+        serde_json::from_str(&std::fs::read_to_string(&file).unwrap()).unwrap()
+    };
+    let (a, b) = (predictions(rel, scored), predictions(&cut, again));
+    assert_eq!(a.as_object().map(|m| m.len()), Some(12), "{a}");
+    assert_eq!(
+        a, b,
+        "trajectories changed with the reference path's length"
     );
 }

@@ -115,9 +115,6 @@ fn run(args: Args) -> Result<()> {
             world = Some((episode.scene_id.clone(), Arc::new(w)));
         }
         let w = &world.as_ref().expect("loaded above").1;
-        // The budget the learner gives an evaluation task: from the dataset's gt length.
-        let expert_len = (split.gt.get(&episode.episode_id))
-            .map_or(cfg.actor.max_episode_steps as usize, |g| g.actions.len());
         let expert_gt;
         let gt = match split.gt.get(&episode.episode_id) {
             Some(g) => g,
@@ -131,7 +128,9 @@ fn run(args: Args) -> Result<()> {
             }
         };
         let rules = EpisodeRules {
-            budget: cfg.actor.step_budget(expert_len),
+            // The budget the learner gives an evaluation task: the step limit, never the
+            // reference path's length.
+            budget: cfg.actor.eval_budget(),
             camera: &cfg.actor.camera,
             motion: &dataset.motion,
             metrics: MetricsConfig::default(),

@@ -486,7 +486,7 @@ fn print_table<'a>(title: &str, rows: impl IntoIterator<Item = (&'a str, &'a Col
             "  {name:<10} {:>6.2} {:>6.3} {:>6.3} {:>6.3} {:>6.3}",
             s.ne, s.osr, s.sr, s.spl, s.ndtw
         );
-        let note = learner::collect::off_navmesh_note(s);
+        let note = learner::collect::episode_notes(s);
         if !note.is_empty() {
             notes.push(format!("{name}{note}"));
         }

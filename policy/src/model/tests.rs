@@ -387,36 +387,29 @@ fn bad_inputs_are_errors() {
     assert!(matches!(err, Some(Error::SequenceTooLong { .. })));
 }
 
-/// A DAgger turn's sequence scores its label exactly as decoding does after the executed
-/// history: the incremental decoder fed the executed tokens, then asked for the label's
-/// log-probs, matches the teacher-forced forward pass, whose only targets are the label.
+/// A DAgger episode's one sequence scores each label exactly as decoding does after the
+/// executed history: the incremental decoder fed the executed tokens, then asked for the
+/// label's log-probs, matches the teacher-forced forward pass, whose only targets are the
+/// labels (turn 1's executed chunk is its label, so it is a plain target).
 #[test]
 fn labelled_turns_score_the_label_after_the_executed_history() {
     let config = small_config();
     let policy = Policy::new(&config, &Device::flex()).unwrap();
     let mut rng = StdRng::seed_from_u64(5);
-    let frames = random_frames(3, config.frame_bytes(), &mut rng);
-    let executed = vec![
-        vec![FORWARD_75, END_OF_TURN],
-        vec![LEFT_30, LEFT_30, END_OF_TURN],
-        vec![STOP],
-    ];
-    let labels = vec![
-        vec![RIGHT_15, FORWARD_25, END_OF_TURN],
-        vec![FORWARD_75, END_OF_TURN],
-        vec![FORWARD_25, END_OF_TURN],
-    ];
+    let frames = random_frames(4, config.frame_bytes(), &mut rng);
+    let (executed, labels) = dagger_episode();
     let instruction = [5u32, 6, 7];
     let seqs = labelled_sequences(&config, &instruction, &executed, &labels);
-    assert_eq!(seqs.len(), 3, "one sequence per turn");
+    assert_eq!(seqs.len(), 1, "one sequence per episode");
     let out = policy.forward_sequence(&seqs, &refs(&frames)).unwrap();
-    let full = out.per_sequence_log_probs(1.0);
+    let full = &out.per_sequence_log_probs(1.0)[0];
+    assert_eq!(
+        full.len(),
+        labels.iter().map(Vec::len).sum::<usize>(),
+        "only labels are targets"
+    );
+    let mut offset = 0;
     for (t, label) in labels.iter().enumerate() {
-        assert_eq!(
-            full[t].len(),
-            label.len(),
-            "turn {t}: only its label is a target"
-        );
         let mut state = policy.begin(&instruction).unwrap();
         for (f, exec) in frames.iter().zip(&executed).take(t) {
             state.observe(f).unwrap();
@@ -429,7 +422,226 @@ fn labelled_turns_score_the_label_after_the_executed_history() {
             .iter()
             .map(|&tok| state.push_action(tok).unwrap())
             .collect();
-        let diff = max_diff(&[decoded], &[full[t].clone()]);
+        let scored = full[offset..offset + label.len()].to_vec();
+        offset += label.len();
+        let diff = max_diff(&[decoded], &[scored]);
         assert!(diff < 1e-4, "turn {t}: max |Δ logp| = {diff}");
+    }
+}
+
+/// Four DAgger turns, executed and labelled: turn 1 agreed with the expert, the last stopped.
+fn dagger_episode() -> (Vec<Vec<u32>>, Vec<Vec<u32>>) {
+    let executed = vec![
+        vec![FORWARD_75, END_OF_TURN],
+        vec![LEFT_30, END_OF_TURN],
+        vec![LEFT_30, LEFT_30, END_OF_TURN],
+        vec![STOP],
+    ];
+    let labels = vec![
+        vec![RIGHT_15, FORWARD_25, END_OF_TURN],
+        vec![LEFT_30, END_OF_TURN],
+        vec![FORWARD_75, END_OF_TURN],
+        vec![FORWARD_25, END_OF_TURN],
+    ];
+    (executed, labels)
+}
+
+/// The one labelled sequence of an episode is the sum of its per-turn sequences (each turn's
+/// label after the executed history, as DAgger trained before label runs): the same loss and
+/// the same gradients, to float rounding.
+#[test]
+fn a_label_run_trains_as_the_per_turn_sequences_it_replaces() {
+    let config = small_config();
+    let policy = Policy::new(&config, &Device::flex().autodiff()).unwrap();
+    let mut rng = StdRng::seed_from_u64(8);
+    let frames = random_frames(4, config.frame_bytes(), &mut rng);
+    let (executed, labels) = dagger_episode();
+    let instruction = [9u32, 3, 7, 1];
+    let mut per_turn = Vec::new();
+    let mut context = Vec::new();
+    for (t, (exec, label)) in executed.iter().zip(&labels).enumerate() {
+        let mut items = context.clone();
+        items.push(SeqItem::Frame(t));
+        items.extend(label.iter().map(|&tok| SeqItem::Action(tok)));
+        per_turn.push(Sequence {
+            instruction: instruction.to_vec(),
+            items,
+        });
+        context.push(SeqItem::Frame(t));
+        context.extend(exec.iter().map(|&tok| SeqItem::Given(tok)));
+    }
+    let one = labelled_sequences(&config, &instruction, &executed, &labels);
+    let grads_of = |seqs: &[Sequence]| {
+        let out = policy.forward_sequence(seqs, &refs(&frames)).unwrap();
+        let loss = out.target_log_probs(1.0).sum().neg();
+        let value = loss.clone().into_scalar::<f32>();
+        let g = loss.backward();
+        let read = |t: Tensor<2>| to_vec(t);
+        let pos = policy.pos_embed.weight.val().grad(&g).map(read).unwrap();
+        let qkv = policy.blocks[0]
+            .qkv
+            .weight
+            .val()
+            .grad(&g)
+            .map(read)
+            .unwrap();
+        let head = policy.head.weight.val().grad(&g).map(read).unwrap();
+        (value, [pos, qkv, head])
+    };
+    let (a, ga) = grads_of(&per_turn);
+    let (b, gb) = grads_of(&one);
+    assert!((a - b).abs() < 1e-4 * a.abs().max(1.0), "loss {a} vs {b}");
+    for (name, (x, y)) in ["pos_embed", "qkv", "head"].iter().zip(ga.iter().zip(&gb)) {
+        let worst = (x.iter().zip(y))
+            .map(|(p, q)| (p - q).abs())
+            .fold(0f32, f32::max);
+        assert!(worst < 1e-5, "{name}: max |Δ grad| = {worst}");
+    }
+    // An action target right after a label run would be predicted from the label branch.
+    let bad = Sequence {
+        instruction: instruction.to_vec(),
+        items: vec![
+            SeqItem::Frame(0),
+            SeqItem::Label(FORWARD_25),
+            SeqItem::Action(STOP),
+        ],
+    };
+    let err = policy.forward_sequence(&[bad], &refs(&frames)).unwrap_err();
+    assert!(matches!(err, Error::TargetAfterLabels), "{err}");
+}
+
+/// `policy` with its STOP logit pushed down by 1e4, so that sampled episodes never end.
+fn never_stopping(mut policy: Policy) -> Policy {
+    let bias = policy
+        .head
+        .bias
+        .take()
+        .expect("the action head has a bias")
+        .val();
+    let mut offsets = vec![0f32; ACTION_VOCAB_SIZE];
+    offsets[STOP as usize] = -1e4;
+    let offsets = Tensor::<1>::from_data(
+        TensorData::new(offsets, [ACTION_VOCAB_SIZE]),
+        &bias.device(),
+    );
+    policy.head.bias = Some(burn::module::Param::from_tensor(bias + offsets));
+    policy
+}
+
+#[test]
+fn a_sliding_context_decodes_past_a_full_one_from_its_recent_turns() {
+    let config = small_config();
+    let policy = never_stopping(Policy::new(&config, &Device::flex()).unwrap());
+    let mut rng = StdRng::seed_from_u64(11);
+    let frames = random_frames(70, config.frame_bytes(), &mut rng);
+    let instruction = [4u32, 8, 15, 16, 23, 42];
+    let mut plain = policy.start_episode(&instruction).unwrap();
+    let mut sliding = policy.start_evaluation(&instruction).unwrap();
+    let (mut rng_a, mut rng_b) = (StdRng::seed_from_u64(3), StdRng::seed_from_u64(3));
+    let mut turns: Vec<Turn> = Vec::new();
+    // The same decoder as the plain one while the plain one has room.
+    while plain.has_room() {
+        let a = plain.act(&frames[turns.len()], Sampling::Temperature(1.0), &mut rng_a);
+        let b = sliding.act(&frames[turns.len()], Sampling::Temperature(1.0), &mut rng_b);
+        let (a, b) = (a.unwrap(), b.unwrap());
+        assert_eq!(a, b, "turn {} before the context filled", turns.len());
+        turns.push(b);
+    }
+    let filled_at = turns.len();
+    assert!(filled_at < 40, "the context filled after {filled_at} turns");
+    // The slides so far after each turn.
+    let mut slides_after = vec![0; turns.len()];
+    while turns.len() < frames.len() {
+        assert!(sliding.has_room());
+        let turn = sliding.act(&frames[turns.len()], Sampling::Temperature(1.0), &mut rng_b);
+        turns.push(turn.unwrap());
+        slides_after.push(sliding.slides().map_or(0, |s| s.1));
+    }
+    let EpisodeDecoder::Sliding(s) = &sliding else {
+        panic!("a multi-turn evaluation slides");
+    };
+    assert!(
+        s.slides() >= 2,
+        "{} slides over {} turns",
+        s.slides(),
+        turns.len()
+    );
+    assert!(s.len() <= config.max_seq_len);
+    // The turns since the last slide were decoded from the instruction and the turns kept in
+    // the cache, at positions from the instruction on: the full forward over that sequence
+    // agrees on them (the kept turns before them were decoded in the longer context).
+    let kept = s.cached_turns();
+    let first = turns.len() - kept;
+    let tokens: Vec<Vec<u32>> = turns[first..].iter().map(|t| t.tokens.clone()).collect();
+    let ids: Vec<usize> = (0..kept).collect();
+    let seq = Sequence::multi_turn(&instruction, &ids, &tokens);
+    let out = policy
+        .forward_sequence(&[seq], &refs(&frames[first..]))
+        .unwrap();
+    let full = &out.per_sequence_log_probs(1.0)[0];
+    let since = slides_after.iter().position(|&n| n == s.slides()).unwrap();
+    assert!(
+        since > first && since < turns.len(),
+        "turns after the last slide"
+    );
+    let decoded: Vec<f32> = turns[since..]
+        .iter()
+        .flat_map(|t| t.log_probs.clone())
+        .collect();
+    let tail = full[full.len() - decoded.len()..].to_vec();
+    let diff = max_diff(&[decoded], &[tail]);
+    assert!(diff < 1e-4, "max |Δ logp| = {diff}");
+}
+
+/// A turn replaced by what was executed instead leaves the decoder as if it had decoded the
+/// executed tokens itself: the next turn's log-probs are those after the executed history.
+#[test]
+fn a_replaced_turn_leaves_the_executed_history() {
+    let config = small_config();
+    let policy = never_stopping(Policy::new(&config, &Device::flex()).unwrap());
+    let mut rng = StdRng::seed_from_u64(21);
+    let frames = random_frames(3, config.frame_bytes(), &mut rng);
+    let instruction = [2u32, 4, 6];
+    let executed = [vec![FORWARD_75, FORWARD_75, END_OF_TURN], vec![STOP]];
+    for sliding in [false, true] {
+        let mut decoder = if sliding {
+            policy.start_evaluation(&instruction).unwrap()
+        } else {
+            policy.start_episode(&instruction).unwrap()
+        };
+        let mut sample = StdRng::seed_from_u64(1);
+        for (f, exec) in frames.iter().zip(&executed) {
+            let own = decoder
+                .act(f, Sampling::Temperature(1.0), &mut sample)
+                .unwrap();
+            assert_ne!(&own.tokens, exec, "the policy never stops");
+            decoder.replace_turn(exec).unwrap();
+        }
+        // After an executed STOP nothing more is decoded; before it, the history is executed.
+        assert!(
+            decoder
+                .act(&frames[2], Sampling::Greedy, &mut sample)
+                .is_err()
+        );
+        let mut replay = policy.start_episode(&instruction).unwrap();
+        replay
+            .act(&frames[0], Sampling::Greedy, &mut sample)
+            .unwrap();
+        replay.replace_turn(&executed[0]).unwrap();
+        let EpisodeDecoder::MultiTurn(state) = &mut replay else {
+            panic!("multi-turn")
+        };
+        let mut fresh = policy.begin(&instruction).unwrap();
+        fresh.observe(&frames[0]).unwrap();
+        for &tok in &executed[0] {
+            fresh.push_action(tok).unwrap();
+        }
+        assert_eq!(state.len(), fresh.len());
+        state.observe(&frames[1]).unwrap();
+        fresh.observe(&frames[1]).unwrap();
+        let (a, b) = (state.greedy_turn(3).unwrap(), fresh.greedy_turn(3).unwrap());
+        assert_eq!(a.tokens, b.tokens, "sliding {sliding}");
+        let diff = max_diff(&[a.log_probs], &[b.log_probs]);
+        assert!(diff < 1e-5, "max |Δ logp| = {diff}");
     }
 }
