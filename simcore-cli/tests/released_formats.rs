@@ -1,7 +1,7 @@
 //! The CLI on released layouts written by the test in their exact shapes: an RxR_VLNCE_v0 role
 //! file (no tokens, no vocabulary) whose expert predictions go out as RxR's JSON lines and come
 //! back through `eval-predictions`; an R2R_VLNCE_v1-3 copy without ground truth; a prediction
-//! whose STOP moves is refused by name.
+//! whose STOP moves, or that jumps to the goal in one step, is refused by name.
 
 mod common;
 
@@ -145,6 +145,32 @@ fn rxr_round_trip_and_r2r_without_gt() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
         err.contains(&format!("{id:?}")) && err.contains("STOP"),
+        "{err}"
+    );
+    // A teleport: the start, then the goal's final position in one step, STOP there. Refused
+    // at step 1, never scored as a success.
+    let mut preds: Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("preds.json")).unwrap()).unwrap();
+    let steps = preds[&id].as_array_mut().unwrap();
+    let (first, last) = (steps[0].clone(), steps.last().unwrap().clone());
+    let mut jump = last.clone();
+    jump["stop"] = Value::from(false);
+    *steps = vec![first, jump, last];
+    std::fs::write(d.join("teleport.json"), preds.to_string()).unwrap();
+    let o = simcore(
+        &[
+            "eval-predictions",
+            "--dataset",
+            r2r_s,
+            "--predictions",
+            "teleport.json",
+        ],
+        d,
+    );
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains(&format!("{id:?}, step 1")) && err.contains("one action moves at most"),
         "{err}"
     );
     // gen-dataset into the released copy is refused and leaves it untouched.

@@ -69,19 +69,35 @@ pub fn score_episode(
     tracker.finish()
 }
 
+/// What scoring a split needs beside its episodes and the predictions.
+#[derive(Clone, Copy)]
+pub struct Scoring<'a> {
+    /// The world of every scene the episodes use.
+    pub worlds: &'a BTreeMap<String, Arc<World>>,
+    /// Success distance and nDTW settings.
+    pub metrics: MetricsConfig,
+    /// The agent's motion: how far one step may move ([`check_trajectory`]).
+    pub motion: &'a MotionConfig,
+    /// The expert whose trajectory stands in for missing ground truth (nDTW's reference);
+    /// `None`: an episode without ground truth is an error.
+    pub fallback: Option<&'a ExpertConfig>,
+}
+
 /// Scores `predictions` against every episode of `dataset`. A missing or unknown episode, or a
 /// trajectory that fails [`check_trajectory`], is an error naming it and the predictions file.
-/// Episodes without ground truth are an error unless `fallback` gives the motion and expert
-/// whose trajectory then stands in (nDTW's reference).
 pub fn evaluate(
     dataset: &EpisodeDataset,
     gt: &BTreeMap<String, GtEpisode>,
     predictions: &BTreeMap<String, Vec<PredictionStep>>,
     predictions_path: &Path,
-    worlds: &BTreeMap<String, Arc<World>>,
-    cfg: MetricsConfig,
-    fallback: Option<(&MotionConfig, &ExpertConfig)>,
+    scoring: &Scoring,
 ) -> Result<Evaluation> {
+    let Scoring {
+        worlds,
+        metrics: cfg,
+        motion,
+        fallback,
+    } = *scoring;
     let bad = |problem: String| Error::BadDataset {
         path: predictions_path.to_path_buf(),
         problem,
@@ -99,13 +115,13 @@ pub fn evaluate(
         let steps = predictions
             .get(&e.episode_id)
             .ok_or_else(|| bad(format!("episode {:?} has no prediction", e.episode_id)))?;
-        check_trajectory(e, steps).map_err(bad)?;
         let world = &worlds[&e.scene_id];
+        check_trajectory(e, steps, world, motion).map_err(bad)?;
         let expert;
         let g = match gt.get(&e.episode_id) {
             Some(g) => g,
             None => match fallback {
-                Some((motion, expert_cfg)) => {
+                Some(expert_cfg) => {
                     expert = expert_gt(world, e, motion, expert_cfg)?;
                     &expert
                 }
@@ -235,31 +251,69 @@ pub fn unreachable_episodes(
     all
 }
 
-/// How far a prediction entry may sit from where it must be (the start, or the previous entry
-/// for a STOP) before it is refused: a tenth of a forward step.
+/// How far a prediction entry may sit from where it must be (the start, the previous entry for
+/// a STOP, one forward step from the previous entry for any other) before it is refused: a
+/// tenth of a forward step.
 pub const PREDICTION_TOLERANCE: f32 = 0.025;
 
-/// Checks a trajectory the way VLN-CE writes one: the first entry is the state at reset (the
-/// episode's start), and STOP does not move (its entry repeats the previous position).
-pub fn check_trajectory(episode: &Episode, steps: &[PredictionStep]) -> Result<(), String> {
+/// How far from simcore's navmesh, horizontally, a predicted position may stand: an agent on
+/// another build of the scene's navmesh (habitat's) stands within a couple of voxel cells of
+/// ours near walls.
+pub const NAVMESH_TOLERANCE: f32 = 0.15;
+
+/// Checks a trajectory the way VLN-CE writes one, entry by entry: the first is the state at
+/// reset (the episode's start); each later one is at most one action's motion from the one
+/// before (a forward step, horizontally; a turn does not move), on the navmesh; and STOP does
+/// not move (its entry repeats the previous position). The first violation is named with its
+/// episode and step: a trajectory that teleports or leaves the floor is no agent's.
+pub fn check_trajectory(
+    episode: &Episode,
+    steps: &[PredictionStep],
+    world: &World,
+    motion: &MotionConfig,
+) -> Result<(), String> {
     let id = &episode.episode_id;
     let first = steps.first().ok_or_else(|| {
         format!("episode {id:?}: empty trajectory (the first entry is the start state)")
     })?;
     let off = first.position.distance(episode.start_position);
-    if off > PREDICTION_TOLERANCE {
+    if !(off <= PREDICTION_TOLERANCE) {
         return Err(format!(
             "episode {id:?}: the first entry {:?} is {off:.3} m from the episode's start {:?}              (it must be the state at reset)",
             first.position.to_array(),
             episode.start_position.to_array()
         ));
     }
+    let nav = world.navmesh();
     for (i, w) in steps.windows(2).enumerate() {
+        let step = i + 1;
         let moved = w[1].position.distance(w[0].position);
-        if w[1].stop && moved > PREDICTION_TOLERANCE {
+        if w[1].stop && !(moved <= PREDICTION_TOLERANCE) {
             return Err(format!(
-                "episode {id:?}, step {}: a STOP entry {moved:.3} m from the previous position                  (VLN-CE's STOP does not move)",
-                i + 1
+                "episode {id:?}, step {step}: a STOP entry {moved:.3} m from the previous position \
+                 (VLN-CE's STOP does not move)"
+            ));
+        }
+        let (a, b) = (w[0].position, w[1].position);
+        let across = glam::Vec2::new(b.x - a.x, b.z - a.z).length();
+        if !(across <= motion.forward_step + PREDICTION_TOLERANCE) {
+            return Err(format!(
+                "episode {id:?}, step {step}: {:?} is {across:.3} m from the previous entry {:?} \
+                 (one action moves at most {} m)",
+                b.to_array(),
+                a.to_array(),
+                motion.forward_step
+            ));
+        }
+        let on_floor = nav.is_navigable(b)
+            || nav.snap_point(b).is_some_and(|q| {
+                glam::Vec2::new(q.x - b.x, q.z - b.z).length() <= NAVMESH_TOLERANCE
+                    && (q.y - b.y).abs() <= 0.5
+            });
+        if !on_floor {
+            return Err(format!(
+                "episode {id:?}, step {step}: {:?} is off the scene's navmesh",
+                b.to_array()
             ));
         }
     }
@@ -316,16 +370,14 @@ mod tests {
         let path = dir.path().join("preds.json");
         let score = |gt: &BTreeMap<String, GtEpisode>,
                      preds: &BTreeMap<String, Vec<PredictionStep>>,
-                     fallback: Option<(&MotionConfig, &ExpertConfig)>| {
-            evaluate(
-                &ds,
-                gt,
-                preds,
-                &path,
-                &worlds,
-                MetricsConfig::default(),
+                     fallback: Option<&ExpertConfig>| {
+            let scoring = Scoring {
+                worlds: &worlds,
+                metrics: MetricsConfig::default(),
+                motion: &cfg.motion,
                 fallback,
-            )
+            };
+            evaluate(&ds, gt, preds, &path, &scoring)
         };
         let ev = score(&gt, &preds, None).unwrap();
         assert!(
@@ -368,11 +420,40 @@ mod tests {
         teleport.get_mut(&e0.episode_id).unwrap()[0].position = e0.goals[0].position;
         let e = score(&gt, &teleport, None).unwrap_err().to_string();
         assert!(e.contains("first entry"), "{e}");
+        // A jump to the goal in one step, then STOP there: refused at the jump, by name.
+        let mut jump = preds.clone();
+        let (start, goal) = (e0.start_position, e0.goals[0].position);
+        let at = |position, stop| PredictionStep {
+            position,
+            heading: 0.0,
+            stop,
+        };
+        jump.insert(
+            e0.episode_id.clone(),
+            vec![at(start, false), at(goal, false), at(goal, true)],
+        );
+        let e = score(&gt, &jump, None).unwrap_err().to_string();
+        assert!(
+            e.contains(&format!("{:?}, step 1", e0.episode_id)) && e.contains("at most 0.25 m"),
+            "{e}"
+        );
+        // Small steps that walk off the floor (through a wall, out of the building) too.
+        let mut away = preds.clone();
+        let walk: Vec<PredictionStep> = (0..200)
+            .map(|i| at(start + glam::Vec3::new(0.2 * i as f32, 0.0, 0.0), false))
+            .collect();
+        away.insert(e0.episode_id.clone(), walk);
+        let e = score(&gt, &away, None).unwrap_err().to_string();
+        assert!(e.contains("off the scene's navmesh"), "{e}");
+        // A NaN anywhere is refused, not scored.
+        let mut nan = preds.clone();
+        nan.get_mut(&e0.episode_id).unwrap()[1].position.x = f32::NAN;
+        assert!(score(&gt, &nan, None).is_err());
         // Without ground truth the expert stands in when asked to, and is required otherwise.
         let none = BTreeMap::new();
         let e = score(&none, &preds, None).unwrap_err().to_string();
         assert!(e.contains("no ground truth"), "{e}");
-        let fb = score(&none, &preds, Some((&cfg.motion, &cfg.expert))).unwrap();
+        let fb = score(&none, &preds, Some(&cfg.expert)).unwrap();
         assert_eq!(
             fb.summary.success,
             score(&gt, &preds, None).unwrap().summary.success

@@ -1,16 +1,17 @@
 //! `simcore eval-predictions`: R2R-CE predictions (`{episode_id: [{position, heading, stop}]}`)
 //! or RxR-CE leaderboard predictions (JSON lines `{instruction_id, path}`, told by the `.jsonl`
 //! extension) scored against a dataset split with the VLN-CE metrics (NE, OSR, SR, SPL, nDTW,
-//! SDTW, path length), printed and optionally written per episode as JSON. Episodes off the
-//! navmesh or unreachable are named; splits without ground truth score nDTW against simcore's
-//! expert and say so.
+//! SDTW, path length), printed and optionally written per episode as JSON. Every entry of every
+//! trajectory is checked (one action's motion from the last, on the navmesh) and the first
+//! violation refused by episode and step. Episodes off the navmesh or unreachable are named;
+//! splits without ground truth score nDTW against simcore's expert and say so.
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use simcore::dataset::PredictionStep;
-use simcore::evaluate::Evaluation;
+use simcore::evaluate::{Evaluation, Scoring};
 use simcore::metrics::{DtwMode, MetricsConfig};
 
 use super::SplitArgs;
@@ -46,15 +47,13 @@ pub fn run(args: Args) -> Result<()> {
         },
         ..Default::default()
     };
-    let ev = simcore::evaluate::evaluate(
-        ds,
-        &split.gt,
-        &preds,
-        &args.predictions,
-        &worlds,
-        mcfg,
-        Some((&b.motion, &b.expert)),
-    )?;
+    let scoring = Scoring {
+        worlds: &worlds,
+        metrics: mcfg,
+        motion: &b.motion,
+        fallback: Some(&b.expert),
+    };
+    let ev = simcore::evaluate::evaluate(ds, &split.gt, &preds, &args.predictions, &scoring)?;
     if !unreachable.is_empty() {
         println!(
             "  {} episodes start or end off the navmesh or cannot reach the goal (named above)",
