@@ -50,7 +50,7 @@ fn the_http_baseline_carries_the_same_run() {
 #[test]
 fn a_killed_actor_is_restarted_and_every_episode_still_counts_once() {
     let sb = Sandbox::new("kill");
-    let child = slow_run_under_way(&sb, 8, "");
+    let child = slow_run_under_way(&sb, 8, "", 15);
     let victim = actor_pid(&sb, 0).expect("actor 0's pid in its log");
     e2e_tests::signal(victim, "-9");
     let out = child.wait_with_output().unwrap();
@@ -73,23 +73,32 @@ fn a_killed_actor_is_restarted_and_every_episode_still_counts_once() {
 /// SIGCONT it is heard from again, takes new work, and every episode still counts once.
 #[test]
 fn a_stalled_actor_gets_work_again_once_it_resumes() {
-    stalled_run("stall", &[0], 2500);
+    stalled_run("stall", &[0], 2000, 15);
+}
+
+/// Stopped for 20 s (twenty heartbeat timeouts): its tasks are re-issued, and its process, its
+/// wait interrupted by the stop, carries on when continued.
+#[test]
+fn an_actor_stopped_for_twenty_seconds_keeps_its_process() {
+    // Slower turns, so that the other actor is still busy when it resumes.
+    stalled_run("stall20", &[1], 20_000, 100);
 }
 
 /// Both actors stalled for longer than six heartbeat timeouts (when a run with live but stuck
 /// actors would give up): the learner waits (`run.actor_wait_s`) and the run heals.
 #[test]
 fn a_run_whose_actors_all_stall_heals_when_they_resume() {
-    stalled_run("stallall", &[0, 1], 8000);
+    stalled_run("stallall", &[0, 1], 8000, 15);
 }
 
 /// The 50-episode collection (heartbeat timeout 1 s) with `victims` stopped for `stall_ms`
 /// after a few episodes, then continued: it finishes with every episode once, the learner
 /// logged the silence and the return, and each victim ended more episodes after it resumed
-/// than the tasks_per_actor (2) it held when it stalled, so it was given new work.
-fn stalled_run(name: &str, victims: &[u32], stall_ms: u64) {
+/// than the tasks_per_actor (2) it held when it stalled, so it was given new work. A stop
+/// interrupts the actor's waits; it never ends its process (no restart).
+fn stalled_run(name: &str, victims: &[u32], stall_ms: u64, turn_delay_ms: u64) {
     let sb = Sandbox::new(name);
-    let child = slow_run_under_way(&sb, 6, "heartbeat_timeout_s = 1.0\n");
+    let child = slow_run_under_way(&sb, 6, "heartbeat_timeout_s = 1.0\n", turn_delay_ms);
     let pids: Vec<u32> = (victims.iter())
         .map(|&i| actor_pid(&sb, i).expect("the actor's pid in its log"))
         .collect();
@@ -105,6 +114,10 @@ fn stalled_run(name: &str, victims: &[u32], stall_ms: u64) {
     let out = child.wait_with_output().unwrap();
     assert!(out.status.success(), "{}", text(&out));
     check_fifty(&sb);
+    assert!(text(&out).contains("restarts 0,"), "{}", text(&out));
+    for (&v, &pid) in victims.iter().zip(&pids) {
+        assert_eq!(actor_pid(&sb, v), Some(pid), "actor {v} kept its process");
+    }
     let log = std::fs::read_to_string(sb.path("run/logs/learner.log")).unwrap();
     assert!(
         log.contains("silent") && log.contains("heard from again"),
@@ -119,12 +132,17 @@ fn stalled_run(name: &str, victims: &[u32], stall_ms: u64) {
     }
 }
 
-/// The 50-episode collection with slow turns (so it is still going when something is killed),
-/// `run_keys` added to its `[run]` section, started and waited on until `episodes` episodes
-/// have ended.
-fn slow_run_under_way(sb: &Sandbox, episodes: usize, run_keys: &str) -> std::process::Child {
+/// The 50-episode collection with slow turns (`turn_delay_ms` each, so it is still going when
+/// something is killed), `run_keys` added to its `[run]` section, started and waited on until
+/// `episodes` episodes have ended.
+fn slow_run_under_way(
+    sb: &Sandbox,
+    episodes: usize,
+    run_keys: &str,
+    turn_delay_ms: u64,
+) -> std::process::Child {
     let body = COLLECT_50.replace("[run]\n", &format!("[run]\n{run_keys}"));
-    let cfg = sb.run_config(&format!("{body}[actor]\nturn_delay_ms = 15\n"));
+    let cfg = sb.run_config(&format!("{body}[actor]\nturn_delay_ms = {turn_delay_ms}\n"));
     let child = sb.spawn_launch(&cfg, &[]);
     let deadline = Instant::now() + Duration::from_secs(120);
     while sb.episodes().len() < episodes {
@@ -264,7 +282,7 @@ fn a_malformed_config_is_refused_with_every_problem() {
 #[test]
 fn a_learner_killed_by_a_signal_is_named_by_launch() {
     let sb = Sandbox::new("abrt");
-    let child = slow_run_under_way(&sb, 4, "");
+    let child = slow_run_under_way(&sb, 4, "", 15);
     let learner = e2e_tests::learner_pid(child.id()).expect("the learner process");
     e2e_tests::signal(learner, "-ABRT");
     let out = child.wait_with_output().unwrap();

@@ -15,7 +15,7 @@
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
-use iceoryx2::port::listener::Listener;
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -704,7 +704,10 @@ impl IoxLearner {
         // Drain the notifications before the caller polls: data is always written before its
         // notification, so nothing is lost, and a stale notification cannot wake us again.
         for l in &self.listeners {
-            l.try_wait(|_| {}).map_err(iox_err("listener drain"))?;
+            match l.try_wait(|_| {}) {
+                Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
+                Err(e) => return Err(iox_err("listener drain")(e)),
+            }
         }
         Ok(fired)
     }
@@ -862,9 +865,12 @@ impl ActorEndpoint for IoxActor {
             // Sliced: under load a wake-up has been seen to go missing (the task sat in the
             // queue while the listener slept on), so never trust one notification for long.
             let slice = left.min(WAIT_SLICE);
-            self.task_listener
-                .timed_wait(|_| {}, slice)
-                .map_err(iox_err("task wait"))?;
+            match self.task_listener.timed_wait(|_| {}, slice) {
+                // A signal interrupted the wait (a stopped process continued: signal(7)'s
+                // "interruption by stop signals"): the loop checks the queue and waits again.
+                Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
+                Err(e) => return Err(iox_err("task wait")(e)),
+            }
         }
     }
 
