@@ -8,6 +8,9 @@ pub enum TransportError {
     /// A schema check failed: hello mismatch, corrupt snapshot, bad frame size, bad string.
     #[error(transparent)]
     Schema(#[from] SchemaError),
+    /// The learner refused a hello: another live process holds this actor id's session.
+    #[error("the actor id is in use: {0}")]
+    IdInUse(String),
     /// The configuration is unusable.
     #[error("invalid transport config: {0}")]
     Config(String),

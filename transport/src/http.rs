@@ -15,10 +15,11 @@
 //! microseconds per request, not the run.
 //!
 //! Sessions: an accepted `POST /hello` is answered with a fresh random session token for its
-//! actor id (a later hello of the same id, a restarted actor, replaces it). Turns, episode
-//! ends, heartbeats and task polls of actor N must carry N's token in `X-Actor-Session`, or get
-//! 403: a process holding the run secret cannot speak for another live actor without taking
-//! its id over by a hello of its own, which the learner logs as a reconnection.
+//! actor id. Turns, episode ends, heartbeats and task polls of actor N must carry N's token in
+//! `X-Actor-Session`, or get 403. A hello for an id whose session is live (a request within
+//! [`SESSION_LIVE`], or a long poll held) is refused with 423 unless it carries that session's
+//! token: a process holding the run secret can neither speak for nor take over a live actor;
+//! a restarted actor takes its id over once its dead predecessor has been silent that long.
 
 use std::collections::{HashMap, VecDeque};
 use std::io::{Cursor, Read};
@@ -107,9 +108,21 @@ struct State {
     /// Actors with a task long poll held now: one each, so long polls hold at most
     /// `max_actors` of the `max_actors + 4` workers whoever sends them.
     polling: std::collections::HashSet<u32>,
-    /// The session token of each actor id's newest accepted hello.
-    sessions: HashMap<u32, String>,
+    /// Each actor id's session: the token its accepted hello was answered with, and when a
+    /// request of that session last came.
+    sessions: HashMap<u32, Session>,
 }
+
+/// An actor id's session.
+struct Session {
+    token: String,
+    last_seen: Instant,
+}
+
+/// How long after its last request a session counts as live: a hello for its id without its
+/// token is refused until then (423), so that no other process takes a live actor's tasks; a
+/// restarted actor's hello waits out its dead predecessor's window (its connect retries).
+pub const SESSION_LIVE: Duration = Duration::from_secs(5);
 
 struct Shared {
     state: Mutex<State>,
@@ -232,13 +245,58 @@ impl Shared {
         false
     }
 
-    /// Whether `req` carries the session token of `actor`'s newest accepted hello.
+    /// Whether `req` carries the session token of `actor`'s newest accepted hello (the
+    /// session is then seen alive now).
     fn in_session(&self, req: &tiny_http::Request, actor: u32) -> bool {
-        let st = self.lock();
-        match (st.sessions.get(&actor), header_bytes(req, SESSION_HEADER)) {
-            (Some(want), Some(given)) => same_secret(given, want.as_bytes()),
+        let mut st = self.lock();
+        match (
+            st.sessions.get_mut(&actor),
+            header_bytes(req, SESSION_HEADER),
+        ) {
+            (Some(s), Some(given)) if same_secret(given, s.token.as_bytes()) => {
+                s.last_seen = Instant::now();
+                true
+            }
             _ => false,
         }
+    }
+
+    /// The session token for a hello of `actor` that passed the schema check: the session's own
+    /// when `req` carries it (a repeated hello), a fresh one when the id has no live session
+    /// (a first start, or a restart after the old process fell silent); `Err` with the reply
+    /// refusing a takeover of a live session.
+    fn open_session(&self, req: &tiny_http::Request, actor: u32) -> Result<String, Reply> {
+        let mut st = self.lock();
+        let polling = st.polling.contains(&actor);
+        if let Some(s) = st.sessions.get_mut(&actor) {
+            let own = header_bytes(req, SESSION_HEADER)
+                .is_some_and(|given| same_secret(given, s.token.as_bytes()));
+            if own {
+                s.last_seen = Instant::now();
+                return Ok(s.token.clone());
+            }
+            let quiet = s.last_seen.elapsed();
+            if polling || quiet < SESSION_LIVE {
+                return Err(text(
+                    423,
+                    &format!(
+                        "actor {actor}'s session is live (heard from {:.1} s ago): another process \
+                         may take the id over after {} s of silence",
+                        quiet.as_secs_f64(),
+                        SESSION_LIVE.as_secs()
+                    ),
+                ));
+            }
+        }
+        // A session token: 128 random bits.
+        let token = crate::random_hex(16)
+            .map_err(|e| text(500, &format!("drawing a session token: {e}")))?;
+        let session = Session {
+            token: token.clone(),
+            last_seen: Instant::now(),
+        };
+        st.sessions.insert(actor, session);
+        Ok(token)
     }
 
     /// The largest body of a turn record: its largest frame as base64 of a PNG (which can
@@ -265,14 +323,12 @@ fn handle(sh: &Shared, mut req: tiny_http::Request) {
                 text(400, "actor id out of range")
             }
             Ok(hello) => match check_hello(&sh.hello, &hello) {
-                // A session token: 128 random bits.
-                Ok(()) => match crate::random_hex(16) {
+                Ok(()) => match sh.open_session(&req, hello.actor_id) {
                     Ok(token) => {
-                        sh.lock().sessions.insert(hello.actor_id, token.clone());
                         sh.push_event(OwnedLearnerEvent::Hello(hello));
                         text(200, &token)
                     }
-                    Err(e) => text(500, &format!("drawing a session token: {e}")),
+                    Err(refused) => refused,
                 },
                 Err(error) => {
                     let msg = error.to_string();
@@ -569,8 +625,16 @@ impl HttpActor {
             .into_json()
             .map_err(io_err("get hello"))?;
         check_hello(&hello, &learner)?;
-        me.send_hello(&hello)?;
-        Ok(me)
+        // A restarted actor's predecessor may still hold the id's session for a few seconds.
+        let deadline = Instant::now() + SESSION_LIVE + Duration::from_secs(5);
+        loop {
+            match me.send_hello(&hello) {
+                Err(TransportError::IdInUse(_)) if Instant::now() < deadline => {
+                    std::thread::sleep(Duration::from_millis(250));
+                }
+                other => return other.map(|()| me),
+            }
+        }
     }
 
     /// A GET of `url` with the run's secret.
@@ -639,6 +703,9 @@ impl ActorEndpoint for HttpActor {
                     )),
                 }
             }
+            Err(ureq::Error::Status(423, resp)) => Err(TransportError::IdInUse(
+                resp.into_string().unwrap_or_default(),
+            )),
             Err(e) => Err(http_err("post hello")(e)),
         }
     }

@@ -19,6 +19,7 @@
 mod config;
 mod error;
 mod http;
+pub use http::SESSION_LIVE;
 mod iox;
 mod mixed;
 mod proof;

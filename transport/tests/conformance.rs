@@ -647,10 +647,30 @@ fn http_records_in_another_actors_name_are_refused() {
         })
         .collect();
     assert_eq!(turns, vec![0], "only actor 0's own turn arrived");
-    // Actor 0 restarted: the new process's hello takes the id, the old one's session ends.
+    // A hello in actor 0's name from a process holding the run secret but not 0's session: its
+    // session is live, so the takeover is refused, and actor 0 goes on as before.
+    let cfg = learner.actor_config();
+    let poser = ureq::post(&format!("http://{}/hello", cfg.http_addr))
+        .set(
+            "Authorization",
+            &format!("Bearer {}", cfg.secret.as_deref().unwrap()),
+        )
+        .send_json(cfg.hello(Role::Actor, 0));
+    match poser {
+        Err(ureq::Error::Status(423, resp)) => {
+            let msg = resp.into_string().unwrap();
+            assert!(msg.contains("actor 0's session is live"), "{msg}");
+        }
+        other => panic!("a takeover of a live session: {other:?}"),
+    }
+    a0.send_turn(&as_0, &frame(2, 48)).unwrap();
+    // Actor 0 restarted: once the old process has been silent for the session's window, the
+    // new process's hello (retried until then) takes the id, and the old session ends.
+    let t0 = Instant::now();
     let mut again = connect_actor(&learner.actor_config(), 0).unwrap();
-    again.send_turn(&as_0, &frame(2, 48)).unwrap();
-    assert!(a0.send_turn(&as_0, &frame(3, 48)).is_err());
+    assert!(t0.elapsed() >= transport::SESSION_LIVE - Duration::from_millis(500));
+    again.send_turn(&as_0, &frame(3, 48)).unwrap();
+    assert!(a0.send_turn(&as_0, &frame(4, 48)).is_err());
 }
 
 macro_rules! conformance {

@@ -125,8 +125,9 @@ fn run(mut args: Args) -> Result<ExitCode> {
     match outcome {
         Ok(code) => {
             let restarts: u32 = sup.restarts.iter().sum();
+            let ended = if code == 0 { "finished" } else { "failed" };
             println!(
-                "run {run_id} finished (learner exit {code}, {restarts} actor restarts); results in {}",
+                "run {run_id} {ended} (learner exit {code}, {restarts} actor restarts); results in {}",
                 run_dir.display()
             );
             if code != 0 {

@@ -108,13 +108,15 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
         .context("opening the learner's transport endpoint")?;
     tracing::info!(run = %p.run_id, transport = ?tcfg.kind, "learner up");
     if cfg.remote.is_some() || tcfg.kind == transport::TransportKind::Zenoh {
-        tracing::info!(
-            endpoint = %tcfg.zenoh_listen,
+        // On the terminal (launch passes the learner's output through) and in the log.
+        let join = format!(
             "actors on other machines may join: actor --connect {} --run-id {} --config <this run's config> --secret-file <a copy of {}> --run-dir <a local directory>",
             tcfg.zenoh_listen,
             p.run_id,
             p.run_dir.join(run_contract::process::SECRET_FILE).display()
         );
+        println!("{join}");
+        tracing::info!(endpoint = %tcfg.zenoh_listen, "{join}");
     }
     let stop = || interrupted.load(Ordering::SeqCst);
     let mut sched = learner::collect::run_scheduler(&cfg, &dataset);
