@@ -333,6 +333,11 @@ pub struct RunConfig {
     pub remote: Option<crate::remote::RemoteSection>,
 }
 
+/// Most optimiser steps of a stage (IL, DAgger's rounds together), so that every schedule
+/// position is exact in `f64`.
+const MAX_STEPS: u64 = 100_000_000;
+/// Most episodes in one imitation batch: their frames and activations are held at once.
+const MAX_BATCH_EPISODES: usize = 1024;
 /// Most gradient shards (threads) a learner step may use.
 const MAX_GRAD_SHARDS: usize = 64;
 /// Longest heartbeat timeout (a day): longer ones are not a liveness check.
@@ -491,6 +496,21 @@ impl RunConfig {
             if il.steps == 0 || il.batch_episodes == 0 || il.val_every == 0 || il.val_episodes == 0
             {
                 p.push("il.steps, il.batch_episodes, il.val_every and il.val_episodes must be at least 1".into());
+            }
+            if il.steps > MAX_STEPS {
+                p.push(format!("il.steps {} is more than {MAX_STEPS}", il.steps));
+            }
+            if il.warmup_steps > il.steps {
+                p.push(format!(
+                    "il.warmup_steps {} is more than il.steps {}",
+                    il.warmup_steps, il.steps
+                ));
+            }
+            if il.batch_episodes > MAX_BATCH_EPISODES {
+                p.push(format!(
+                    "il.batch_episodes {} is more than {MAX_BATCH_EPISODES}",
+                    il.batch_episodes
+                ));
             }
             if !(il.lr > 0.0 && il.lr < 1.0) {
                 p.push(format!("il.lr {} is outside (0, 1)", il.lr));
@@ -691,6 +711,21 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("must be in (0, 86400]"), "{e}");
+        // Counts and sizes have an upper bound: a careless setting is refused at load, before
+        // the learner grows to the machine's memory.
+        let e = RunConfig::from_toml(
+            "[il]\nwarmup_steps = 99999999999\n[rl]\n[rl.grpo]\nprompts_per_iteration = 100000000\nclip_high = 1e30\n",
+            "big.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        for needle in [
+            "il.warmup_steps 99999999999 is more than il.steps",
+            "trajectories per batch: at most 4096",
+            "clip_high must be in (0, 10]",
+        ] {
+            assert!(e.contains(needle), "{needle} missing in {e}");
+        }
     }
 
     #[test]

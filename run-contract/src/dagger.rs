@@ -127,6 +127,19 @@ impl DaggerSection {
         {
             p.push("dagger.rounds, dagger.episodes_per_round, dagger.steps_per_round, dagger.batch_episodes and dagger.val_episodes must be at least 1".into());
         }
+        let steps = self.total_steps();
+        if steps > 0 && (steps > 100_000_000 || self.warmup_steps > steps) {
+            p.push(format!(
+                "dagger: {} steps in all (rounds x steps_per_round) must be at most 100000000 and at least warmup_steps {}",
+                steps, self.warmup_steps
+            ));
+        }
+        if self.rounds > 1000 || self.episodes_per_round > 1_000_000 || self.batch_episodes > 1024 {
+            p.push(format!(
+                "dagger.rounds {} (at most 1000), episodes_per_round {} (at most 1000000) or batch_episodes {} (at most 1024) is too large",
+                self.rounds, self.episodes_per_round, self.batch_episodes
+            ));
+        }
         for (name, v) in [("beta", self.beta), ("beta_decay", self.beta_decay)] {
             if !(0.0..=1.0).contains(&v) {
                 p.push(format!("dagger.{name} {v} is outside [0, 1]"));

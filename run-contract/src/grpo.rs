@@ -113,10 +113,33 @@ impl Default for GrpoConfig {
     }
 }
 
+/// Most trajectories one GRPO batch may hold (prompts × group size): every trajectory's frames
+/// stay in the learner's memory until its update, about 0.7 MB for a 45-turn episode of 64×64
+/// RGB-D frames, so 4,096 of them already take ~3 GB.
+pub const MAX_BATCH_TRAJECTORIES: usize = 4096;
+
 impl GrpoConfig {
     /// Checks every constraint and reports all violations at once.
     pub fn validate(&self) -> Result<()> {
         let mut problems = Vec::new();
+        let batch = self.prompts_per_iteration.saturating_mul(self.group_size);
+        if batch > MAX_BATCH_TRAJECTORIES {
+            problems.push(format!(
+                "prompts_per_iteration x group_size = {batch} trajectories per batch: at most \
+                 {MAX_BATCH_TRAJECTORIES} (their frames stay in memory until the update, \
+                 ~0.7 MB each at 64x64 RGB-D)"
+            ));
+        }
+        for (key, v, max) in [
+            ("max_attempts", self.max_attempts, 16),
+            ("dapo_max_rounds", self.dapo_max_rounds, 1000),
+            ("ppo_epochs", self.ppo_epochs, 100),
+            ("mini_batches", self.mini_batches, MAX_BATCH_TRAJECTORIES),
+        ] {
+            if v > max {
+                problems.push(format!("{key} must be at most {max}, got {v}"));
+            }
+        }
         if self.group_size < 2 {
             problems.push(format!(
                 "group_size must be at least 2 for group-relative advantages, got {}",
@@ -129,9 +152,9 @@ impl GrpoConfig {
         if !(self.clip_low > 0.0 && self.clip_low < 1.0) {
             problems.push(format!("clip_low must be in (0, 1), got {}", self.clip_low));
         }
-        if !(self.clip_high > 0.0 && self.clip_high.is_finite()) {
+        if !(self.clip_high > 0.0 && self.clip_high <= 10.0) {
             problems.push(format!(
-                "clip_high must be positive and finite, got {}",
+                "clip_high must be in (0, 10] (a ratio of 1 + 10 is no clip), got {}",
                 self.clip_high
             ));
         }

@@ -67,6 +67,12 @@ impl RlSection {
     /// Lists every problem.
     pub fn problems(&self) -> Vec<String> {
         let mut p = Vec::new();
+        if self.iterations > 1_000_000 {
+            p.push(format!(
+                "rl.iterations {} is more than 1000000",
+                self.iterations
+            ));
+        }
         if self.iterations == 0 || self.val_every == 0 || self.val_episodes == 0 {
             p.push("rl.iterations, rl.val_every and rl.val_episodes must be at least 1".into());
         }
