@@ -1,6 +1,7 @@
 //! End-to-end tests of the rollout plane: `launch` with 2 real actor processes and the real
 //! learner, over iceoryx2 (and HTTP), on a CI-sized dataset.
 
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use e2e_tests::{COLLECT_50, Sandbox, check_fifty, text};
@@ -383,4 +384,38 @@ fn a_flood_of_unauthenticated_http_requests_does_not_fail_the_run() {
         "only refusals (or closed connections once the run ended): {statuses:?}"
     );
     eprintln!("flood answers: {statuses:?}");
+}
+
+/// Another local user pre-creates a shared-memory file with the run's iceoryx2 prefix: launch
+/// refuses at once, naming the file, instead of hanging on it. (Skipped where the test cannot
+/// give a file to another user, i.e. when not run as root.)
+#[test]
+fn a_shared_memory_file_of_another_user_is_refused_by_name() {
+    let sb = Sandbox::new("foreignshm");
+    let name = format!("{}iox2_global_mgmt", sb.iox_prefix);
+    let path = std::path::Path::new("/dev/shm").join(&name);
+    std::fs::write(&path, [0u8; 16]).unwrap();
+    let given = Command::new("chown").arg("65534").arg(&path).status();
+    if !given.is_ok_and(|s| s.success()) {
+        let _ = std::fs::remove_file(&path);
+        eprintln!(
+            "skipped: cannot give {} to another user (not root)",
+            path.display()
+        );
+        return;
+    }
+    let t0 = Instant::now();
+    let out = sb.launch(&sb.run_config(COLLECT_50)).output().unwrap();
+    let _ = std::fs::remove_file(&path);
+    assert!(!out.status.success(), "{}", text(&out));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains(&name) && err.contains("another user"),
+        "{}",
+        text(&out)
+    );
+    assert!(
+        t0.elapsed() < Duration::from_secs(30),
+        "refused, not waited on"
+    );
 }

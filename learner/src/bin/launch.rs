@@ -84,6 +84,7 @@ fn run(mut args: Args) -> Result<ExitCode> {
     let run_dir = create_run_dir(&args, &cfg)?;
     write_secret(&run_dir)?;
     let process = process_args(&args, &cfg, &run_dir)?;
+    claim_shm_prefix(&process.iox_prefix, &run_dir)?;
     let run_id = process.run_id.clone();
     let tcfg = process.transport(&cfg);
     transport::cleanup_stale(&tcfg).context("cleaning stale shared memory")?;
@@ -356,10 +357,10 @@ fn process_args(args: &Args, cfg: &RunConfig, run_dir: &Path) -> Result<ProcessA
     Ok(ProcessArgs {
         config: run_dir.join("config.toml"),
         run_dir: run_dir.to_path_buf(),
-        iox_prefix: args
-            .iox_prefix
-            .clone()
-            .unwrap_or_else(|| format!("avln{:08x}_", fnv(&run_id) as u32)),
+        iox_prefix: match &args.iox_prefix {
+            Some(p) => p.clone(),
+            None => iox_prefix_for_this_start(run_dir)?,
+        },
         run_id,
         iox_root: args.iox_root.clone(),
         http_addr,
@@ -367,6 +368,52 @@ fn process_args(args: &Args, cfg: &RunConfig, run_dir: &Path) -> Result<ProcessA
         secret_file: None,
         layout_version: None,
     })
+}
+
+/// The file recording the iceoryx2 prefix of the run's latest start.
+const IOX_PREFIX_FILE: &str = "iox_prefix";
+
+/// A fresh iceoryx2 prefix for this start, drawn at random so that no other user can name the
+/// run's shared memory ahead of it (a prefix derived from the run's path could be pre-created
+/// by anyone), recorded in `<run>/iox_prefix`; the previous start's leftovers, if any, are
+/// removed first.
+fn iox_prefix_for_this_start(run_dir: &Path) -> Result<String> {
+    let record = run_dir.join(IOX_PREFIX_FILE);
+    if let Ok(old) = std::fs::read_to_string(&record) {
+        let old = old.trim();
+        if !old.is_empty() && old.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_') {
+            remove_shm_files(old);
+        }
+    }
+    let prefix = format!(
+        "avln{}_",
+        transport::random_hex(6).context("drawing the iceoryx2 prefix")?
+    );
+    std::fs::write(&record, &prefix).with_context(|| format!("writing {}", record.display()))?;
+    Ok(prefix)
+}
+
+/// Refuses to start when a shared-memory file named with this run's prefix was made by another
+/// user: it would make iceoryx2 hang, then fail (`UnableToGenerateUniqueNodeId`). Named, never
+/// waited on; files of this user are a previous start's, which the transport cleans.
+fn claim_shm_prefix(prefix: &str, run_dir: &Path) -> Result<()> {
+    use std::os::unix::fs::MetadataExt;
+    let me = std::fs::metadata(run_dir)?.uid();
+    for e in std::fs::read_dir("/dev/shm")
+        .into_iter()
+        .flatten()
+        .flatten()
+    {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let Ok(meta) = e.metadata() else { continue };
+        if name.starts_with(prefix) && meta.uid() != me {
+            anyhow::bail!(
+                "/dev/shm/{name} is named with this run's iceoryx2 prefix but belongs to another user (uid {}): start again without --iox-prefix (a fresh prefix is drawn), or pass another",
+                meta.uid()
+            );
+        }
+    }
+    Ok(())
 }
 
 /// A new run secret in `<run>/secret`, readable by this user only (a resumed run gets a new
