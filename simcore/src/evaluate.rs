@@ -276,8 +276,10 @@ pub fn check_trajectory(
     let first = steps.first().ok_or_else(|| {
         format!("episode {id:?}: empty trajectory (the first entry is the start state)")
     })?;
+    // At most `limit` away; false for NaN, so a non-finite position is refused too.
+    let within = |d: f32, limit: f32| d <= limit;
     let off = first.position.distance(episode.start_position);
-    if !(off <= PREDICTION_TOLERANCE) {
+    if !within(off, PREDICTION_TOLERANCE) {
         return Err(format!(
             "episode {id:?}: the first entry {:?} is {off:.3} m from the episode's start {:?}              (it must be the state at reset)",
             first.position.to_array(),
@@ -288,7 +290,7 @@ pub fn check_trajectory(
     for (i, w) in steps.windows(2).enumerate() {
         let step = i + 1;
         let moved = w[1].position.distance(w[0].position);
-        if w[1].stop && !(moved <= PREDICTION_TOLERANCE) {
+        if w[1].stop && !within(moved, PREDICTION_TOLERANCE) {
             return Err(format!(
                 "episode {id:?}, step {step}: a STOP entry {moved:.3} m from the previous position \
                  (VLN-CE's STOP does not move)"
@@ -296,7 +298,7 @@ pub fn check_trajectory(
         }
         let (a, b) = (w[0].position, w[1].position);
         let across = glam::Vec2::new(b.x - a.x, b.z - a.z).length();
-        if !(across <= motion.forward_step + PREDICTION_TOLERANCE) {
+        if !within(across, motion.forward_step + PREDICTION_TOLERANCE) {
             return Err(format!(
                 "episode {id:?}, step {step}: {:?} is {across:.3} m from the previous entry {:?} \
                  (one action moves at most {} m)",
