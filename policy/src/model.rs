@@ -736,25 +736,6 @@ impl Policy {
             let (mut pos, mut label_pos, mut run) = (l, l, 0u32);
             let mut positions = Vec::new();
             for item in &seq.items {
-                if let SeqItem::Label(tok) = *item {
-                    if !is_action_token(tok) {
-                        return Err(Error::InvalidActionToken(tok));
-                    }
-                    if p == l || branch[bi * t + p - 1] == 0 {
-                        run += 1;
-                        label_pos = pos;
-                    }
-                    targets[bi * t + p - 1] = i64::from(tok);
-                    loss_mask[bi * t + p - 1] = 1.0;
-                    positions.push(p - 1);
-                    row[p] = (v + tok as usize) as i64;
-                    msk[p] = false;
-                    pos_ids[bi * t + p] = label_pos as i64;
-                    branch[bi * t + p] = run;
-                    label_pos += 1;
-                    p += 1;
-                    continue;
-                }
                 match *item {
                     SeqItem::Frame(f) => {
                         if f >= frames.len() {
@@ -771,26 +752,38 @@ impl Policy {
                         p += k;
                         pos += k;
                     }
-                    SeqItem::Action(tok) | SeqItem::Given(tok) => {
+                    SeqItem::Action(tok) | SeqItem::Given(tok) | SeqItem::Label(tok) => {
                         if !is_action_token(tok) {
                             return Err(Error::InvalidActionToken(tok));
                         }
-                        if matches!(item, SeqItem::Action(_)) {
-                            if branch[bi * t + p - 1] != 0 {
-                                return Err(Error::TargetAfterLabels);
-                            }
-                            // The previous position predicts this token.
+                        let label = matches!(item, SeqItem::Label(_));
+                        let after_run = branch[bi * t + p - 1] != 0;
+                        if label && !after_run {
+                            // A new label run, at the positions the executed tokens take next.
+                            run += 1;
+                            label_pos = pos;
+                        }
+                        if matches!(item, SeqItem::Action(_)) && after_run {
+                            return Err(Error::TargetAfterLabels);
+                        }
+                        if !matches!(item, SeqItem::Given(_)) {
+                            // The previous slot predicts this token.
                             targets[bi * t + p - 1] = i64::from(tok);
                             loss_mask[bi * t + p - 1] = 1.0;
                             positions.push(p - 1);
                         }
                         row[p] = (v + tok as usize) as i64;
                         msk[p] = false;
-                        pos_ids[bi * t + p] = pos as i64;
+                        if label {
+                            pos_ids[bi * t + p] = label_pos as i64;
+                            branch[bi * t + p] = run;
+                            label_pos += 1;
+                        } else {
+                            pos_ids[bi * t + p] = pos as i64;
+                            pos += 1;
+                        }
                         p += 1;
-                        pos += 1;
                     }
-                    SeqItem::Label(_) => unreachable!("labels are placed above"),
                 }
             }
             // End padding reads position 0 (it is masked and never a target).
