@@ -500,10 +500,10 @@ impl RunConfig {
             if il.steps > MAX_STEPS {
                 p.push(format!("il.steps {} is more than {MAX_STEPS}", il.steps));
             }
-            if il.warmup_steps > il.steps {
+            if il.warmup_steps > MAX_STEPS {
                 p.push(format!(
-                    "il.warmup_steps {} is more than il.steps {}",
-                    il.warmup_steps, il.steps
+                    "il.warmup_steps {} is more than {MAX_STEPS}",
+                    il.warmup_steps
                 ));
             }
             if il.batch_episodes > MAX_BATCH_EPISODES {
@@ -720,7 +720,7 @@ mod tests {
         .unwrap_err()
         .to_string();
         for needle in [
-            "il.warmup_steps 99999999999 is more than il.steps",
+            "il.warmup_steps 99999999999 is more than 100000000",
             "trajectories per batch: at most 4096",
             "clip_high must be in (0, 10]",
         ] {

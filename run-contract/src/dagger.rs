@@ -128,10 +128,10 @@ impl DaggerSection {
             p.push("dagger.rounds, dagger.episodes_per_round, dagger.steps_per_round, dagger.batch_episodes and dagger.val_episodes must be at least 1".into());
         }
         let steps = self.total_steps();
-        if steps > 0 && (steps > 100_000_000 || self.warmup_steps > steps) {
+        if steps > 100_000_000 || self.warmup_steps > 100_000_000 {
             p.push(format!(
-                "dagger: {} steps in all (rounds x steps_per_round) must be at most 100000000 and at least warmup_steps {}",
-                steps, self.warmup_steps
+                "dagger: {steps} steps in all (rounds x steps_per_round) and warmup_steps {} must each be at most 100000000",
+                self.warmup_steps
             ));
         }
         if self.rounds > 1000 || self.episodes_per_round > 1_000_000 || self.batch_episodes > 1024 {
