@@ -335,7 +335,7 @@ pub struct RunConfig {
 
 /// Most optimiser steps of a stage (IL, DAgger's rounds together), so that every schedule
 /// position is exact in `f64`.
-const MAX_STEPS: u64 = 100_000_000;
+pub(crate) const MAX_STEPS: u64 = 100_000_000;
 /// Most episodes in one imitation batch: their frames and activations are held at once.
 const MAX_BATCH_EPISODES: usize = 1024;
 /// Most gradient shards (threads) a learner step may use.

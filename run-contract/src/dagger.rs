@@ -127,10 +127,10 @@ impl DaggerSection {
         {
             p.push("dagger.rounds, dagger.episodes_per_round, dagger.steps_per_round, dagger.batch_episodes and dagger.val_episodes must be at least 1".into());
         }
-        let steps = self.total_steps();
-        if steps > 100_000_000 || self.warmup_steps > 100_000_000 {
+        let (steps, max) = (self.total_steps(), crate::config::MAX_STEPS);
+        if steps > max || self.warmup_steps > max {
             p.push(format!(
-                "dagger: {steps} steps in all (rounds x steps_per_round) and warmup_steps {} must each be at most 100000000",
+                "dagger: {steps} steps in all (rounds x steps_per_round) and warmup_steps {} must each be at most {max}",
                 self.warmup_steps
             ));
         }

@@ -439,6 +439,19 @@ pub(crate) struct IoxLearner {
     waitset: WaitSet<Ipc>,
 }
 
+/// A listener wait's result, with an interruption by a signal taken as a wake-up: a stopped
+/// process that is continued sees its waits fail so (signal(7), "interruption of system calls
+/// by stop signals"), and that must cost it nothing.
+fn unless_interrupted(
+    r: Result<u64, ListenerWaitError>,
+    op: &'static str,
+) -> Result<(), TransportError> {
+    match r {
+        Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(()),
+        Err(e) => Err(iox_err(op)(e)),
+    }
+}
+
 impl IoxLearner {
     pub(crate) fn new(cfg: &TransportConfig) -> Result<Self, TransportError> {
         cleanup_stale(cfg)?;
@@ -704,10 +717,7 @@ impl IoxLearner {
         // Drain the notifications before the caller polls: data is always written before its
         // notification, so nothing is lost, and a stale notification cannot wake us again.
         for l in &self.listeners {
-            match l.try_wait(|_| {}) {
-                Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
-                Err(e) => return Err(iox_err("listener drain")(e)),
-            }
+            unless_interrupted(l.try_wait(|_| {}), "listener drain")?;
         }
         Ok(fired)
     }
@@ -865,12 +875,8 @@ impl ActorEndpoint for IoxActor {
             // Sliced: under load a wake-up has been seen to go missing (the task sat in the
             // queue while the listener slept on), so never trust one notification for long.
             let slice = left.min(WAIT_SLICE);
-            match self.task_listener.timed_wait(|_| {}, slice) {
-                // A signal interrupted the wait (a stopped process continued: signal(7)'s
-                // "interruption by stop signals"): the loop checks the queue and waits again.
-                Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
-                Err(e) => return Err(iox_err("task wait")(e)),
-            }
+            // Interrupted, the loop checks the queue and waits again.
+            unless_interrupted(self.task_listener.timed_wait(|_| {}, slice), "task wait")?;
         }
     }
 
